@@ -1,0 +1,1 @@
+"""ETH/UCY data: parsing, windows, splits and the LightningDataModule."""

@@ -1,0 +1,201 @@
+"""The one LightningModule: any architecture × any loss × either space, chosen by config.
+
+Hyperparameters are plain containers only, so ``Forecaster.load_from_checkpoint(path)``
+restores a model under ``torch.load``'s weights-only default.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import torch
+from torch import Tensor
+
+from calibration.data.datamodule import SceneBatch
+from calibration.gaussian import Gaussian2D
+from calibration.losses import NLLLoss, build_loss
+from calibration.metrics import ADE, FDE, DeltaESV
+from calibration.models import build_model
+
+SPACES = ("position", "displacement")
+OPTIMIZERS = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD, "rmsprop": torch.optim.RMSprop}
+
+
+def check_space(space: str) -> str:
+    if space not in SPACES:
+        raise ValueError(f"unknown space {space!r}; choose one of {list(SPACES)} (space=<name>).")
+    return space
+
+
+class Forecaster(L.LightningModule):
+    """Wraps ``model`` (``{"name": ..., **options}``) trained with ``loss`` (``{"name": ...}``).
+
+    ``optim``: ``optimizer`` (adam | sgd | rmsprop), ``lr``, ``weight_decay``, ``momentum``
+    and ``scheduler`` (null | ``{name: step, step_size, gamma}`` |
+    ``{name: multistep, milestones, gamma}``). ``space``: where losses and calibration
+    metrics are computed (position: cumulated Gaussians; displacement: per-step Gaussians).
+    ``meta`` carries run facts (dataset, split, data options) for evaluation and tracking.
+    """
+
+    def __init__(
+        self,
+        model: dict,
+        loss: dict,
+        optim: dict,
+        space: str = "position",
+        meta: dict | None = None,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        check_space(space)
+        options = dict(model)
+        self.net = build_model(options.pop("name"), **options)
+        options = dict(loss)
+        self.criterion = build_loss(options.pop("name"), **options)
+        self.nll = NLLLoss()
+        self.val_esv = DeltaESV()
+        self.val_ade = ADE()
+        self.val_fde = FDE()
+
+    def forward(self, obs: Tensor, mask: Tensor) -> Gaussian2D:
+        """Per-step displacement Gaussians, leading shape ``[B, N, 12]``."""
+        return Gaussian2D.from_raw(self.net(obs, mask))
+
+    def distributions(self, batch: SceneBatch) -> tuple[Gaussian2D, Gaussian2D]:
+        """(displacement, position) Gaussians of a batch, leading shape ``[B, N, 12]``."""
+        disp = self(batch.obs, batch.mask)
+        return disp, disp.cumulate(batch.obs[:, :, -1], dim=2)
+
+    def in_space(
+        self, batch: SceneBatch, disp: Gaussian2D, pos: Gaussian2D
+    ) -> tuple[Gaussian2D, Tensor]:
+        """The Gaussian and target ``[B, N, 12, 2]`` of the configured space."""
+        if self.hparams.space == "position":
+            return pos, batch.fut
+        path = torch.cat((batch.obs[:, :, -1:], batch.fut), dim=2)
+        return disp, path[:, :, 1:] - path[:, :, :-1]
+
+    def _shared_step(self, batch: SceneBatch, stage: str) -> Tensor:
+        disp, pos = self.distributions(batch)
+        gauss, target = self.in_space(batch, disp, pos)
+        step_mask = batch.step_mask
+        loss = self.criterion(gauss.mean, gauss.cov, target, step_mask)
+        n_scenes = batch.obs.shape[0]
+        self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=n_scenes)
+        if stage != "train":
+            self.log(f"{stage}/nll", self.nll(gauss.mean, gauss.cov, target, step_mask),
+                     batch_size=n_scenes)
+            self.val_esv.update(gauss.mean, gauss.cov, target, step_mask)
+            self.val_ade.update(pos.mean, batch.fut, batch.mask)
+            self.val_fde.update(pos.mean, batch.fut, batch.mask)
+        return loss
+
+    def training_step(self, batch: SceneBatch, batch_idx: int) -> Tensor:
+        return self._shared_step(batch, "train")
+
+    def validation_step(self, batch: SceneBatch, batch_idx: int) -> None:
+        self._shared_step(batch, "val")
+
+    def on_validation_epoch_end(self) -> None:
+        esv = self.val_esv.compute()
+        self.log_dict({f"val/{k}": v for k, v in esv.items()})
+        self.log("val/ade", self.val_ade.compute(), prog_bar=True)
+        self.log("val/fde", self.val_fde.compute())
+        for metric in (self.val_esv, self.val_ade, self.val_fde):
+            metric.reset()
+
+    def configure_optimizers(self):
+        optim = self.hparams.optim
+        name = optim.get("optimizer", "adam")
+        if name not in OPTIMIZERS:
+            raise ValueError(
+                f"unknown optimizer {name!r}; choose one of {sorted(OPTIMIZERS)} "
+                "(model.train.<regime>.optimizer)."
+            )
+        kwargs = {"lr": optim["lr"], "weight_decay": optim.get("weight_decay", 0.0)}
+        if name in ("sgd", "rmsprop"):
+            kwargs["momentum"] = optim.get("momentum", 0.0)
+        optimizer = OPTIMIZERS[name](self.parameters(), **kwargs)
+        sched = optim.get("scheduler")
+        if not sched:
+            return optimizer
+        if sched["name"] == "step":
+            scheduler = torch.optim.lr_scheduler.StepLR(
+                optimizer, step_size=sched["step_size"], gamma=sched["gamma"]
+            )
+        elif sched["name"] == "multistep":
+            scheduler = torch.optim.lr_scheduler.MultiStepLR(
+                optimizer, milestones=list(sched["milestones"]), gamma=sched["gamma"]
+            )
+        else:
+            raise ValueError(f"unknown scheduler {sched['name']!r}; use step or multistep.")
+        return {"optimizer": optimizer, "lr_scheduler": scheduler}
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        """Record the MLflow run so evaluation, planning and resumption find it."""
+        logger = self.logger
+        if logger is not None and hasattr(logger, "run_id"):
+            checkpoint["tracking"] = {
+                "run_id": logger.run_id,
+                "tracking_uri": getattr(logger, "_tracking_uri", None),
+            }
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing or was not written by this project's Forecaster."""
+
+
+def read_tracking(path: str | Path) -> dict:
+    """The ``{"run_id", "tracking_uri"}`` recorded in a checkpoint (empty if none)."""
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    return dict(ckpt.get("tracking") or {})
+
+
+def load_forecaster(path: str | Path) -> Forecaster:
+    """Restore a :class:`Forecaster` from ``path`` with one clear error for bad input."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist; pass ckpt=<path to a .ckpt>.")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # corrupted file, pickled objects, not a torch file
+        raise CheckpointError(f"{path} is not a readable checkpoint ({err}).") from None
+    hparams = ckpt.get("hyper_parameters", {}) if isinstance(ckpt, dict) else {}
+    if not {"model", "loss", "optim"} <= set(hparams) or "state_dict" not in ckpt:
+        raise CheckpointError(
+            f"{path} was not written by calibration's Forecaster (no model/loss/optim "
+            "hyperparameters); train one with `python -m calibration.train`."
+        )
+    try:
+        module = Forecaster.load_from_checkpoint(path, map_location="cpu")
+    except (RuntimeError, ValueError) as err:
+        raise CheckpointError(
+            f"{path}: its weights do not fit model {hparams['model'].get('name')!r} ({err})."
+        ) from None
+    return module.eval()
+
+
+class CheckpointPredictor:
+    """A trained checkpoint as the planner's predictor (position space, numpy in and out)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.module = load_forecaster(path)
+        self.tracking = dict(torch.load(path, map_location="cpu", weights_only=True)
+                             .get("tracking") or {})
+
+    @torch.no_grad()
+    def predict(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``obs [N, 8, 2]`` → position ``mean [N, 12, 2]`` and ``cov [N, 12, 2, 2]``."""
+        if len(obs) == 0:
+            return np.zeros((0, 12, 2)), np.zeros((0, 12, 2, 2))
+        x = torch.as_tensor(obs, dtype=torch.float32)[None]
+        mask = torch.ones(1, len(obs), dtype=torch.bool)
+        pos = self.module(x, mask).cumulate(x[:, :, -1], dim=2)
+        return pos.mean[0].double().numpy(), pos.cov[0].double().numpy()
+
+
+def load_predictor(path: str | Path) -> CheckpointPredictor:
+    """The planner's one entry to the training side: a checkpoint → a predictor."""
+    return CheckpointPredictor(path)

@@ -1,0 +1,92 @@
+"""Score a predictor on a split's scenes and collect its predictions for export.
+
+Metrics (flat keys): ``test/ade``, ``test/fde`` (mean trajectory), ``test/bon_ade``,
+``test/bon_fde`` (best of ``n_samples``), ``test/desv_{1,2,3}``, ``test/mean_abs_desv`` and
+``test/nll`` (in the configured space).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.utils.data import DataLoader
+
+from calibration.data.datamodule import SceneDataset, collate_scenes
+from calibration.data.windows import SceneSet
+from calibration.gaussian import Gaussian2D
+from calibration.losses import NLLLoss
+from calibration.metrics import ADE, FDE, BestOfN, DeltaESV
+
+#: ``(obs [B, N, 8, 2], mask [B, N]) -> displacement Gaussians [B, N, 12]``
+PredictFn = Callable[[Tensor, Tensor], Gaussian2D]
+
+
+def targets_in_space(obs: Tensor, fut: Tensor, space: str) -> Tensor:
+    """Targets ``[B, N, 12, 2]``: future positions, or per-step displacements."""
+    if space == "position":
+        return fut
+    path = torch.cat((obs[:, :, -1:], fut), dim=2)
+    return path[:, :, 1:] - path[:, :, :-1]
+
+
+@torch.no_grad()
+def score(
+    predict: PredictFn,
+    scenes: SceneSet,
+    space: str = "position",
+    batch_size: int = 64,
+    n_samples: int = 20,
+    seed: int = 0,
+) -> tuple[dict[str, float], dict[str, np.ndarray]]:
+    """Metrics over every (pedestrian, step) of ``scenes`` and the per-pedestrian predictions."""
+    loader = DataLoader(SceneDataset(scenes), batch_size=batch_size, collate_fn=collate_scenes)
+    esv, ade, fde = DeltaESV(), ADE(), FDE()
+    bon = BestOfN(n=n_samples, generator=seed)
+    nll, nll_sum, nll_count = NLLLoss(), 0.0, 0
+    rows: dict[str, list[np.ndarray]] = {k: [] for k in (
+        "obs", "gt", "pos_mean", "pos_cov", "disp_mean", "disp_cov", "scene", "ped_id")}
+    for batch in loader:
+        disp = predict(batch.obs, batch.mask)
+        pos = disp.cumulate(batch.obs[:, :, -1], dim=2)
+        gauss = pos if space == "position" else disp
+        target = targets_in_space(batch.obs, batch.fut, space)
+        step_mask = batch.step_mask
+        esv.update(gauss.mean, gauss.cov, target, step_mask)
+        ade.update(pos.mean, batch.fut, batch.mask)
+        fde.update(pos.mean, batch.fut, batch.mask)
+        bon.update(disp.mean, disp.cov, batch.obs[:, :, -1], batch.fut, batch.mask)
+        n_valid = int(step_mask.sum())
+        nll_sum += float(nll(gauss.mean, gauss.cov, target, step_mask)) * n_valid
+        nll_count += n_valid
+        m = batch.mask
+        for key, value in (("obs", batch.obs), ("gt", batch.fut), ("pos_mean", pos.mean),
+                           ("pos_cov", pos.cov), ("disp_mean", disp.mean),
+                           ("disp_cov", disp.cov), ("ped_id", batch.ped_ids)):
+            rows[key].append(value[m].numpy())
+        rows["scene"].append(batch.scene_index[:, None].expand_as(m)[m].numpy())
+    metrics = {f"test/{k}": float(v) for k, v in esv.compute().items()}
+    metrics |= {f"test/{k}": float(v) for k, v in bon.compute().items()}
+    metrics |= {"test/ade": float(ade.compute()), "test/fde": float(fde.compute()),
+                "test/nll": nll_sum / nll_count}
+    predictions = {k: np.concatenate(v) for k, v in rows.items()}
+    predictions["scene_source"] = scenes.sources[predictions["scene"]]
+    predictions["scene_start_frame"] = scenes.start_frames[predictions["scene"]]
+    return metrics, predictions
+
+
+def save_predictions(path: Path, predictions: dict[str, np.ndarray], space: str) -> Path:
+    """Write the export the planner and the reports read (one ``.npz``, one row per pedestrian).
+
+    Arrays: obs [P, 8, 2], gt [P, 12, 2], pos_mean [P, 12, 2], pos_cov [P, 12, 2, 2],
+    disp_mean, disp_cov (same shapes), scene [P] (window index), ped_id [P],
+    scene_source [P], scene_start_frame [P]; plus ``space`` (the scored space).
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, space=np.array(space), **predictions)
+    tmp.replace(path)
+    return path

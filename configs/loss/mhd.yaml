@@ -1,0 +1,4 @@
+# SLSTM+MHD baseline: NLL + weight · mean Mahalanobis distance.
+name: mhd
+regime: nll
+weight: 10.0

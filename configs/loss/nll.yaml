@@ -1,0 +1,2 @@
+name: nll
+regime: nll        # which of the model's training settings (model.train.<regime>) apply

@@ -1,0 +1,5 @@
+# Few epochs, same code path: the whole pipeline runs on a 2-core CPU in minutes.
+name: quick
+max_epochs: 3
+limit_train_batches: 1.0
+limit_val_batches: 1.0
