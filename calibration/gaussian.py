@@ -99,7 +99,7 @@ class Gaussian2D:
         """Lower Cholesky factors ``[..., 2, 2]`` in closed form."""
         c = self.cov
         l11 = c[..., 0, 0].sqrt()
-        l21 = c[..., 1, 0] / l11
+        l21 = c[..., 1, 0] / l11.clamp_min(1e-12)
         l22 = (c[..., 1, 1] - l21 * l21).clamp_min(1e-12).sqrt()
         zero = torch.zeros_like(l11)
         return torch.stack((torch.stack((l11, zero), -1), torch.stack((l21, l22), -1)), -2)

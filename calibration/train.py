@@ -111,7 +111,8 @@ def train(cfg: DictConfig) -> dict[str, str]:
     )
     module = Forecaster(**options)
     trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path or None)
-    paths = {"ckpt_best": checkpoint.best_model_path, "ckpt_last": str(ckpt_dir / "last.ckpt")}
+    paths = {"ckpt_best": str(Path(checkpoint.best_model_path).resolve()),
+             "ckpt_last": str((ckpt_dir / "last.ckpt").resolve())}
     for key, value in paths.items():
         logger.experiment.set_tag(logger.run_id, key, value)
     print(f"run {logger.run_id}: best {paths['ckpt_best']}, last {paths['ckpt_last']}")
