@@ -1,7 +1,9 @@
-"""``python -m calibration.evaluate ckpt=<path> [out_dir=<dir>]``.
+"""Score a checkpoint (or published weights) on its test split.
 
-Scores the checkpoint's test split, writes ``metrics.json`` and ``predictions.npz`` into
-``out_dir`` and logs both to the training's MLflow run.
+``python -m calibration.evaluate ckpt=<path> [out_dir=<dir>]`` writes ``metrics.json`` and
+``predictions.npz`` into ``out_dir`` and logs both to the training's MLflow run.
+``python -m calibration.evaluate model=social_stgcnn weights=<file.pth> data=eth
+split=leave_one_out out_dir=<dir>`` does the same for a published state_dict, in a new run.
 """
 
 from __future__ import annotations
@@ -11,32 +13,77 @@ import sys
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
+
+
+def _from_checkpoint(cfg: DictConfig):
+    """(predict fn, data options, space, out_dir, tracking) of a Forecaster checkpoint."""
+    from calibration.forecaster import check_space, load_forecaster, read_tracking
+
+    module = load_forecaster(cfg.ckpt)
+    space = check_space(cfg.space or module.hparams.space)
+    out_dir = Path(cfg.out_dir or Path(cfg.ckpt).parent / "eval")
+    return module, module.hparams.meta["data"], space, out_dir, read_tracking(cfg.ckpt)
+
+
+def _from_weights(cfg: DictConfig):
+    """(predict fn, data options, space, out_dir, tracking) of a published state_dict."""
+    import mlflow
+
+    from calibration.forecaster import check_space
+    from calibration.gaussian import Gaussian2D
+    from calibration.models import build_model
+    from calibration.models.weights import load_published_weights
+    from calibration.tracking import git_commit, prepare_tracking_uri
+
+    if "model" not in cfg or "data" not in cfg:
+        raise ValueError("weights= needs model=<architecture> and data=<dataset> as well.")
+    arch, dataset, split = cfg.model.name, cfg.data.name, cfg.split.name
+    net = load_published_weights(
+        build_model(arch, **OmegaConf.to_container(cfg.model.net, resolve=True)), cfg.weights
+    ).eval()
+    space = check_space(cfg.space or "position")
+    data = dict(dataset=dataset, split=split, cut=cfg.split.cut, val_share=cfg.split.val_share,
+                use_extras=cfg.split.use_extras, min_peds=cfg.windows.min_peds)
+    uri = prepare_tracking_uri(cfg.paths.tracking_uri)
+    client = mlflow.MlflowClient(tracking_uri=uri)
+    experiment = client.get_experiment_by_name(cfg.experiment)
+    exp_id = experiment.experiment_id if experiment else client.create_experiment(cfg.experiment)
+    tags = {"arch": arch, "loss": "published", "dataset": dataset, "split": split,
+            "space": space, "seed": str(cfg.seed), "profile": "published",
+            "git_commit": git_commit(), "weights": str(Path(cfg.weights).resolve())}
+    run = client.create_run(exp_id, tags=tags, run_name=f"{arch}-weights-{dataset}")
+    client.set_terminated(run.info.run_id)
+    out_dir = Path(cfg.out_dir or Path(cfg.paths.runs_dir) / "eval" / f"{arch}-{dataset}")
+
+    def predict(obs, mask):
+        return Gaussian2D.from_raw(net(obs, mask))
+
+    return predict, data, space, out_dir, {"run_id": run.info.run_id, "tracking_uri": uri}
 
 
 def evaluate(cfg: DictConfig) -> dict[str, float]:
     from calibration.data.splits import build_split
-    from calibration.forecaster import check_space, load_forecaster, read_tracking
     from calibration.scoring import save_predictions, score
     from calibration.tracking import log_to_run
 
-    if not cfg.ckpt:
-        raise ValueError("no checkpoint given; pass ckpt=<path to best.ckpt or last.ckpt>.")
-    module = load_forecaster(cfg.ckpt)
-    hp = module.hparams
-    space = check_space(cfg.space or hp.space)
-    scenes = build_split(str(cfg.paths.data_dir), **hp.meta["data"])["test"]
-    metrics, predictions = score(module, scenes, space, cfg.batch_size, cfg.samples, cfg.seed)
-    out_dir = Path(cfg.out_dir or Path(cfg.ckpt).parent / "eval")
+    if cfg.ckpt and cfg.weights:
+        raise ValueError("pass either ckpt=<checkpoint> or weights=<state_dict>, not both.")
+    if not cfg.ckpt and not cfg.weights:
+        raise ValueError("no checkpoint given; pass ckpt=<path to best.ckpt or last.ckpt> "
+                         "(or weights=<file.pth> model=<arch> data=<dataset>).")
+    predict, data, space, out_dir, tracking = (
+        _from_checkpoint(cfg) if cfg.ckpt else _from_weights(cfg))
+    scenes = build_split(str(cfg.paths.data_dir), **data)["test"]
+    metrics, predictions = score(predict, scenes, space, cfg.batch_size, cfg.samples, cfg.seed)
     out_dir.mkdir(parents=True, exist_ok=True)
     pred_path = save_predictions(out_dir / "predictions.npz", predictions, space)
     metrics_path = out_dir / "metrics.json"
     metrics_path.write_text(json.dumps(metrics, indent=2) + "\n")
-    tracking = read_tracking(cfg.ckpt)
     if tracking.get("run_id"):
         log_to_run(tracking.get("tracking_uri") or cfg.paths.tracking_uri, tracking["run_id"],
                    metrics, [metrics_path, pred_path],
-                   tags={"eval_space": space, "predictions": str(pred_path)})
+                   tags={"eval_space": space, "predictions": str(pred_path.resolve())})
     for key, value in metrics.items():
         print(f"{key:>20s}  {value: .4f}")
     print(f"wrote {metrics_path} and {pred_path}")

@@ -29,7 +29,7 @@ A kernel weight more than W bins from a distance's nearest bin has logit below �
 (exp(−40) ≈ 4e-18), so each distance's softmax is evaluated on its 2W + 1 nearest bins only
 (91 for the defaults), clipped to the grid — the same normalisation over existing bins as the
 dense computation, which it matches to ~1e-17 relative. The window weights of every step are
-scattered into one flat grid (the per-step grids laid end to end), then cumulated in float64.
+scattered into one flat grid (the per-step grids laid end to end) and cumulated, all in float64.
 Time and memory are O(distances · W + bins), with no loop over steps, pedestrians or bins.
 """
 
@@ -69,7 +69,8 @@ def grid_cdf(
     ``d2 [M]`` distances; ``group [M]`` each distance's group in [0, S); ``count [S]`` the
     group sizes (all > 0). Returns float64 ``centres [K]`` and ``cdf [K]``, each bin's group
     ``bin_group [K]`` and the bins per group ``bins [S]``; group s owns the K-slice
-    ``[Σ_{s'<s} k_s', Σ_{s'≤s} k_s')``.
+    ``[Σ_{s'<s} k_s', Σ_{s'≤s} k_s')``. Computed in float64: the sums over thousands of
+    distances and up to millions of bins must hold 1e-6.
     """
     n_groups = count.numel()
     dmax = d2.new_zeros(n_groups).scatter_reduce(0, group, d2.detach(), "amax", include_self=False)
@@ -86,7 +87,7 @@ def grid_cdf(
             f"{max(dmax_host):.4g} at bin_step {bin_step}), more than max_bins={max_bins}; "
             "raise max_bins or bin_step."
         )
-    device, dtype = d2.device, d2.dtype
+    d2, device = d2.double(), d2.device
     bins = torch.tensor(bins_host, device=device)
     start = bins.cumsum(0) - bins
 
@@ -95,19 +96,19 @@ def grid_cdf(
     last = (bins[group] - 1)[:, None]  # [M, 1]
     nearest = torch.round(d2.detach() / bin_step).long().clamp_min(0)
     nearest = torch.minimum(nearest, last[:, 0])
-    resid = d2 - nearest.to(dtype) * bin_step  # D − c_nearest, carries the gradient
+    resid = d2 - nearest.double() * bin_step  # D − c_nearest, carries the gradient
     j = nearest[:, None] + offsets  # [M, 2W+1] bin index within the group
-    logits = -(((offsets.to(dtype) * bin_step)[None] - resid[:, None]) ** 2) / temperature
+    logits = -(((offsets.double() * bin_step)[None] - resid[:, None]) ** 2) / temperature
     logits = logits.masked_fill((j < 0) | (j > last), -math.inf)
-    weights = torch.softmax(logits, dim=1) / count[group, None].to(dtype)
+    weights = torch.softmax(logits, dim=1) / count[group, None]
     flat = start[group, None] + torch.minimum(j.clamp_min(0), last)  # dropped slots weigh 0
     density = d2.new_zeros(total).index_add(0, flat.flatten(), weights.flatten())
 
     bin_group = torch.repeat_interleave(
         torch.arange(n_groups, device=device), bins, output_size=total
     )
-    running = density.double().cumsum(0)
-    cdf = running - (running - density.double())[start][bin_group]
+    running = density.cumsum(0)
+    cdf = running - (running - density)[start][bin_group]
     centres = (torch.arange(total, device=device) - start[bin_group]).double() * bin_step
     return centres, cdf, bin_group, bins
 
@@ -178,8 +179,10 @@ class CDFLoss(nn.Module):
             if self.mean_term == "mse"
             else torch.linalg.vector_norm(diff, dim=-1)
         )
-        mean_term = per.new_zeros(steps.numel()).index_add(0, group, per) / count
-        return steps, cdf_term.to(d2.dtype), mean_term
+        mean_term = per.new_zeros(steps.numel(), dtype=torch.float64).index_add(
+            0, group, per.double()
+        )
+        return steps, cdf_term.to(d2.dtype), (mean_term / count).to(d2.dtype)
 
     def forward(self, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor) -> Tensor:
         _, cdf_term, mean_term = self.terms(mean, cov, target, mask)

@@ -1,0 +1,24 @@
+# Social-STGCNN (Mohamed et al., CVPR 2020): one ST-GCN block + TXP-CNN, 7,596 parameters.
+name: social_stgcnn
+net:
+  kernel_size: 3
+  dropout: 0.0
+beta: 2.0
+train:
+  nll:               # the original's: SGD 0.01 (no momentum), StepLR(150, 0.2), 250 epochs,
+    optimizer: sgd   # one step per 128 scene graphs, no clipping
+    lr: 0.01
+    weight_decay: 0.0
+    momentum: 0.0
+    scheduler: {name: step, step_size: 150, gamma: 0.2}
+    epochs: 250
+    batch_size: 128
+    gradient_clip: null
+  cdf:
+    optimizer: adam
+    lr: 0.001
+    weight_decay: 0.0
+    scheduler: null
+    epochs: 600
+    batch_size: 128
+    gradient_clip: null
