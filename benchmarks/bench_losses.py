@@ -1,12 +1,15 @@
 """CDF loss forward + backward: the windowed implementation against a dense O(distances × bins) one.
 
-Run: ``python benchmarks/bench_losses.py [--threads 1]`` (about 1 minute on 2 cores).
+Run: ``python benchmarks/bench_losses.py [--threads 1]`` (1–2 minutes on 2 cores).
 
 Inputs: one predicted step (T = 1), float32, N pedestrians with targets drawn from their
 predicted Gaussians and the covariances then shrunk by one common factor, so that the squared
 Mahalanobis distances are rescaled χ²₂ draws with max D = (bins − ½) · bin_step: the grid has
 exactly ``bins`` bins while the loss value stays O(1). β = 2, mean term l2, bin_step 0.01,
-temperature 0.005.
+temperature 0.005. The last rows (``10¹⁰ †``) add one over-confident outlier: the distances
+span 10³ bins except one at D = 10⁸, so the grid has 10¹⁰ bins. Only the bins under some
+distance's kernel window are materialised (the gaps between windows are summed in closed
+form), so time and memory follow the number of distances, not max D; dense is out of reach.
 
 Dense reference: a full softmax over all k bins for every distance (O(N · k) time), evaluated
 in chunks of distances under activation checkpointing so that it fits in memory (the chunks'
@@ -39,19 +42,25 @@ from calibration.losses import CDFLoss
 BETA, BIN_STEP, TEMPERATURE = 2.0, 0.01, 0.005
 DISTANCES = (256, 4096)
 BINS = (10**3, 10**4, 10**5, 10**6)
+OUTLIER_D, OUTLIER_BASE_BINS = 1e8, 10**3  # the † rows: one distance at D = 10⁸
 DENSE_MAX_ELEMS = 1e9  # ≈ 60 s of dense forward + backward on 2 cores (~55 M elements/s)
 CHUNK_ELEMS = 2**23  # dense: distances per chunk × bins
 
 
-def make_inputs(n: int, bins: int) -> tuple[torch.Tensor, ...]:
-    """``mean, cov, target [1, n, 1, ...]`` and an all-True mask with a ``bins``-bin grid."""
+def make_inputs(n: int, bins: int, outlier: bool = False) -> tuple[torch.Tensor, ...]:
+    """``mean, cov, target [1, n, 1, ...]`` and an all-True mask with a ``bins``-bin grid;
+    with ``outlier``, pedestrian 0 is then moved to D = OUTLIER_D."""
     gen = torch.Generator().manual_seed(0)
     mean = torch.randn(1, n, 1, 2, generator=gen)
     sigma = torch.rand(1, n, 1, 2, generator=gen) + 0.5
     z = torch.randn(1, n, 1, 2, generator=gen)
     shrink = (bins - 0.5) * BIN_STEP / z.square().sum(-1).max().item()
     cov = torch.diag_embed(sigma**2) / shrink
-    return mean, cov, mean + sigma * z, torch.ones(1, n, 1, dtype=torch.bool)
+    target = mean + sigma * z
+    if outlier:  # cov is diagonal: D = Σ_k e_k² / cov_kk
+        target[0, 0, 0, 0] = mean[0, 0, 0, 0] + math.sqrt(OUTLIER_D * cov[0, 0, 0, 0, 0].item())
+        target[0, 0, 0, 1] = mean[0, 0, 0, 1]
+    return mean, cov, target, torch.ones(1, n, 1, dtype=torch.bool)
 
 
 def _chunk_density(d2: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
@@ -86,13 +95,13 @@ def _proc_kib(field: str) -> int:
     raise RuntimeError(f"{field} missing from /proc/self/status")
 
 
-def run_cell(impl: str, n: int, bins: int, threads: int) -> dict:
+def run_cell(impl: str, n: int, bins: int, outlier: bool, threads: int) -> dict:
     """One forward + backward for memory, then timed repeats; runs inside the subprocess."""
     torch.set_num_threads(threads)
     loss_fn = CDFLoss(beta=BETA, bin_step=BIN_STEP, temperature=TEMPERATURE)
     if impl == "dense":
         loss_fn = dense_cdf_loss
-    mean, cov, target, mask = make_inputs(n, bins)
+    mean, cov, target, mask = make_inputs(n, bins, outlier)
 
     def step() -> float:
         m, c = mean.clone().requires_grad_(), cov.clone().requires_grad_()
@@ -116,9 +125,10 @@ def run_cell(impl: str, n: int, bins: int, threads: int) -> dict:
     return {"value": value, "time_s": min(times), "peak_mib": peak_mib}
 
 
-def measure(impl: str, n: int, bins: int, threads: int) -> dict:
+def measure(impl: str, n: int, bins: int, threads: int, outlier: bool = False) -> dict:
+    cell = [impl, str(n), str(bins), str(int(outlier))]
     out = subprocess.run(
-        [sys.executable, __file__, "--threads", str(threads), "--cell", impl, str(n), str(bins)],
+        [sys.executable, __file__, "--threads", str(threads), "--cell", *cell],
         capture_output=True,
         text=True,
         check=True,
@@ -156,6 +166,17 @@ def main(threads: int) -> None:
                     f"{speedup:>8.0f}× {diff:>10.1e}"
                 )
             print(line, flush=True)
+    for n in DISTANCES:
+        ours = measure("ours", n, OUTLIER_BASE_BINS, threads, outlier=True)
+        print(
+            f"{n:>9} {'10¹⁰ †':>9} {ours['time_s'] * 1e3:>9.1f} {ours['peak_mib']:>9.1f} "
+            f"{'skipped':>10} {'skipped':>10} {'-':>9} {'-':>10}",
+            flush=True,
+        )
+    print(
+        f"† one distance at D = {OUTLIER_D:.0e}, the others spanning {OUTLIER_BASE_BINS} bins; "
+        "only the kernel windows' bins are materialised"
+    )
 
     ours, dense = results[4096, 10**5]
     print("\ntargets (spec.md, 'Speed and memory targets') beside the measured figures:")
@@ -171,10 +192,12 @@ def main(threads: int) -> None:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
-    parser.add_argument("--cell", nargs=3, metavar=("IMPL", "N", "BINS"), help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--cell", nargs=4, metavar=("IMPL", "N", "BINS", "OUTLIER"), help=argparse.SUPPRESS
+    )
     args = parser.parse_args()
     if args.cell:
-        impl, n, bins = args.cell
-        print(json.dumps(run_cell(impl, int(n), int(bins), args.threads)))
+        impl, n, bins, outlier = args.cell
+        print(json.dumps(run_cell(impl, int(n), int(bins), outlier == "1", args.threads)))
     else:
         main(args.threads)

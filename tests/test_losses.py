@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 import torch
 
 from calibration.gaussian import Gaussian2D
 from calibration.losses import CDFLoss, MHDLoss, NLLLoss, build_loss, estimated_cdf
-from calibration.losses.cdf import TAIL_LOGIT, window_half_width
+from calibration.losses.cdf import TAIL_LOGIT, cdf_error, window_half_width
 
 
 def make_inputs(B=3, N=5, T=4, seed=0, dtype=torch.float64, p_valid=0.7):
@@ -231,10 +232,81 @@ def test_steps_without_pedestrians_are_skipped():
     assert torch.allclose(full, part, atol=1e-14)
 
 
-def test_cdf_loss_guards_grid_size_and_non_finite_distances():
+def test_cdf_loss_guards_non_finite_and_inexact_distances():
     mean, cov, target, mask = make_inputs(seed=10)
-    with pytest.raises(ValueError, match="max_bins"):
-        CDFLoss(beta=1.0, max_bins=10)(mean, cov, target, mask)
     cov[0, 0, 0] = 0.0  # valid entry with a singular covariance
     with pytest.raises(ValueError, match="NaN or infinite"):
         CDFLoss(beta=1.0)(mean, cov, target, mask)
+    d2 = torch.tensor([1.0, 1e14], dtype=torch.float64)  # 1e16 bins: indices inexact in float64
+    with pytest.raises(ValueError, match=r"2\*\*53"):
+        cdf_error(d2, torch.zeros(2, dtype=torch.long), torch.tensor([2]), 0.01, 0.005)
+
+
+def placed_inputs(distances, masked_d2=1e6, seed=12):
+    """Inputs whose valid entries have exactly the squared distances ``distances[t]`` at step t.
+
+    Steps are padded to a common length with masked entries at ``masked_d2`` (which would
+    stretch the grid if they leaked)."""
+    n, steps = max(len(d) for d in distances), len(distances)
+    gen = torch.Generator().manual_seed(seed)
+    mean = torch.randn(1, n, steps, 2, generator=gen, dtype=torch.float64)
+    scale = torch.rand(1, n, steps, 1, 1, generator=gen, dtype=torch.float64) + 0.5
+    cov = torch.eye(2, dtype=torch.float64) * scale**2
+    angle = torch.rand(1, n, steps, generator=gen, dtype=torch.float64) * 2 * math.pi
+    d2 = torch.full((1, n, steps), masked_d2, dtype=torch.float64)
+    mask = torch.zeros(1, n, steps, dtype=torch.bool)
+    for t, d in enumerate(distances):
+        d2[0, : len(d), t] = torch.tensor(d, dtype=torch.float64)
+        mask[0, : len(d), t] = True
+    offset = torch.stack([angle.cos(), angle.sin()], -1) * (d2.sqrt()[..., None] * scale[..., 0])
+    return mean, cov, mean + offset, mask
+
+
+def test_gapped_overlapping_and_clipped_windows_equal_dense():
+    """Windows clipped at 0 (0, 0.004, 0.03) and at the top (max, 39.973), overlapping pairs
+    (1.2 and 1.25), gaps of a few to thousands of bins, one window clipped at both ends
+    (the lone 0.453), and masked entries, over three steps with different maxima (kept off
+    bin edges, where the two implementations' rounding of max D could disagree on k)."""
+    distances = [
+        [0.0, 0.004, 0.03, 1.2, 1.25, 3.0, 5.503],
+        [0.2, 39.973, 40.004],
+        [0.453],
+    ]
+    inputs = placed_inputs(distances)
+    d2 = squared_mahalanobis(*(t[inputs[3]] for t in inputs[:3]))
+    assert torch.allclose(d2.sort().values, torch.tensor(sorted(sum(distances, []))).double())
+    for l2 in (True, False):
+        loss = CDFLoss(beta=2.0, mean_term="l2" if l2 else "mse")
+        assert_same_value_and_grad(
+            loss, lambda m, c, x, k, l2=l2: dense_cdf_loss(m, c, x, k, 2.0, l2=l2), inputs
+        )
+
+
+def test_one_huge_distance_costs_nothing_and_equals_reference():
+    """D = 10⁸ (10¹⁰ bins, 80 GB if materialised) among small distances.
+
+    Reference, in float64 by hand: dense softmax of the small distances over the first m
+    bins (c < 100, beyond which e^{−c/2} < 2e-22), the outlier's softmax over the last L bins
+    (where 1 − e^{−c/2} = 1), and in between F̂ = (N − 1)/N against 1, i.e. 1/N per bin."""
+    step, temp, m, top = 0.01, 0.005, 10_000, 200
+    small = torch.tensor([0.0, 0.3, 0.31, 1.7, 4.2], dtype=torch.float64)
+    d2 = torch.cat([small, torch.tensor([1e8], dtype=torch.float64)])
+    n, k = d2.numel(), math.floor(1e8 / step) + 1
+    ours_d2, ref_d2 = leaf(d2, d2)
+
+    start = time.perf_counter()
+    ours = cdf_error(ours_d2, torch.zeros(n, dtype=torch.long), torch.tensor([n]), step, temp)
+    (ours.sum() * k).backward()
+    assert time.perf_counter() - start < 0.5
+
+    c = torch.arange(m, dtype=torch.float64) * step
+    w = torch.softmax(-((c[None] - ref_d2[:-1, None]) ** 2) / temp, dim=1)
+    low = (w.sum(0).cumsum(0) / n + torch.expm1(-c / 2)).abs().sum()
+    rel = torch.arange(-top + 1, 1, dtype=torch.float64) * step + ((k - 1) * step - ref_d2[-1])
+    w_top = torch.softmax(-(rel**2) / temp, dim=0)
+    high = (1 - (n - 1 + w_top.cumsum(0)) / n).abs().sum()
+    ref = low + (k - m - top) / n + high
+    ref.backward()
+    assert abs(ours.item() - ref.item() / k) < 1e-12
+    assert torch.allclose(ours_d2.grad, ref_d2.grad, rtol=1e-6, atol=1e-9)
+    assert ref_d2.grad.abs().min() > 1e-3  # every distance, the outlier too, has a gradient

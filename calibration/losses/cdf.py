@@ -28,9 +28,18 @@ Cost
 A kernel weight more than W bins from a distance's nearest bin has logit below −40
 (exp(−40) ≈ 4e-18), so each distance's softmax is evaluated on its 2W + 1 nearest bins only
 (91 for the defaults), clipped to the grid — the same normalisation over existing bins as the
-dense computation, which it matches to ~1e-17 relative. The window weights of every step are
-scattered into one flat grid (the per-step grids laid end to end) and cumulated, all in float64.
-Time and memory are O(distances · W + bins), with no loop over steps, pedestrians or bins.
+dense computation, which it matches to ~1e-17 relative.
+
+Only bins inside some window carry density, so only those are materialised: the windows of
+all steps, laid on one flat axis (the per-step grids end to end), are merged into disjoint
+segments, and F̂ on a segment is the mass of the windows below it (their count / N, as each
+window has unit mass) plus the cumulated weights inside it. Between segments F̂ is a constant
+c0, and with r = exp(−bin_step / 2) the gap's error sum Σ_j |r^j − (1 − c0)| has a closed
+form: two geometric sums split where r^j crosses 1 − c0. Gaps carry no gradient (their level
+is a count), which is exact. Time and memory are O(distances · W), whatever max D is (one
+over-confident outlier at D = 10⁸ means 10¹⁰ bins but no extra work); no loop over steps,
+pedestrians or bins. Everything is float64, and bin indices must stay exact in it: a grid
+beyond 2⁵³ bins (D ≳ 9e13 at bin_step 0.01) is refused.
 """
 
 from __future__ import annotations
@@ -43,7 +52,7 @@ from torch import Tensor, nn
 from calibration.losses.nll import valid_entries
 
 TAIL_LOGIT = 40.0
-MAX_BINS = 10_000_000
+MAX_GRID_BINS = 2**53
 MEAN_TERMS = ("l2", "mse")
 
 
@@ -56,84 +65,156 @@ def window_half_width(bin_step: float, temperature: float) -> int:
     return max(0, math.ceil(math.sqrt(TAIL_LOGIT * temperature) / bin_step - 0.5))
 
 
-def grid_cdf(
-    d2: Tensor,
-    group: Tensor,
-    count: Tensor,
-    bin_step: float,
-    temperature: float,
-    max_bins: int = MAX_BINS,
-) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Estimated CDFs of S groups of squared distances, on one flat grid of K = Σ_s k_s bins.
-
-    ``d2 [M]`` distances; ``group [M]`` each distance's group in [0, S); ``count [S]`` the
-    group sizes (all > 0). Returns float64 ``centres [K]`` and ``cdf [K]``, each bin's group
-    ``bin_group [K]`` and the bins per group ``bins [S]``; group s owns the K-slice
-    ``[Σ_{s'<s} k_s', Σ_{s'≤s} k_s')``. Computed in float64: the sums over thousands of
-    distances and up to millions of bins must hold 1e-6.
-    """
-    n_groups = count.numel()
+def grid_bins(d2: Tensor, group: Tensor, n_groups: int, bin_step: float) -> Tensor:
+    """Bins k_s = ⌊max D / bin_step⌋ + 1 of each group's grid ``[n_groups]`` (int64)."""
     dmax = d2.new_zeros(n_groups).scatter_reduce(0, group, d2.detach(), "amax", include_self=False)
     dmax_host = dmax.tolist()
     if not all(math.isfinite(v) for v in dmax_host):
         raise ValueError(
             "a squared Mahalanobis distance is NaN or infinite: check the predicted covariances."
         )
-    bins_host = [math.floor(max(v, 0.0) / bin_step) + 1 for v in dmax_host]
-    total = sum(bins_host)
-    if total > max_bins:
+    bins = [math.floor(max(v, 0.0) / bin_step) + 1 for v in dmax_host]
+    if max(bins) > MAX_GRID_BINS:
         raise ValueError(
-            f"the CDF grid needs {total} bins (max squared Mahalanobis distance "
-            f"{max(dmax_host):.4g} at bin_step {bin_step}), more than max_bins={max_bins}; "
-            "raise max_bins or bin_step."
+            f"a squared Mahalanobis distance of {max(dmax_host):.4g} needs {max(bins):.4g} bins "
+            f"at bin_step {bin_step}, beyond 2**53 where float64 bin indices stop being exact: "
+            "check the predicted covariances."
         )
-    d2, device = d2.double(), d2.device
-    bins = torch.tensor(bins_host, device=device)
-    start = bins.cumsum(0) - bins
+    return torch.tensor(bins, device=d2.device)
 
+
+def kernel_windows(
+    d2: Tensor, group: Tensor, bins: Tensor, bin_step: float, temperature: float
+) -> tuple[Tensor, Tensor]:
+    """Each distance's kernel window on its group's grid (``bins [S]`` bins per group).
+
+    Returns bin indices ``j [M, 2W+1]`` within the group and float64 softmax weights
+    ``[M, 2W+1]`` (unit sum per row). Slots beyond the grid are clamped onto its edge bins with
+    weight 0, so row i covers exactly the bins ``j[i, 0] … j[i, -1]``.
+    """
     half = window_half_width(bin_step, temperature)
-    offsets = torch.arange(-half, half + 1, device=device)  # [2W+1]
+    offsets = torch.arange(-half, half + 1, device=d2.device)  # [2W+1]
+    d2 = d2.double()
     last = (bins[group] - 1)[:, None]  # [M, 1]
     nearest = torch.round(d2.detach() / bin_step).long().clamp_min(0)
     nearest = torch.minimum(nearest, last[:, 0])
     resid = d2 - nearest.double() * bin_step  # D − c_nearest, carries the gradient
-    j = nearest[:, None] + offsets  # [M, 2W+1] bin index within the group
+    j = nearest[:, None] + offsets
     logits = -(((offsets.double() * bin_step)[None] - resid[:, None]) ** 2) / temperature
     logits = logits.masked_fill((j < 0) | (j > last), -math.inf)
-    weights = torch.softmax(logits, dim=1) / count[group, None]
-    flat = start[group, None] + torch.minimum(j.clamp_min(0), last)  # dropped slots weigh 0
-    density = d2.new_zeros(total).index_add(0, flat.flatten(), weights.flatten())
+    return torch.minimum(j.clamp_min(0), last), torch.softmax(logits, dim=1)
 
-    bin_group = torch.repeat_interleave(
-        torch.arange(n_groups, device=device), bins, output_size=total
+
+def gap_error_sum(first: Tensor, last: Tensor, level: Tensor, bin_step: float) -> Tensor:
+    """Σ_{j=first}^{last} |level − (1 − exp(−j · bin_step / 2))| in closed form, elementwise.
+
+    Float64 in and out; ``last = first − 1`` gives 0. With r = exp(−bin_step / 2) and
+    x = 1 − level the terms are r^j − x up to the crossing ⌊−2 ln x / bin_step⌋ (never
+    crossed for x = 0) and x − r^j after it.
+    """
+    h = bin_step / 2
+
+    def geometric(a: Tensor, b: Tensor) -> Tensor:  # Σ_{j=a}^{b} r^j
+        return torch.exp(-a * h) * torch.expm1(-(b - a + 1) * h) / math.expm1(-h)
+
+    x = 1 - level
+    cross = torch.floor(-2 * torch.log(x) / bin_step)
+    mid = torch.minimum(torch.maximum(cross, first - 1), last)  # last index with r^j ≥ x
+    upper = geometric(first, mid) - (mid - first + 1) * x
+    return upper + (last - mid) * x - geometric(mid + 1, last)
+
+
+def cdf_error(
+    d2: Tensor, group: Tensor, count: Tensor, bin_step: float, temperature: float
+) -> Tensor:
+    """L_CDF of S groups of squared distances: mean over each grid of |F̂ − (1 − e^{−c/2})|.
+
+    ``d2 [M]`` distances; ``group [M]`` each distance's group in [0, S); ``count [S]`` the
+    group sizes (all > 0). Returns float64 ``[S]``; only the bins under some kernel window are
+    materialised (see the module docstring).
+    """
+    n_groups, device = count.numel(), d2.device
+    bins = grid_bins(d2, group, n_groups, bin_step)
+    j, weights = kernel_windows(d2, group, bins, bin_step, temperature)
+    start = bins.cumsum(0) - bins  # group s owns the flat bins start[s] … start[s] + k_s − 1
+
+    # Merge the windows, sorted along the flat axis, into segments (never across groups).
+    lo, hi = start[group] + j[:, 0], start[group] + j[:, -1]
+    order = torch.argsort(lo)
+    lo, hi, grp = lo[order], hi[order], group[order]
+    reach = torch.cummax(hi, 0).values
+    opens = torch.ones_like(grp, dtype=torch.bool)
+    opens[1:] = (lo[1:] > reach[:-1] + 1) | (grp[1:] != grp[:-1])
+    closes = torch.ones_like(opens)
+    closes[:-1] = opens[1:]
+    seg = torch.empty_like(grp).scatter_(0, order, opens.cumsum(0) - 1)  # per distance
+    seg_lo, seg_hi, seg_grp = lo[opens], reach[closes], grp[opens]
+    n_seg = seg_lo.numel()
+    length = seg_hi - seg_lo + 1
+    offset = length.cumsum(0) - length  # compact index of each segment's first bin
+    n_compact = int(length.sum())
+
+    # F̂ below each segment and right after it: windows of the group wholly below / N.
+    group_first = torch.zeros(n_groups, dtype=torch.long, device=device).scatter_reduce(
+        0, seg_grp, torch.arange(n_seg, device=device), "amin", include_self=False
+    )
+    windows = torch.bincount(seg, minlength=n_seg)
+    below = windows.cumsum(0) - windows
+    below = below - below[group_first][seg_grp]
+    level_below = below.double() / count[seg_grp]
+    level_above = (below + windows).double() / count[seg_grp]
+
+    # Materialised bins: scatter the kernel weights, cumulate within each segment.
+    slot = offset[seg, None] + start[group, None] + j - seg_lo[seg, None]
+    density = weights.new_zeros(n_compact).index_add(
+        0, slot.flatten(), (weights / count[group, None]).flatten()
+    )
+    seg_c = torch.repeat_interleave(
+        torch.arange(n_seg, device=device), length, output_size=n_compact
     )
     running = density.cumsum(0)
-    cdf = running - (running - density)[start][bin_group]
-    centres = (torch.arange(total, device=device) - start[bin_group]).double() * bin_step
-    return centres, cdf, bin_group, bins
+    cdf = level_below[seg_c] + running - (running - density)[offset][seg_c]
+    grp_c = seg_grp[seg_c]
+    local = seg_lo[seg_c] - start[grp_c] + torch.arange(n_compact, device=device) - offset[seg_c]
+    err = (cdf + torch.expm1(-local.double() * bin_step / 2)).abs()  # |F̂ − (1 − e^{−c/2})|
+    total = err.new_zeros(n_groups).index_add(0, grp_c, err)
+
+    # Gaps: after each segment up to the next one of its group (or the grid's end), and
+    # below each group's first segment at level 0.
+    upto = start[seg_grp] + bins[seg_grp]
+    upto[:-1] = torch.where(seg_grp[1:] == seg_grp[:-1], seg_lo[1:], upto[:-1])
+    gap_first = torch.cat([seg_hi + 1 - start[seg_grp], torch.zeros_like(start)])
+    gap_last = torch.cat([upto - 1 - start[seg_grp], seg_lo[group_first] - 1 - start])
+    gap_level = torch.cat([level_above, level_above.new_zeros(n_groups)])
+    gaps = gap_error_sum(gap_first.double(), gap_last.double(), gap_level, bin_step)
+    gap_grp = torch.cat([seg_grp, torch.arange(n_groups, device=device)])
+    return (total + gaps.new_zeros(n_groups).index_add(0, gap_grp, gaps)) / bins
 
 
 def estimated_cdf(
-    d2: Tensor, bin_step: float = 0.01, temperature: float = 0.005, max_bins: int = MAX_BINS
+    d2: Tensor, bin_step: float = 0.01, temperature: float = 0.005
 ) -> tuple[Tensor, Tensor]:
     """The loss's CDF estimate for one set of squared distances ``d2 [N]``.
 
-    Returns ``centres [k]`` and ``cdf [k]`` (d2's dtype) on the grid [0, max d2].
+    Returns ``centres [k]`` and ``cdf [k]`` (d2's dtype) on the whole grid [0, max d2]: a
+    diagnostic that materialises every bin, which the loss itself never does.
     """
     if d2.dim() != 1 or d2.numel() == 0:
         raise ValueError(f"estimated_cdf needs a non-empty 1-D tensor, got {tuple(d2.shape)}")
     group = torch.zeros(d2.numel(), dtype=torch.long, device=d2.device)
-    count = torch.tensor([d2.numel()], device=d2.device)
-    centres, cdf, _, _ = grid_cdf(d2, group, count, bin_step, temperature, max_bins)
-    return centres.to(d2.dtype), cdf.to(d2.dtype)
+    bins = grid_bins(d2, group, 1, bin_step)
+    j, weights = kernel_windows(d2, group, bins, bin_step, temperature)
+    k = int(bins[0])
+    density = weights.new_zeros(k).index_add(0, j.flatten(), weights.flatten()) / d2.numel()
+    centres = torch.arange(k, dtype=torch.float64, device=d2.device) * bin_step
+    return centres.to(d2.dtype), density.cumsum(0).to(d2.dtype)
 
 
 class CDFLoss(nn.Module):
     """β · L_CDF + mean term, averaged over predicted steps (see the module docstring).
 
     Inputs as in :mod:`calibration.losses.nll`: ``mean [B, N, T, 2]``, ``cov [B, N, T, 2, 2]``,
-    ``target [B, N, T, 2]``, ``mask [B, N, T]`` → scalar. ``max_bins`` caps the total grid
-    size (all steps together) with a clear error instead of an out-of-memory crash.
+    ``target [B, N, T, 2]``, ``mask [B, N, T]`` → scalar.
     """
 
     def __init__(
@@ -142,7 +223,6 @@ class CDFLoss(nn.Module):
         bin_step: float = 0.01,
         temperature: float = 0.005,
         mean_term: str = "l2",
-        max_bins: int = MAX_BINS,
     ) -> None:
         super().__init__()
         if beta < 0:
@@ -157,7 +237,6 @@ class CDFLoss(nn.Module):
         self.bin_step = float(bin_step)
         self.temperature = float(temperature)
         self.mean_term = mean_term
-        self.max_bins = int(max_bins)
 
     def terms(
         self, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor
@@ -168,11 +247,7 @@ class CDFLoss(nn.Module):
         steps, group = torch.unique(step, return_inverse=True)
         count = torch.bincount(group, minlength=steps.numel())
         d2 = g.mahalanobis_sq(x)
-        centres, cdf, bin_group, bins = grid_cdf(
-            d2, group, count, self.bin_step, self.temperature, self.max_bins
-        )
-        err = (cdf + torch.expm1(-centres / 2)).abs()  # |F̂ − (1 − e^{−c/2})|
-        cdf_term = err.new_zeros(steps.numel()).index_add(0, bin_group, err) / bins
+        cdf_term = cdf_error(d2, group, count, self.bin_step, self.temperature)
         diff = x - g.mean
         per = (
             diff.square().sum(-1)
@@ -191,5 +266,5 @@ class CDFLoss(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"beta={self.beta}, bin_step={self.bin_step}, temperature={self.temperature}, "
-            f"mean_term={self.mean_term!r}, max_bins={self.max_bins}"
+            f"mean_term={self.mean_term!r}"
         )
