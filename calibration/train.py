@@ -59,8 +59,27 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
     }
 
 
-def train(cfg: DictConfig) -> dict[str, str]:
-    """Train one model; returns the MLflow run id and checkpoint paths."""
+def epoch_timer():
+    """A callback logging ``time/epoch_s`` (training-epoch wall time; projects paper runs)."""
+    import time
+
+    from lightning.pytorch.callbacks import Callback
+
+    class EpochTimer(Callback):
+        def on_train_epoch_start(self, trainer, pl_module) -> None:
+            self.start = time.perf_counter()
+
+        def on_train_epoch_end(self, trainer, pl_module) -> None:
+            pl_module.log("time/epoch_s", time.perf_counter() - self.start)
+
+    return EpochTimer()
+
+
+def train(cfg: DictConfig, extra_tags: dict[str, str] | None = None) -> dict[str, str]:
+    """Train one model; returns the MLflow run id and checkpoint paths.
+
+    ``extra_tags`` are added to the run (the study driver's cell key).
+    """
     import lightning as L
     from lightning.pytorch.callbacks import ModelCheckpoint
     from lightning.pytorch.loggers import MLFlowLogger
@@ -83,7 +102,7 @@ def train(cfg: DictConfig) -> dict[str, str]:
         if not Path(cfg.ckpt_path).is_file():
             raise FileNotFoundError(f"ckpt_path={cfg.ckpt_path} does not exist.")
         resume_run = read_tracking(cfg.ckpt_path).get("run_id")
-    tags = run_tags(cfg)
+    tags = run_tags(cfg) | (extra_tags or {})
     logger = MLFlowLogger(
         experiment_name=cfg.experiment,
         tracking_uri=prepare_tracking_uri(cfg.paths.tracking_uri),
@@ -106,7 +125,7 @@ def train(cfg: DictConfig) -> dict[str, str]:
         gradient_clip_val=optim.get("gradient_clip"),
         accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices,
         precision=cfg.trainer.precision,
-        logger=logger, callbacks=[checkpoint], default_root_dir=cfg.paths.runs_dir,
+        logger=logger, callbacks=[checkpoint, epoch_timer()], default_root_dir=cfg.paths.runs_dir,
         deterministic=True, log_every_n_steps=10, num_sanity_val_steps=0,
     )
     module = Forecaster(**options)

@@ -19,6 +19,16 @@ def data_dir() -> Path:
 
 
 @pytest.fixture(scope="session")
+def reference() -> Path:
+    """The published-weights root (social_stgcnn/, dstigcn/, …) from CALIBRATION_REFERENCE
+    (or reference/); skip when absent."""
+    root = Path(os.environ.get("CALIBRATION_REFERENCE", "reference"))
+    if not (root / "social_stgcnn").is_dir():
+        pytest.skip(f"published weights not found at {root}; set CALIBRATION_REFERENCE.")
+    return root
+
+
+@pytest.fixture(scope="session")
 def _migrated_store(tmp_path_factory) -> Path:
     """An MLflow sqlite database with its schema created once (about 5 s)."""
     import mlflow

@@ -70,6 +70,20 @@ def test_same_seed_same_numbers(tmp_path, tracking_uri, data_dir):
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_published_social_stgcnn_eth_weights_score_like_the_original(
+        tmp_path, tracking_uri, data_dir, reference):
+    """The original code gives best-of-20 0.725–0.737 / 1.205–1.231 with these weights."""
+    metrics = evaluate(compose_config("evaluate", [
+        "model=social_stgcnn", f"weights={reference / 'social_stgcnn' / 'eth.pth'}", "data=eth",
+        "split=leave_one_out", f"out_dir={tmp_path}", f"paths.data_dir={data_dir}",
+        f"paths.tracking_uri={tracking_uri}"]))
+    assert 0.70 < metrics["test/bon_ade"] < 0.76 and 1.16 < metrics["test/bon_fde"] < 1.27
+    assert np.load(tmp_path / "predictions.npz")["obs"].shape == (181, 8, 2)
+    run = mlflow.MlflowClient(tracking_uri).search_runs(
+        [mlflow.MlflowClient(tracking_uri).get_experiment_by_name("calibration").experiment_id])
+    assert run[0].data.tags["arch"] == "social_stgcnn" and "test/bon_ade" in run[0].data.metrics
+
+
 def test_foreign_checkpoints_are_refused(tmp_path):
     with pytest.raises(CheckpointError, match="does not exist"):
         load_forecaster(tmp_path / "missing.ckpt")

@@ -19,6 +19,9 @@ from torch import nn
 
 ARCHITECTURES = {
     "vlstm": "calibration.models.vanilla_lstm:VanillaLSTM",
+    "slstm": "calibration.models.social_lstm:SocialLSTM",
+    "social_stgcnn": "calibration.models.social_stgcnn:SocialSTGCNN",
+    "dstigcn": "calibration.models.dstigcn:DSTIGCN",
 }
 
 

@@ -10,10 +10,12 @@ import torch
 from torch import Tensor, nn
 
 from calibration import PRED_LEN
+from calibration.models.scenes import check_scenes
 
 
 class VanillaLSTM(nn.Module):
-    """Per-pedestrian LSTM; pedestrians are independent (permutation equivariant)."""
+    """Per-pedestrian LSTM: pedestrians are independent, so the model is permutation
+    equivariant, and only real pedestrians are computed (padded slots get zeros)."""
 
     def __init__(
         self,
@@ -33,15 +35,17 @@ class VanillaLSTM(nn.Module):
 
     def forward(self, obs: Tensor, mask: Tensor) -> Tensor:
         """``obs [B, N, T_obs, 2]``, ``mask [B, N]`` → raw ``[B, N, pred_len, 5]``."""
-        B, N, T_obs, _ = obs.shape
-        disp = (obs[:, :, 1:] - obs[:, :, :-1]).reshape(B * N, T_obs - 1, 2)
-        h = obs.new_zeros(B * N, self.hidden_size)
+        check_scenes(obs, mask)
+        mask = mask.bool()
+        disp = obs[mask].diff(dim=1)  # [P, T_obs - 1, 2], real pedestrians only
+        h = disp.new_zeros(len(disp), self.hidden_size)
         c = torch.zeros_like(h)
-        for t in range(T_obs - 1):
+        for t in range(disp.shape[1]):
             h, c = self.cell(self.input_embedding(disp[:, t]), (h, c))
-        outputs = []
-        for _ in range(self.pred_len):
-            raw = self.output(h)
-            outputs.append(raw)
-            h, c = self.cell(self.input_embedding(raw[:, :2]), (h, c))
-        return torch.stack(outputs, 1).reshape(B, N, self.pred_len, 5)
+        outputs = [self.output(h)]
+        for _ in range(self.pred_len - 1):
+            h, c = self.cell(self.input_embedding(outputs[-1][:, :2]), (h, c))
+            outputs.append(self.output(h))
+        raw = obs.new_zeros(*mask.shape, self.pred_len, 5)
+        raw[mask] = torch.stack(outputs, 1)
+        return raw

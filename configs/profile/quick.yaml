@@ -3,3 +3,4 @@ name: quick
 max_epochs: 3
 limit_train_batches: 1.0
 limit_val_batches: 1.0
+plan_max_scenarios: 2   # scenarios planned per dataset in the study (each × 4 start-goal pairs)

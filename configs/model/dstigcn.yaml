@@ -1,0 +1,24 @@
+# DSTIGCN (Chen et al., 2025): deformable spatio-temporal interaction graph, ~17,667 parameters.
+name: dstigcn
+net:
+  integer_offsets: false   # true: the original's integer-rounded offsets (no offset gradient)
+  always_dropout: false    # true: the original's dropout, active at test time too
+  dropout: 0.1
+beta: 4.0
+train:
+  nll:               # the original's: Adam 0.01, wd 1e-4, MultiStepLR [50, 100] γ 0.5,
+    optimizer: adam  # 100 epochs, one step per 128 scene graphs, gradient-norm clip 10
+    lr: 0.01
+    weight_decay: 0.0001
+    scheduler: {name: multistep, milestones: [50, 100], gamma: 0.5}
+    epochs: 100
+    batch_size: 128
+    gradient_clip: 10.0
+  cdf:
+    optimizer: adam
+    lr: 0.001
+    weight_decay: 0.0
+    scheduler: null
+    epochs: 600
+    batch_size: 128
+    gradient_clip: null

@@ -1,0 +1,27 @@
+# Social-LSTM (Alahi et al.; Golchoubian et al.'s version): 4×4 social grid over 8 m.
+name: slstm
+net:
+  embedding_size: 64
+  hidden_size: 128
+  grid_size: 4
+  neighborhood_size: 8.0
+  dropout: 0.5
+beta: 1.0            # CDF-loss weight (paper, Implementation Details)
+train:
+  nll:               # the original's settings: RMSprop 1e-3, 200 epochs, 10 scenes per step
+    optimizer: rmsprop
+    lr: 0.001
+    weight_decay: 0.0
+    momentum: 0.0
+    scheduler: null
+    epochs: 200
+    batch_size: 10
+    gradient_clip: null
+  cdf:               # the paper's settings for its loss: Adam 1e-3, 600 epochs
+    optimizer: adam
+    lr: 0.001
+    weight_decay: 0.0
+    scheduler: null
+    epochs: 600
+    batch_size: 10
+    gradient_clip: null
