@@ -1,0 +1,109 @@
+"""``write_report(cfg)``: MLflow runs → tables, ours vs the paper, figures and README."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from pathlib import Path
+
+import pandas as pd
+
+from calibration.reporting.figures import write_figures
+from calibration.reporting.provenance import write_text
+from calibration.reporting.readme import check_claims, render_readme
+from calibration.reporting.runs import load_runs
+from calibration.reporting.tables import (
+    TABLES,
+    MissingCellsError,
+    compare,
+    missing_cells,
+    paper_values,
+    render_latex,
+    run_values,
+    table_cells,
+)
+
+log = logging.getLogger(__name__)
+
+
+class _Collect(logging.Handler):
+    """Keeps the report's log lines for ``report.log``."""
+
+    def __init__(self):
+        super().__init__(logging.INFO)
+        self.lines: list[str] = []
+        self.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+
+    def emit(self, record):
+        self.lines.append(self.format(record))
+
+
+def write_report(cfg: Mapping) -> list[Path]:
+    """Write the report of the runs ``cfg`` selects (``configs/report.yaml``); return the paths.
+
+    Under ``<out_dir>``: ``tables/<table>.tex|csv``, ``tables/paper_comparison.csv``,
+    ``figures/fig{3..6}_*.pdf|png``, ``README.md`` and ``report.log``. Raises
+    :class:`~calibration.reporting.runs.NoRunsError` when the query matches no run and
+    :class:`~calibration.reporting.tables.MissingCellsError` (before writing anything) when
+    a table lacks cells and ``allow_missing`` is false.
+    """
+    collect, logger = _Collect(), logging.getLogger("calibration.reporting")
+    level = logger.level
+    logger.addHandler(collect)
+    logger.setLevel(min(logger.getEffectiveLevel(), logging.INFO))
+    try:
+        return _write(cfg, Path(cfg["out_dir"]), collect)
+    finally:
+        logger.removeHandler(collect)
+        logger.setLevel(level)
+
+
+def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
+    runset = load_runs(
+        str(cfg["paths"]["tracking_uri"]), cfg["experiment"], cfg["profile"]["name"], cfg["space"]
+    )
+    prov = runset.provenance
+    log.info("%d runs matched %r, %d used", prov.matched, prov.query, prov.used)
+    for r in runset.excluded.itertuples():
+        log.warning("left out run %s (%s, %s): %s", r.run_id, r.run_name, r.cell, r.reason)
+    values = run_values(runset.runs)
+    cells = {name: table_cells(values, spec) for name, spec in TABLES.items()}
+    missing = {
+        name: gaps for name, spec in TABLES.items() if (gaps := missing_cells(cells[name], spec))
+    }
+    if missing and not cfg["allow_missing"]:
+        raise MissingCellsError(missing)
+    for name, gaps in missing.items():
+        log.warning("table %s: %d cell(s) marked --: %s", name, len(gaps), ", ".join(gaps))
+
+    paths = []
+    for name, spec in TABLES.items():
+        tex = render_latex(cells[name], spec, allow_missing=True)
+        paths.append(write_text(out / "tables" / f"{name}.tex", tex, prov))
+        paths.append(
+            write_text(out / "tables" / f"{name}.csv", cells[name].to_csv(index=False), prov)
+        )
+    every_cell, paper = pd.concat(cells.values(), ignore_index=True), paper_values()
+    comparison = compare(every_cell, paper)
+    paths.append(
+        write_text(out / "tables" / "paper_comparison.csv", comparison.to_csv(index=False), prov)
+    )
+    figures, skipped = write_figures(
+        runset.runs, cells["tp_result"], cfg["figures"], out / "figures", prov
+    )
+    paths += figures
+    claims = check_claims(every_cell, paper, cfg["claims"])
+    for claim, ours, _ in claims:
+        log.info("claim %r: %s (%s)", claim.text, ours.word, ours.evidence)
+    summary = (
+        f"Profile `{cfg['profile']['name']}`, space `{cfg['space']}`: {prov.used} of "
+        f"{prov.matched} runs matched by `{prov.query}` in experiment "
+        f"`{prov.experiment}` ({prov.tracking_uri}); report code at {prov.git_commit}."
+    )
+    readme = render_readme(
+        cells, runset.excluded, comparison, claims, figures, skipped, out, summary
+    )
+    paths.append(write_text(out / "README.md", readme, prov))
+    log.info("wrote %d files under %s", len(paths) + 1, out)
+    paths.append(write_text(out / "report.log", "\n".join(collect.lines) + "\n", prov))
+    return paths

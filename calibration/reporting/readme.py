@@ -1,0 +1,354 @@
+"""``reports/README.md``: the paper's claims checked on our numbers (and on the paper's own),
+the left-out runs by name, the tables, ours beside the paper, and the figures.
+
+Each claim is a concrete, numeric test of a sentence of the paper, run on a long frame of
+cells (``tables.KEYS`` + a value column): our seed means or the paper's printed numbers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from calibration.reporting.tables import (
+    ARCH_LABEL,
+    ARCHS,
+    DATASETS,
+    IN_DIST,
+    KEYS,
+    LOO,
+    TABLES,
+    notes,
+    render_markdown,
+)
+
+
+class _Missing(Exception):
+    pass
+
+
+class Values:
+    """``values(table, dataset, arch, loss, metric, setting)`` → the number (raises if absent)."""
+
+    def __init__(self, frame: pd.DataFrame, column: str):
+        keys = frame[KEYS].itertuples(index=False, name=None)
+        self._values = {k: v for k, v in zip(keys, frame[column], strict=True) if np.isfinite(v)}
+
+    def __call__(self, table, dataset, arch, loss, metric, setting=IN_DIST) -> float:
+        key = (table, setting, dataset, arch, loss, metric)
+        if key not in self._values:
+            raise _Missing(f"{table} {dataset}/{arch}/{loss}/{setting} {metric}")
+        return self._values[key]
+
+
+@dataclass(frozen=True)
+class Verdict:
+    holds: bool | None  # None: not evaluated (a number is missing)
+    evidence: str
+
+    @property
+    def word(self) -> str:
+        return {True: "holds", False: "does not hold", None: "not evaluated"}[self.holds]
+
+
+@dataclass(frozen=True)
+class Claim:
+    text: str
+    source: str
+    test: Callable[[Values, Mapping], tuple[bool, str]]
+
+    def check(self, values: Values, opts: Mapping) -> Verdict:
+        try:
+            holds, evidence = self.test(values, opts)
+            return Verdict(bool(holds), evidence)
+        except _Missing as missing:
+            return Verdict(None, f"no value for {missing}")
+
+
+def _pairs(v: Values, metric: str) -> list[tuple[str, str, float, float]]:
+    """(arch, dataset, nll, cdf) of ``metric`` for the 16 pairs of Table III."""
+    return [
+        (a, d, v("tp_result", d, a, "nll", metric), v("tp_result", d, a, "cdf", metric))
+        for a in ARCHS
+        for d in DATASETS
+    ]
+
+
+def _count(pairs, cdf_wins: Callable[[float, float], bool]) -> int:
+    return sum(cdf_wins(nll, cdf) for _, _, nll, cdf in pairs)
+
+
+def _cdf_lowers_esv(v, _):
+    parts, wins = [], 0
+    for a in ARCHS:
+        t = f"appendix_{a}"
+        nll, cdf = (v(t, "ave", a, loss, "mean_abs_dESV") for loss in ("nll", "cdf"))
+        per = sum(
+            v(t, d, a, "cdf", "mean_abs_dESV") < v(t, d, a, "nll", "mean_abs_dESV")
+            for d in DATASETS
+        )
+        wins += cdf < nll
+        parts.append(f"{ARCH_LABEL[a]} {cdf:.3f} vs {nll:.3f} (lower on {per}/4 datasets)")
+    return wins == len(ARCHS), f"lower on average for {wins}/4 architectures: " + "; ".join(parts)
+
+
+def _slstm_star_best(v, _):
+    metrics = ("ADE", "FDE", "dESV1", "dESV2", "dESV3", "mean_abs_dESV")
+    parts, wins = [], 0
+    for m in metrics:
+        score = {loss: abs(v("tp_mhd", "ave", "slstm", loss, m)) for loss in ("nll", "mhd", "cdf")}
+        win = score["cdf"] < min(score["nll"], score["mhd"])
+        wins += win
+        shown = "/".join(f"{v('tp_mhd', 'ave', 'slstm', loss, m):.3f}" for loss in score)
+        parts.append(f"{m} {shown}{'' if win else ' (not best)'}")
+    return wins == len(metrics), (
+        f"SLSTM* best on {wins}/{len(metrics)} (AVE, SLSTM / "
+        "SLSTM+MHD / SLSTM*, |ΔESV| compared): " + "; ".join(parts)
+    )
+
+
+def _confidence(loss: str, metrics: tuple[str, ...], sign: int):
+    """SLSTM with ``loss`` has the most positive (sign 1) / negative (−1) AVE ``metrics``."""
+
+    def test(v, _):
+        parts, wins = [], 0
+        for m in metrics:
+            value = {lo: v("tp_mhd", "ave", "slstm", lo, m) for lo in ("nll", "mhd", "cdf")}
+            win = all(sign * value[loss] > sign * x for lo, x in value.items() if lo != loss)
+            wins += win
+            parts.append(f"{m} " + "/".join(f"{x:.3f}" for x in value.values()))
+        return wins == len(metrics), (
+            f"{wins}/{len(metrics)} (AVE, SLSTM / SLSTM+MHD / SLSTM*): " + "; ".join(parts)
+        )
+
+    return test
+
+
+def _higher_sr(v, _):
+    pairs = _pairs(v, "SR")
+    up, down = _count(pairs, lambda n, c: c > n), _count(pairs, lambda n, c: c < n)
+    mean_nll, mean_cdf = (np.mean([p[i] for p in pairs]) for i in (2, 3))
+    return up > len(pairs) / 2, (
+        f"SR higher with cdf in {up}/{len(pairs)} pairs, lower in "
+        f"{down}; mean SR {mean_cdf:.3f} (cdf) vs {mean_nll:.3f} (nll)"
+    )
+
+
+def _ade_comparable(v, opts):
+    tol = opts["ade_tolerance"]
+    parts, ok = [], 0
+    for a in ARCHS:
+        t = f"appendix_{a}"
+        ratio = v(t, "ave", a, "cdf", "ADE") / v(t, "ave", a, "nll", "ADE")
+        ok += ratio <= 1 + tol
+        parts.append(f"{ARCH_LABEL[a]} ×{ratio:.2f}")
+    worse = _count(_pairs(v, "ADE"), lambda n, c: c > (1 + tol) * n)
+    return ok == len(ARCHS), (
+        f"average ADE of cdf within +{tol:.0%} of nll for {ok}/4 "
+        f"architectures ({'; '.join(parts)}); more than +{tol:.0%} "
+        f"worse in {worse}/16 (architecture, dataset) pairs"
+    )
+
+
+def _longer_paths(v, _):
+    counts = {
+        m: _count(_pairs(v, m), lambda n, c: c > n) for m in ("nav_time_mean", "path_len_mean")
+    }
+    return all(c > 8 for c in counts.values()), (
+        f"navigation time longer with cdf in {counts['nav_time_mean']}/16 pairs, path length "
+        f"in {counts['path_len_mean']}/16"
+    )
+
+
+def _lower_intrusion(v, _):
+    pairs = _pairs(v, "intr_ratio_mean")
+    down = _count(pairs, lambda n, c: c < n)
+    return down > len(pairs) / 2, f"intrusion ratio lower with cdf in {down}/{len(pairs)} pairs"
+
+
+def _ood_esv(v, _):
+    def esv(d, loss):
+        return v("tp_ood", d, "dstigcn", loss, "mean_abs_dESV", LOO)
+
+    per = sum(esv(d, "cdf") < esv(d, "nll") for d in DATASETS)
+    nll, cdf = esv("ave", "nll"), esv("ave", "cdf")
+    return per >= 3 and cdf < nll, (
+        f"lower with cdf on {per}/4 datasets; AVE {cdf:.3f} vs {nll:.3f}"
+    )
+
+
+def _ood_higher(v, _):
+    def esv(d, loss, s):
+        return v("tp_ood", d, "dstigcn", loss, "mean_abs_dESV", s)
+
+    up = sum(esv(d, lo, LOO) > esv(d, lo, IN_DIST) for d in DATASETS for lo in ("nll", "cdf"))
+    return up > 4, f"mean |ΔESV| higher under leave-one-out in {up}/8 (dataset, loss) cells"
+
+
+CLAIMS = (
+    Claim(
+        "The CDF loss lowers mean |ΔESV| compared with NLL for every architecture, on "
+        "average over the datasets.",
+        "Table III, appendix, abstract",
+        _cdf_lowers_esv,
+    ),
+    Claim(
+        "Averaged over the datasets, SLSTM* has lower ADE/FDE and ΔESV closer to zero than "
+        "SLSTM and SLSTM+MHD.",
+        "Table II, text before it",
+        _slstm_star_best,
+    ),
+    Claim(
+        "SLSTM+MHD is under-confident: its ΔESV are more positive.",
+        "Sec. V, after Table III",
+        _confidence("mhd", ("dESV1", "dESV2", "dESV3"), 1),
+    ),
+    Claim(
+        "SLSTM trained with NLL is over-confident: more negative ΔESV1 and ΔESV2.",
+        "Sec. V, after Table III",
+        _confidence("nll", ("dESV1", "dESV2"), -1),
+    ),
+    Claim(
+        "Calibrated (CDF-trained) predictors raise the planning success rate over their NLL twins.",
+        "Table III, Fig. 4",
+        _higher_sr,
+    ),
+    Claim(
+        "CDF-trained models keep ADE comparable to NLL; any increase is marginal.",
+        "Sec. V, on Table III",
+        _ade_comparable,
+    ),
+    Claim(
+        "Planning with CDF-trained predictors takes moderately longer navigation time and "
+        "path length.",
+        "Sec. V-B",
+        _longer_paths,
+    ),
+    Claim(
+        "Planning with CDF-trained predictors lowers the intrusion ratio.",
+        "Sec. V-B",
+        _lower_intrusion,
+    ),
+    Claim(
+        "Under leave-one-out training the CDF loss still lowers DSTIGCN's mean |ΔESV| on "
+        "most datasets and on average.",
+        "Table IV",
+        _ood_esv,
+    ),
+    Claim(
+        "ΔESV is generally higher under leave-one-out than under in-distribution training.",
+        "Table IV",
+        _ood_higher,
+    ),
+)
+
+
+def check_claims(
+    ours: pd.DataFrame, paper: pd.DataFrame, opts: Mapping
+) -> list[tuple[Claim, Verdict, Verdict]]:
+    """Each claim with its verdict on our cells (``mean``) and on the paper's (``paper``)."""
+    on_ours, on_paper = Values(ours, "mean"), Values(paper, "paper")
+    return [(c, c.check(on_ours, opts), c.check(on_paper, opts)) for c in CLAIMS]
+
+
+def _cell(text: str) -> str:
+    return str(text).replace("|", r"\|")
+
+
+def _agreement(comparison: pd.DataFrame) -> str:
+    """Per metric over the distinct cells (no AVE): how many we have and how far from the paper."""
+    cells = comparison[comparison["dataset"] != "ave"].drop_duplicates(
+        ["setting", "dataset", "architecture", "loss", "metric"]
+    )
+    lines = [
+        "| metric | cells (ours / paper) | mean ours | mean paper | mean \\|ours − paper\\| |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for metric, g in cells.groupby("metric", sort=False):
+        have = g.dropna(subset=["ours"])
+        numbers = (
+            [
+                f"{have['ours'].mean():.3f}",
+                f"{have['paper'].mean():.3f}",
+                f"{have['difference'].abs().mean():.3f}",
+            ]
+            if len(have)
+            else ["--"] * 3
+        )
+        lines.append(f"| {metric} | {len(have)} / {len(g)} | " + " | ".join(numbers) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def render_readme(
+    cells: Mapping[str, pd.DataFrame],
+    excluded: pd.DataFrame,
+    comparison: pd.DataFrame,
+    claims,
+    figures: list[Path],
+    skipped: Mapping[str, str],
+    out_dir: Path,
+    summary: str,
+) -> str:
+    """The README's markdown (without its provenance header)."""
+    out = [
+        "# Reproduction of “Rethinking Gaussian Trajectory Predictors”",
+        "",
+        summary,
+        "",
+        "## Runs left out",
+        "",
+    ]
+    if excluded.empty:
+        out.append("None: every run the query matched was used.")
+    else:
+        out += ["| run id | run name | cell | status | reason |", "|---|---|---|---|---|"]
+        out += [
+            f"| {r.run_id} | {_cell(r.run_name)} | {r.cell} | {r.status} | {_cell(r.reason)} |"
+            for r in excluded.itertuples()
+        ]
+    out += [
+        "",
+        "## The paper's claims",
+        "",
+        "Each claim is tested on our numbers and, as a check of the test, on the paper's.",
+        "",
+    ]
+    for i, (claim, ours, paper) in enumerate(claims, 1):
+        out += [
+            f"{i}. {claim.text} ({claim.source})",
+            f"   - ours: **{ours.word}** — {ours.evidence}",
+            f"   - paper's numbers: {paper.word} — {paper.evidence}",
+        ]
+    out += [
+        "",
+        "## Tables",
+        "",
+        f"+MHD = trained with NLL plus the Mahalanobis penalty. {notes(latex=False)}",
+        "",
+    ]
+    for name, spec in TABLES.items():
+        out += [
+            f"### {spec.title}",
+            "",
+            render_markdown(cells[name], spec, allow_missing=True),
+            f"LaTeX: `tables/{name}.tex`; numbers: `tables/{name}.csv`.",
+            "",
+        ]
+    out += [
+        "## Ours beside the paper",
+        "",
+        "Every printed number of the paper with ours: `tables/paper_comparison.csv`.",
+        "",
+        _agreement(comparison),
+        "## Figures",
+        "",
+    ]
+    for path in figures:
+        if path.suffix == ".png":
+            out += [f"![{path.stem}]({path.relative_to(out_dir).as_posix()})", ""]
+    out += [f"- {name}: skipped — {_cell(why)}" for name, why in skipped.items()]
+    return "\n".join(out).rstrip() + "\n"
