@@ -52,12 +52,15 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=8.0)
     parser.add_argument("--dataset", default="zara")
     parser.add_argument("--batch-size", type=int, default=128, help="scenes per step")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args()
     data_dir = os.environ.get("CALIBRATION_DATA", "data/eth_ucy")
-    torch.set_num_threads(os.cpu_count() or 1)
+    torch.set_num_threads(args.threads)
 
-    print("split building (all windows of train/val/test; anchor: original 183–201 s for eth "
-          "train windows + graphs; target ≤ 5 s)")
+    print(
+        "split building (all windows of train/val/test; anchor: original 183–201 s for eth "
+        "train windows + graphs; target ≤ 5 s)"
+    )
     for dataset in ("eth", "hotel", "univ", "zara"):
         for split in ("in_distribution", "leave_one_out"):
             t0 = time.perf_counter()
@@ -70,11 +73,15 @@ def main() -> None:
     dataset = SceneDataset(scenes)
     gen = torch.Generator().manual_seed(0)
     order = torch.randperm(len(dataset), generator=gen).tolist()
-    batches = [collate_scenes([dataset[j] for j in order[i:i + args.batch_size]])
-               for i in range(0, len(order), args.batch_size)]
-    print(f"\ntraining throughput on {args.dataset} in-distribution train "
-          f"({len(scenes)} scenes, {scenes.num_sequences} sequences, {args.batch_size} scenes "
-          f"per step, {torch.get_num_threads()} threads, {args.seconds:.0f} s each)")
+    batches = [
+        collate_scenes([dataset[j] for j in order[i : i + args.batch_size]])
+        for i in range(0, len(order), args.batch_size)
+    ]
+    print(
+        f"\ntraining throughput on {args.dataset} in-distribution train "
+        f"({len(scenes)} scenes, {scenes.num_sequences} sequences, {args.batch_size} scenes "
+        f"per step, {torch.get_num_threads()} threads, {args.seconds:.0f} s each)"
+    )
     print(f"  {'model':14s} {'seq/s':>10s} {'scenes/s':>10s}   anchor")
     for name in ARCHITECTURES:
         seq_s, scene_s = throughput(name, batches, args.seconds)

@@ -43,15 +43,29 @@ def _from_weights(cfg: DictConfig):
         build_model(arch, **OmegaConf.to_container(cfg.model.net, resolve=True)), cfg.weights
     ).eval()
     space = check_space(cfg.space or "position")
-    data = dict(dataset=dataset, split=split, cut=cfg.split.cut, val_share=cfg.split.val_share,
-                use_extras=cfg.split.use_extras, min_peds=cfg.windows.min_peds)
+    data = dict(
+        dataset=dataset,
+        split=split,
+        cut=cfg.split.cut,
+        val_share=cfg.split.val_share,
+        use_extras=cfg.split.use_extras,
+        min_peds=cfg.windows.min_peds,
+    )
     uri = prepare_tracking_uri(cfg.paths.tracking_uri)
     client = mlflow.MlflowClient(tracking_uri=uri)
     experiment = client.get_experiment_by_name(cfg.experiment)
     exp_id = experiment.experiment_id if experiment else client.create_experiment(cfg.experiment)
-    tags = {"arch": arch, "loss": "published", "dataset": dataset, "split": split,
-            "space": space, "seed": str(cfg.seed), "profile": "published",
-            "git_commit": git_commit(), "weights": str(Path(cfg.weights).resolve())}
+    tags = {
+        "arch": arch,
+        "loss": "published",
+        "dataset": dataset,
+        "split": split,
+        "space": space,
+        "seed": str(cfg.seed),
+        "profile": "published",
+        "git_commit": git_commit(),
+        "weights": str(Path(cfg.weights).resolve()),
+    }
     run = client.create_run(exp_id, tags=tags, run_name=f"{arch}-weights-{dataset}")
     client.set_terminated(run.info.run_id)
     out_dir = Path(cfg.out_dir or Path(cfg.paths.runs_dir) / "eval" / f"{arch}-{dataset}")
@@ -70,10 +84,13 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     if cfg.ckpt and cfg.weights:
         raise ValueError("pass either ckpt=<checkpoint> or weights=<state_dict>, not both.")
     if not cfg.ckpt and not cfg.weights:
-        raise ValueError("no checkpoint given; pass ckpt=<path to best.ckpt or last.ckpt> "
-                         "(or weights=<file.pth> model=<arch> data=<dataset>).")
+        raise ValueError(
+            "no checkpoint given; pass ckpt=<path to best.ckpt or last.ckpt> "
+            "(or weights=<file.pth> model=<arch> data=<dataset>)."
+        )
     predict, data, space, out_dir, tracking = (
-        _from_checkpoint(cfg) if cfg.ckpt else _from_weights(cfg))
+        _from_checkpoint(cfg) if cfg.ckpt else _from_weights(cfg)
+    )
     scenes = build_split(str(cfg.paths.data_dir), **data)["test"]
     metrics, predictions = score(predict, scenes, space, cfg.batch_size, cfg.samples, cfg.seed)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -81,9 +98,13 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     metrics_path = out_dir / "metrics.json"
     metrics_path.write_text(json.dumps(metrics, indent=2) + "\n")
     if tracking.get("run_id"):
-        log_to_run(tracking.get("tracking_uri") or cfg.paths.tracking_uri, tracking["run_id"],
-                   metrics, [metrics_path, pred_path],
-                   tags={"eval_space": space, "predictions": str(pred_path.resolve())})
+        log_to_run(
+            tracking.get("tracking_uri") or cfg.paths.tracking_uri,
+            tracking["run_id"],
+            metrics,
+            [metrics_path, pred_path],
+            tags={"eval_space": space, "predictions": str(pred_path.resolve())},
+        )
     for key, value in metrics.items():
         print(f"{key:>20s}  {value: .4f}")
     print(f"wrote {metrics_path} and {pred_path}")

@@ -85,8 +85,11 @@ class Forecaster(L.LightningModule):
         n_scenes = batch.obs.shape[0]
         self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=n_scenes)
         if stage != "train":
-            self.log(f"{stage}/nll", self.nll(gauss.mean, gauss.cov, target, step_mask),
-                     batch_size=n_scenes)
+            self.log(
+                f"{stage}/nll",
+                self.nll(gauss.mean, gauss.cov, target, step_mask),
+                batch_size=n_scenes,
+            )
             self.val_esv.update(gauss.mean, gauss.cov, target, step_mask)
             self.val_ade.update(pos.mean, batch.fut, batch.mask)
             self.val_fde.update(pos.mean, batch.fut, batch.mask)
@@ -182,8 +185,9 @@ class CheckpointPredictor:
 
     def __init__(self, path: str | Path) -> None:
         self.module = load_forecaster(path)
-        self.tracking = dict(torch.load(path, map_location="cpu", weights_only=True)
-                             .get("tracking") or {})
+        self.tracking = dict(
+            torch.load(path, map_location="cpu", weights_only=True).get("tracking") or {}
+        )
 
     @torch.no_grad()
     def predict(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -45,16 +45,16 @@ class Gaussian2D:
         covariance is positive definite (det ≥ σx²σy²(1 − rho_max²) > 0) for any finite input.
         """
         if raw.shape[-1] != 5:
-            raise ValueError(f"raw Gaussian parameters need 5 values in the last dim, got {raw.shape}")
+            raise ValueError(
+                f"raw Gaussian parameters need 5 values in the last dim, got {raw.shape}"
+            )
         mean = raw[..., :2]
         log_lo, log_hi = math.log(sigma_min), math.log(sigma_max)
         sigma = torch.exp(raw[..., 2:4].clamp(log_lo, log_hi))
         rho = rho_max * torch.tanh(raw[..., 4])
         sx, sy = sigma[..., 0], sigma[..., 1]
         cxy = rho * sx * sy
-        cov = torch.stack(
-            (torch.stack((sx * sx, cxy), -1), torch.stack((cxy, sy * sy), -1)), -2
-        )
+        cov = torch.stack((torch.stack((sx * sx, cxy), -1), torch.stack((cxy, sy * sy), -1)), -2)
         return cls(mean, cov)
 
     @property
@@ -107,7 +107,9 @@ class Gaussian2D:
     def sample(self, n: int, generator: torch.Generator | None = None) -> Tensor:
         """``n`` i.i.d. draws per Gaussian: ``[n, ..., 2]``."""
         z = torch.randn(
-            (n, *self.mean.shape), generator=generator, device=self.mean.device,
+            (n, *self.mean.shape),
+            generator=generator,
+            device=self.mean.device,
             dtype=self.mean.dtype,
         )
         return self.mean + torch.einsum("...ij,n...j->n...i", self.cholesky(), z)

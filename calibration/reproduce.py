@@ -1,32 +1,103 @@
-"""``make reproduce``: train + evaluate one model on one dataset (quick profile by default).
+"""``make reproduce``: the paper's whole study, then the report, from tracked runs.
 
-Extra arguments are Hydra overrides for training, e.g.
-``python -m calibration.reproduce model=vlstm loss=nll data=eth profile=paper``.
+``python -m calibration.reproduce [profile=quick|paper] [seeds=0|0,1,2] [<override> ...]``
+runs the experiment sweeps in order (Table III first: it plans; the later tables reuse its
+cells), then ``python -m calibration.report``, and prints the projected wall time of the
+``paper`` profile on this machine from the measured per-batch training times. Re-running
+skips finished cells and resumes interrupted ones. Other arguments go to every sweep (e.g.
+``hydra/launcher=submitit_slurm``, ``trainer=gpu``).
 """
 
 from __future__ import annotations
 
+import subprocess
 import sys
 
-from calibration.config import compose_config
-
-DEFAULT = ["model=vlstm", "loss=cdf", "data=zara", "split=in_distribution", "profile=quick"]
-
-
-def reproduce(overrides: list[str]) -> dict[str, float]:
-    from calibration.evaluate import evaluate
-    from calibration.train import train
-
-    run = train(compose_config("train", DEFAULT + overrides))
-    return evaluate(compose_config("evaluate", [f"ckpt={run['ckpt_best']}"]))
+EXPERIMENTS = ("table3", "table2", "table4", "appendix")
+PAPER_SEEDS = "0,1,2"
 
 
-def main() -> None:
+def parse(argv: list[str]) -> tuple[str, str, list[str]]:
+    """(profile, seeds, remaining overrides) of the command line."""
+    profile, seeds, rest = "quick", None, []
+    for arg in argv:
+        key, _, value = arg.partition("=")
+        if key == "profile":
+            profile = value
+        elif key == "seeds":
+            seeds = value
+        else:
+            rest.append(arg)
+    if profile not in ("quick", "paper"):
+        raise ValueError(f"unknown profile {profile!r}; use profile=quick or profile=paper.")
+    return profile, seeds or ("0" if profile == "quick" else PAPER_SEEDS), rest
+
+
+def projected_paper_hours(tracking_uri: str, experiment: str, profile: str) -> str:
+    """Project the ``paper`` profile's training time from this profile's measured batch times."""
+    import mlflow
+
+    from calibration.config import compose_config
+
+    client = mlflow.MlflowClient(tracking_uri=tracking_uri)
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return "no runs to project from"
+    runs = client.search_runs([exp.experiment_id], filter_string=f"tags.profile = '{profile}'")
+    total_s, counted = 0.0, 0
+    for run in runs:
+        m, tags = run.data.metrics, run.data.tags
+        if "time/batch_s" not in m or "cell_key" not in tags:
+            continue
+        model = compose_config("train", [f"model={tags['arch']}"]).model
+        regime = "cdf" if tags["loss"] == "cdf" else "nll"
+        epochs = model.train[regime].epochs
+        total_s += m["time/batch_s"] * m["time/full_epoch_batches"] * epochs
+        counted += 1
+    if not counted:
+        return "no timed runs to project from"
+    seeds = len(PAPER_SEEDS.split(","))
+    hours = total_s * seeds / 3600
+    return (
+        f"{hours:,.0f} CPU-core-hours of training for the paper profile ({counted} cells × "
+        f"{seeds} seeds at the paper's epochs, from measured batch times; divide by the "
+        "parallel jobs; planning every scenario comes on top)"
+    )
+
+
+def main(argv: list[str] | None = None) -> None:
+    from calibration.config import compose_config
+
     try:
-        reproduce(sys.argv[1:])
-    except (ValueError, FileNotFoundError) as err:
+        profile, seeds, rest = parse(sys.argv[1:] if argv is None else argv)
+    except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
+    for experiment in EXPERIMENTS:
+        cmd = [
+            sys.executable,
+            "-m",
+            "calibration.study",
+            "-m",
+            f"experiment={experiment}",
+            f"profile={profile}",
+            f"seed={seeds}",
+            *rest,
+        ]
+        print(f"== {experiment}: {' '.join(cmd[2:])}", flush=True)
+        if subprocess.run(cmd).returncode != 0:
+            print(
+                f"error: the {experiment} sweep failed; re-run `make reproduce` to resume it.",
+                file=sys.stderr,
+            )
+            sys.exit(1)
+    report = subprocess.run([sys.executable, "-m", "calibration.report", f"profile={profile}"])
+    cfg = compose_config("study", [f"profile={profile}"])
+    print(
+        f"projected paper profile on this machine: "
+        f"{projected_paper_hours(cfg.paths.tracking_uri, cfg.experiment, profile)}"
+    )
+    sys.exit(report.returncode)
 
 
 if __name__ == "__main__":

@@ -47,8 +47,10 @@ def score(
     esv, ade, fde = DeltaESV(), ADE(), FDE()
     bon = BestOfN(n=n_samples, generator=seed)
     nll, nll_sum, nll_count = NLLLoss(), 0.0, 0
-    rows: dict[str, list[np.ndarray]] = {k: [] for k in (
-        "obs", "gt", "pos_mean", "pos_cov", "disp_mean", "disp_cov", "scene", "ped_id")}
+    rows: dict[str, list[np.ndarray]] = {
+        k: []
+        for k in ("obs", "gt", "pos_mean", "pos_cov", "disp_mean", "disp_cov", "scene", "ped_id")
+    }
     for batch in loader:
         disp = predict(batch.obs, batch.mask)
         pos = disp.cumulate(batch.obs[:, :, -1], dim=2)
@@ -63,15 +65,24 @@ def score(
         nll_sum += float(nll(gauss.mean, gauss.cov, target, step_mask)) * n_valid
         nll_count += n_valid
         m = batch.mask
-        for key, value in (("obs", batch.obs), ("gt", batch.fut), ("pos_mean", pos.mean),
-                           ("pos_cov", pos.cov), ("disp_mean", disp.mean),
-                           ("disp_cov", disp.cov), ("ped_id", batch.ped_ids)):
+        for key, value in (
+            ("obs", batch.obs),
+            ("gt", batch.fut),
+            ("pos_mean", pos.mean),
+            ("pos_cov", pos.cov),
+            ("disp_mean", disp.mean),
+            ("disp_cov", disp.cov),
+            ("ped_id", batch.ped_ids),
+        ):
             rows[key].append(value[m].numpy())
         rows["scene"].append(batch.scene_index[:, None].expand_as(m)[m].numpy())
     metrics = {f"test/{k}": float(v) for k, v in esv.compute().items()}
     metrics |= {f"test/{k}": float(v) for k, v in bon.compute().items()}
-    metrics |= {"test/ade": float(ade.compute()), "test/fde": float(fde.compute()),
-                "test/nll": nll_sum / nll_count}
+    metrics |= {
+        "test/ade": float(ade.compute()),
+        "test/fde": float(fde.compute()),
+        "test/nll": nll_sum / nll_count,
+    }
     predictions = {k: np.concatenate(v) for k, v in rows.items()}
     predictions["scene_source"] = scenes.sources[predictions["scene"]]
     predictions["scene_start_frame"] = scenes.start_frames[predictions["scene"]]

@@ -12,10 +12,15 @@ def git_commit() -> str:
     """The current commit (with ``-dirty`` when the tree has changes), or ``unknown``."""
     try:
         root = Path(__file__).resolve().parent.parent
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
-                             text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=root, capture_output=True, text=True).stdout.strip()
+        sha = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
         return sha + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -28,8 +33,13 @@ def prepare_tracking_uri(uri: str) -> str:
     return uri
 
 
-def log_to_run(tracking_uri: str, run_id: str, metrics: dict[str, float],
-               artifacts: list[Path] = (), tags: dict[str, str] | None = None) -> None:
+def log_to_run(
+    tracking_uri: str,
+    run_id: str,
+    metrics: dict[str, float],
+    artifacts: list[Path] = (),
+    tags: dict[str, str] | None = None,
+) -> None:
     """Add metrics, tags and artifact files to an existing run (e.g. the training run)."""
     from mlflow.tracking import MlflowClient
 

@@ -26,8 +26,9 @@ def training_settings(cfg: DictConfig) -> dict:
 
 def module_options(cfg: DictConfig) -> dict:
     """Plain-container arguments of ``Forecaster`` from a composed train config."""
-    loss = {k: v for k, v in OmegaConf.to_container(cfg.loss, resolve=True).items()
-            if k != "regime"}
+    loss = {
+        k: v for k, v in OmegaConf.to_container(cfg.loss, resolve=True).items() if k != "regime"
+    }
     return dict(
         model={"name": cfg.model.name, **OmegaConf.to_container(cfg.model.net, resolve=True)},
         loss=loss,
@@ -45,22 +46,31 @@ def module_options(cfg: DictConfig) -> dict:
 
 def data_options(cfg: DictConfig) -> dict:
     return dict(
-        dataset=cfg.data.name, split=cfg.split.name, cut=cfg.split.cut,
-        val_share=cfg.split.val_share, use_extras=cfg.split.use_extras,
+        dataset=cfg.data.name,
+        split=cfg.split.name,
+        cut=cfg.split.cut,
+        val_share=cfg.split.val_share,
+        use_extras=cfg.split.use_extras,
         min_peds=cfg.windows.min_peds,
     )
 
 
 def run_tags(cfg: DictConfig) -> dict[str, str]:
     return {
-        "arch": cfg.model.name, "loss": cfg.loss.name, "dataset": cfg.data.name,
-        "split": cfg.split.name, "space": cfg.space, "seed": str(cfg.seed),
-        "profile": cfg.profile.name, "git_commit": git_commit(),
+        "arch": cfg.model.name,
+        "loss": cfg.loss.name,
+        "dataset": cfg.data.name,
+        "split": cfg.split.name,
+        "space": cfg.space,
+        "seed": str(cfg.seed),
+        "profile": cfg.profile.name,
+        "git_commit": git_commit(),
     }
 
 
 def epoch_timer():
-    """A callback logging ``time/epoch_s`` (training-epoch wall time; projects paper runs)."""
+    """A callback logging ``time/epoch_s``, ``time/batch_s`` and ``time/full_epoch_batches``
+    (the batches of an unlimited epoch), from which paper-profile wall times are projected."""
     import time
 
     from lightning.pytorch.callbacks import Callback
@@ -70,7 +80,14 @@ def epoch_timer():
             self.start = time.perf_counter()
 
         def on_train_epoch_end(self, trainer, pl_module) -> None:
-            pl_module.log("time/epoch_s", time.perf_counter() - self.start)
+            elapsed = time.perf_counter() - self.start
+            pl_module.log_dict(
+                {
+                    "time/epoch_s": elapsed,
+                    "time/batch_s": elapsed / max(trainer.num_training_batches, 1),
+                    "time/full_epoch_batches": float(len(trainer.train_dataloader)),
+                }
+            )
 
     return EpochTimer()
 
@@ -81,6 +98,7 @@ def train(cfg: DictConfig, extra_tags: dict[str, str] | None = None) -> dict[str
     ``extra_tags`` are added to the run (the study driver's cell key).
     """
     import lightning as L
+    import torch
     from lightning.pytorch.callbacks import ModelCheckpoint
     from lightning.pytorch.loggers import MLFlowLogger
 
@@ -88,12 +106,17 @@ def train(cfg: DictConfig, extra_tags: dict[str, str] | None = None) -> dict[str
     from calibration.forecaster import Forecaster, check_space, read_tracking
 
     check_space(cfg.space)
+    if cfg.trainer.threads:
+        torch.set_num_threads(cfg.trainer.threads)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     options = module_options(cfg)
     optim = options["optim"]
     datamodule = TrajectoryDataModule(
-        data_dir=str(cfg.paths.data_dir), **data_options(cfg),
-        batch_size=optim["batch_size"], num_workers=cfg.trainer.num_workers, seed=cfg.seed,
+        data_dir=str(cfg.paths.data_dir),
+        **data_options(cfg),
+        batch_size=optim["batch_size"],
+        num_workers=cfg.trainer.num_workers,
+        seed=cfg.seed,
     )
     datamodule.setup()  # fail on bad data before a run is opened
 
@@ -115,23 +138,35 @@ def train(cfg: DictConfig, extra_tags: dict[str, str] | None = None) -> dict[str
     if resume_run is None:
         logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
     checkpoint = ModelCheckpoint(
-        dirpath=ckpt_dir, filename="best", monitor=cfg.monitor, mode="min",
-        save_top_k=1, save_last=True, enable_version_counter=False,
+        dirpath=ckpt_dir,
+        filename="best",
+        monitor=cfg.monitor,
+        mode="min",
+        save_top_k=1,
+        save_last=True,
+        enable_version_counter=False,
     )
     trainer = L.Trainer(
         max_epochs=cfg.profile.max_epochs or optim["epochs"],
         limit_train_batches=cfg.profile.limit_train_batches,
         limit_val_batches=cfg.profile.limit_val_batches,
         gradient_clip_val=optim.get("gradient_clip"),
-        accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices,
+        accelerator=cfg.trainer.accelerator,
+        devices=cfg.trainer.devices,
         precision=cfg.trainer.precision,
-        logger=logger, callbacks=[checkpoint, epoch_timer()], default_root_dir=cfg.paths.runs_dir,
-        deterministic=True, log_every_n_steps=10, num_sanity_val_steps=0,
+        logger=logger,
+        callbacks=[checkpoint, epoch_timer()],
+        default_root_dir=cfg.paths.runs_dir,
+        deterministic=True,
+        log_every_n_steps=10,
+        num_sanity_val_steps=0,
     )
     module = Forecaster(**options)
     trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path or None)
-    paths = {"ckpt_best": str(Path(checkpoint.best_model_path).resolve()),
-             "ckpt_last": str((ckpt_dir / "last.ckpt").resolve())}
+    paths = {
+        "ckpt_best": str(Path(checkpoint.best_model_path).resolve()),
+        "ckpt_last": str((ckpt_dir / "last.ckpt").resolve()),
+    }
     for key, value in paths.items():
         logger.experiment.set_tag(logger.run_id, key, value)
     print(f"run {logger.run_id}: best {paths['ckpt_best']}, last {paths['ckpt_last']}")

@@ -55,8 +55,13 @@ def test_windows_need_all_twenty_frames_and_two_pedestrians():
 # Counts of the Social-STGCNN loader on the whole files (reference/social_stgcnn/README.md).
 @pytest.mark.parametrize(
     ("dataset", "windows", "sequences"),
-    [("eth", 70, 181), ("hotel", 301, 1053), ("univ", 947, 24334),
-     ("zara1", 602, 2253), ("zara2", 921, 5833)],
+    [
+        ("eth", 70, 181),
+        ("hotel", 301, 1053),
+        ("univ", 947, 24334),
+        ("zara1", 602, 2253),
+        ("zara2", 921, 5833),
+    ],
 )
 def test_leave_one_out_test_windows_match_reference_counts(data_dir, dataset, windows, sequences):
     test = build_split(data_dir, dataset, "leave_one_out")["test"]

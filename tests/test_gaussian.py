@@ -34,7 +34,9 @@ def test_mahalanobis_and_log_prob_match_torch_distributions():
 def test_samples_have_the_predicted_moments():
     g = random_gaussian(shape=(3,))
     s = g.sample(200_000, generator=torch.Generator().manual_seed(1))
-    torch.testing.assert_close(s.mean(0), g.mean, atol=0.03 * g.cov.diagonal(dim1=-2, dim2=-1).sqrt().max(), rtol=0)
+    torch.testing.assert_close(
+        s.mean(0), g.mean, atol=0.03 * g.cov.diagonal(dim1=-2, dim2=-1).sqrt().max(), rtol=0
+    )
     centred = s - s.mean(0)
     emp = torch.einsum("nbi,nbj->bij", centred, centred) / len(s)
     torch.testing.assert_close(emp, g.cov, rtol=0.03, atol=1e-3)
@@ -50,4 +52,6 @@ def test_cumulate_sums_means_from_origin_and_covariances():
     # cumulated samples of displacements have the position covariance
     s = g[0, 0].sample(100_000, generator=torch.Generator().manual_seed(2)).cumsum(1)
     centred = s[:, -1] - s[:, -1].mean(0)
-    torch.testing.assert_close(centred.T @ centred / len(s), pos.cov[0, 0, -1], rtol=0.05, atol=1e-3)
+    torch.testing.assert_close(
+        centred.T @ centred / len(s), pos.cov[0, 0, -1], rtol=0.05, atol=1e-3
+    )

@@ -4,8 +4,6 @@ published weights and input errors."""
 from __future__ import annotations
 
 import math
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest

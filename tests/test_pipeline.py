@@ -16,14 +16,30 @@ from calibration.evaluate import evaluate
 from calibration.forecaster import CheckpointError, load_forecaster, load_predictor
 from calibration.train import train
 
-METRIC_KEYS = {"test/ade", "test/fde", "test/bon_ade", "test/bon_fde", "test/desv_1",
-               "test/desv_2", "test/desv_3", "test/mean_abs_desv", "test/nll"}
+METRIC_KEYS = {
+    "test/ade",
+    "test/fde",
+    "test/bon_ade",
+    "test/bon_fde",
+    "test/desv_1",
+    "test/desv_2",
+    "test/desv_3",
+    "test/mean_abs_desv",
+    "test/nll",
+}
 
 
 def overrides(tmp_path, tracking_uri, data_dir, *extra):
-    return [f"paths.runs_dir={tmp_path}/runs", f"paths.tracking_uri={tracking_uri}",
-            f"paths.data_dir={data_dir}", "data=eth", "profile.max_epochs=1",
-            "model.net.hidden_size=16", "model.net.embedding_size=8", *extra]
+    return [
+        f"paths.runs_dir={tmp_path}/runs",
+        f"paths.tracking_uri={tracking_uri}",
+        f"paths.data_dir={data_dir}",
+        "data=eth",
+        "profile.max_epochs=1",
+        "model.net.hidden_size=16",
+        "model.net.embedding_size=8",
+        *extra,
+    ]
 
 
 @pytest.mark.parametrize("loss", ["nll", "mhd", "cdf"])
@@ -32,30 +48,46 @@ def test_train_resume_evaluate(tmp_path, tracking_uri, data_dir, loss, space):
     base = overrides(tmp_path, tracking_uri, data_dir, f"loss={loss}", f"space={space}")
     first = train(compose_config("train", base))
     first_steps = torch.load(first["ckpt_last"], weights_only=True)["global_step"]
-    resumed = train(compose_config(
-        "train", base + ["profile.max_epochs=2", f"ckpt_path={first['ckpt_last']}"]))
+    resumed = train(
+        compose_config("train", base + ["profile.max_epochs=2", f"ckpt_path={first['ckpt_last']}"])
+    )
     assert resumed["run_id"] == first["run_id"]
     steps = torch.load(resumed["ckpt_last"], weights_only=True)["global_step"]
     assert steps == 2 * first_steps > 0  # the second epoch continued the first
 
     out = tmp_path / "eval"
-    metrics = evaluate(compose_config("evaluate", [
-        f"ckpt={resumed['ckpt_best']}", f"out_dir={out}", f"paths.data_dir={data_dir}",
-        f"paths.tracking_uri={tracking_uri}"]))
+    metrics = evaluate(
+        compose_config(
+            "evaluate",
+            [
+                f"ckpt={resumed['ckpt_best']}",
+                f"out_dir={out}",
+                f"paths.data_dir={data_dir}",
+                f"paths.tracking_uri={tracking_uri}",
+            ],
+        )
+    )
     assert set(metrics) == METRIC_KEYS and all(np.isfinite(list(metrics.values())))
     assert json.loads((out / "metrics.json").read_text()) == metrics
     pred = np.load(out / "predictions.npz")
     assert pred["pos_cov"].shape == (110, 12, 2, 2) and str(pred["space"]) == space
-    np.testing.assert_allclose(pred["pos_mean"][:, 0], pred["obs"][:, -1] + pred["disp_mean"][:, 0],
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        pred["pos_mean"][:, 0], pred["obs"][:, -1] + pred["disp_mean"][:, 0], atol=1e-5
+    )
 
     run = mlflow.MlflowClient(tracking_uri).get_run(first["run_id"])
     assert run.info.status == "FINISHED"
     tags = run.data.tags
     assert {tags[k] for k in ("arch", "loss", "dataset", "split", "space", "profile")} == {
-        "vlstm", loss, "eth", "in_distribution", space, "quick"}
+        "vlstm",
+        loss,
+        "eth",
+        "in_distribution",
+        space,
+        "quick",
+    }
     assert tags["ckpt_last"] == resumed["ckpt_last"] and "git_commit" in tags
-    assert METRIC_KEYS <= set(run.data.metrics) and "val/mean_abs_desv" in run.data.metrics
+    assert set(run.data.metrics) >= METRIC_KEYS and "val/mean_abs_desv" in run.data.metrics
 
     predictor = load_predictor(resumed["ckpt_best"])
     mean, cov = predictor.predict(pred["obs"][:5])
@@ -64,23 +96,37 @@ def test_train_resume_evaluate(tmp_path, tracking_uri, data_dir, loss, space):
 
 
 def test_same_seed_same_numbers(tmp_path, tracking_uri, data_dir):
-    runs = [train(compose_config("train", overrides(tmp_path / str(i), tracking_uri, data_dir)))
-            for i in range(2)]
+    runs = [
+        train(compose_config("train", overrides(tmp_path / str(i), tracking_uri, data_dir)))
+        for i in range(2)
+    ]
     a, b = (load_forecaster(r["ckpt_last"]).state_dict() for r in runs)
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
 def test_published_social_stgcnn_eth_weights_score_like_the_original(
-        tmp_path, tracking_uri, data_dir, reference):
+    tmp_path, tracking_uri, data_dir, reference
+):
     """The original code gives best-of-20 0.725–0.737 / 1.205–1.231 with these weights."""
-    metrics = evaluate(compose_config("evaluate", [
-        "model=social_stgcnn", f"weights={reference / 'social_stgcnn' / 'eth.pth'}", "data=eth",
-        "split=leave_one_out", f"out_dir={tmp_path}", f"paths.data_dir={data_dir}",
-        f"paths.tracking_uri={tracking_uri}"]))
+    metrics = evaluate(
+        compose_config(
+            "evaluate",
+            [
+                "model=social_stgcnn",
+                f"weights={reference / 'social_stgcnn' / 'eth.pth'}",
+                "data=eth",
+                "split=leave_one_out",
+                f"out_dir={tmp_path}",
+                f"paths.data_dir={data_dir}",
+                f"paths.tracking_uri={tracking_uri}",
+            ],
+        )
+    )
     assert 0.70 < metrics["test/bon_ade"] < 0.76 and 1.16 < metrics["test/bon_fde"] < 1.27
     assert np.load(tmp_path / "predictions.npz")["obs"].shape == (181, 8, 2)
     run = mlflow.MlflowClient(tracking_uri).search_runs(
-        [mlflow.MlflowClient(tracking_uri).get_experiment_by_name("calibration").experiment_id])
+        [mlflow.MlflowClient(tracking_uri).get_experiment_by_name("calibration").experiment_id]
+    )
     assert run[0].data.tags["arch"] == "social_stgcnn" and "test/bon_ade" in run[0].data.metrics
 
 
@@ -107,15 +153,18 @@ def run_cli(*args, env_data=None):
         (["calibration.train", "model=nope"], "model/nope"),
         (["calibration.train", "loss=nope"], "loss/nope"),
         (["calibration.train", "data=nope"], "data/nope"),
-        (["calibration.train", "paths.data_dir=/nonexistent", "paths.runs_dir=/tmp/x"],
-         "does not exist"),
+        (
+            ["calibration.train", "paths.data_dir=/nonexistent", "paths.runs_dir=/tmp/x"],
+            "does not exist",
+        ),
         (["calibration.evaluate", "ckpt=/nonexistent.ckpt"], "does not exist"),
     ],
 )
 def test_cli_bad_input_is_one_clear_error(tmp_path, args, phrase, monkeypatch):
     monkeypatch.delenv("CALIBRATION_DATA", raising=False)
-    proc = subprocess.run([sys.executable, "-m", *args, f"hydra.run.dir={tmp_path}"],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", *args, f"hydra.run.dir={tmp_path}"], capture_output=True, text=True
+    )
     assert proc.returncode != 0
     assert phrase in proc.stderr + proc.stdout
     assert "Traceback" not in proc.stderr

@@ -88,8 +88,13 @@ class TrajectoryDataModule(L.LightningDataModule):
     ) -> None:
         super().__init__()
         self.options = dict(
-            data_dir=data_dir, dataset=dataset, split=split, cut=cut, val_share=val_share,
-            min_peds=min_peds, use_extras=use_extras,
+            data_dir=data_dir,
+            dataset=dataset,
+            split=split,
+            cut=cut,
+            val_share=val_share,
+            min_peds=min_peds,
+            use_extras=use_extras,
         )
         self.batch_size = batch_size
         self.eval_batch_size = eval_batch_size

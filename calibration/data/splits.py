@@ -33,8 +33,10 @@ def temporal_parts(
     n_val_start = int(round((1.0 - val_share) * n_test_start))
     edges = {
         "train": (frames[0], frames[n_val_start - 1] if n_val_start else frames[0] - 1),
-        "val": (frames[n_val_start] if n_val_start < n_test_start else np.inf,
-                frames[n_test_start - 1]),
+        "val": (
+            frames[n_val_start] if n_val_start < n_test_start else np.inf,
+            frames[n_test_start - 1],
+        ),
         "test": (frames[n_test_start], frames[-1]),
     }
     return {
@@ -92,8 +94,10 @@ def build_split(
             for part in ("train", "val")
         }
         out["test"] = SceneSet.concat(
-            [build_windows(read_tracks(scene_file(data_dir, s)), s, min_peds=min_peds)
-             for s in held_out]
+            [
+                build_windows(read_tracks(scene_file(data_dir, s)), s, min_peds=min_peds)
+                for s in held_out
+            ]
         )
         return out
     raise ValueError(f"unknown split {split!r}; choose one of {list(SPLITS)} (split=<name>).")

@@ -21,6 +21,7 @@ import pandas as pd  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
+from calibration.planning import rollout_stem
 from calibration.reporting.provenance import Provenance, save_figure  # noqa: E402
 from calibration.reporting.runs import cell_name  # noqa: E402
 from calibration.reporting.tables import (  # noqa: E402
@@ -35,7 +36,6 @@ log = logging.getLogger(__name__)
 LOSS_COLOUR = {"nll": "tab:blue", "mhd": "tab:orange", "cdf": "tab:green"}
 D2_CLIP, D2_PLOT = 12.0, 10.0  # χ²₂ CDF at 10 is 0.993; clipping above 12 leaves [0, 10] as is
 ESTIMATE_MAX = 20_000  # distances fed to the KDE estimate (its error from subsampling < 0.01)
-ROLLOUT = "rollout_{scenario}_{pair}"  # the planner's rollout figure stems (calibration.plan)
 
 
 class Skipped(Exception):
@@ -264,7 +264,7 @@ def _outcomes(plan_dir: Path) -> dict[str, str]:
         return {}
     episodes = pd.read_csv(path, usecols=["scenario", "pair", "outcome"])
     return {
-        ROLLOUT.format(scenario=scenario, pair=pair): outcome
+        rollout_stem(scenario, pair): outcome
         for scenario, pair, outcome in episodes.itertuples(index=False)
     }
 
@@ -281,7 +281,7 @@ def rollout_figure(runs: pd.DataFrame, opts: Mapping, stem: Path, prov: Provenan
     common = sorted(set.intersection(*(set(i) for i in images.values())))
     wanted = opts.get("scenario")
     if wanted:
-        prefix = ROLLOUT.format(scenario=wanted, pair="")
+        prefix = rollout_stem(wanted, "")
         common = [s for s in common if s == wanted or s.startswith(prefix)]
     if not common:
         of = f" of {wanted}" if wanted else ""

@@ -3,8 +3,9 @@
 A run counts when its status is FINISHED, its tag ``cell_complete`` is ``"true"``, it has the
 cell tags and none of the report's metrics is NaN (except the planning statistics that are
 undefined by construction: navigation time and path length without a success, minimum
-intrusion distance without an intrusion; those print as gaps). Of several such runs of one cell and seed
-the newest counts. Every other run the query matched is returned in ``excluded`` with why.
+intrusion distance without an intrusion; those print as gaps). Of several such runs of one
+cell and seed the newest counts. Every other run the query matched is returned in
+``excluded`` with why.
 """
 
 from __future__ import annotations
@@ -91,7 +92,8 @@ def _record(run) -> dict:
         **{t: tags.get(t) for t in TAGS},
         **{k: metrics.get(k, math.nan) for k in METRIC_KEYS},
         "nan_metrics": tuple(
-            k for k in METRIC_KEYS
+            k
+            for k in METRIC_KEYS
             if k in metrics and math.isnan(metrics[k]) and k not in MAY_BE_UNDEFINED
         ),
     }

@@ -2,3 +2,4 @@ accelerator: cpu
 devices: 1
 precision: 32
 num_workers: 0
+threads: null       # torch CPU threads (null: torch's default); 1 avoids oversubscription when jobs share cores
