@@ -1,0 +1,61 @@
+"""Planning metrics of the paper (Sec. IV-B) from a table of episodes.
+
+One outcome per episode (success / collision / timeout, rates summing to 1); navigation
+time and path length over successful episodes (mean and standard error of the mean);
+intrusion ratio (%) averaged over all episodes; minimum intrusion distance averaged over the
+episodes that had an intrusion. Keys follow ``plan/<name>``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+
+from calibration.planning.simulator import OUTCOMES
+
+
+def _mean_se(values: pd.Series) -> tuple[float, float]:
+    """Mean and standard error of the finite ``values`` (NaN when there are none)."""
+    values = values.dropna().astype(float)
+    if values.empty:
+        return math.nan, math.nan
+    se = float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else 0.0
+    return float(values.mean()), se
+
+
+def summarise(episodes: pd.DataFrame) -> dict[str, float]:
+    """``plan/*`` metrics of ``episodes`` (rows from ``Episode.record``)."""
+    n = len(episodes)
+    if n == 0:
+        raise ValueError("no episodes to summarise; did the scenario list come out empty?")
+    out: dict[str, float] = {"plan/episodes": float(n)}
+    for outcome in OUTCOMES:
+        out[f"plan/{outcome}_rate"] = float((episodes["outcome"] == outcome).mean())
+    success = episodes[episodes["outcome"] == "success"]
+    for column, key in [
+        ("nav_time_s", "nav_time_s"),
+        ("steps", "nav_steps"),
+        ("path_length_m", "path_length_m"),
+    ]:
+        out[f"plan/{key}_mean"], out[f"plan/{key}_se"] = _mean_se(success[column])
+    out["plan/intrusion_ratio_pct_mean"], out["plan/intrusion_ratio_pct_se"] = _mean_se(
+        100.0 * episodes["intrusion_ratio"]
+    )
+    out["plan/min_intrusion_m_mean"], out["plan/min_intrusion_m_se"] = _mean_se(
+        episodes["min_intrusion_m"]
+    )
+    out["plan/min_distance_m_mean"], _ = _mean_se(episodes["min_distance_m"])
+    out["plan/goal_distance_m_mean"], _ = _mean_se(episodes["goal_distance_m"])
+    steps = max(int(episodes["steps"].sum()), 1)
+    out["plan/solver_failures"] = float(episodes["solver_failures"].sum())
+    out["plan/solver_failure_step_share"] = float(episodes["solver_failures"].sum() / steps)
+    out["plan/failed_solves"] = float(episodes["failed_solves"].sum())
+    out["plan/solves_per_step"] = float(episodes["solves"].sum() / steps)
+    out["plan/median_solve_ms"] = float(episodes["median_solve_ms"].median())
+    total = int(episodes["kappa_total"].sum())
+    out["plan/kappa_zero_share"] = float(episodes["kappa_zero"].sum() / total) if total else 0.0
+    out["plan/freeze_count"] = float(episodes["frozen"].sum())
+    out["plan/errors"] = float((episodes["error"] != "").sum())
+    return out

@@ -1,0 +1,84 @@
+"""Pedestrian predictors as the planner sees them: observed positions in, Gaussians out.
+
+The planner's only link to the training side is an object with ``predict``; trained
+checkpoints come through ``calibration.forecaster.load_predictor`` (imported lazily, so
+that torch stays out of the planning import path).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from calibration import PRED_LEN
+
+
+class Predictor(Protocol):
+    """Anything that forecasts pedestrians in position space (metres)."""
+
+    def predict(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``obs [N, 8, 2]`` observed positions → ``mean [N, 12, 2]``, ``cov [N, 12, 2, 2]``."""
+        ...
+
+
+@dataclass(frozen=True)
+class ConstantVelocityPredictor:
+    """Extrapolate the last observed step; isotropic σ_k = sigma0 + k · growth (k = 1..12)."""
+
+    sigma0: float = 0.1
+    growth: float = 0.05
+    horizon: int = PRED_LEN
+
+    def __post_init__(self) -> None:
+        if self.sigma0 <= 0 or self.growth < 0 or self.horizon < 1:
+            raise ValueError(
+                f"constant-velocity predictor needs sigma0 > 0, growth >= 0 and horizon >= 1; "
+                f"got sigma0={self.sigma0}, growth={self.growth}, horizon={self.horizon}."
+            )
+
+    def predict(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``obs [N, T, 2]`` (T ≥ 2) → ``mean [N, H, 2]``, ``cov [N, H, 2, 2]``."""
+        obs = np.asarray(obs, dtype=np.float64)
+        k = np.arange(1, self.horizon + 1, dtype=np.float64)
+        velocity = obs[:, -1] - obs[:, -2]  # [N, 2] metres per frame
+        mean = obs[:, -1, None, :] + k[None, :, None] * velocity[:, None, :]
+        sigma = self.sigma0 + k * self.growth  # [H]
+        cov = np.zeros((len(obs), self.horizon, 2, 2))
+        cov[:, :, 0, 0] = cov[:, :, 1, 1] = sigma**2
+        return mean, cov
+
+
+@dataclass(frozen=True)
+class PredictorSpec:
+    """A picklable recipe for a predictor, built inside each worker process.
+
+    ``kind``: ``constant_velocity`` (``params`` go to :class:`ConstantVelocityPredictor`) or
+    ``checkpoint`` (``checkpoint`` is loaded by ``calibration.forecaster.load_predictor``).
+    """
+
+    kind: str = "constant_velocity"
+    checkpoint: str | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+
+    def __call__(self) -> Predictor:
+        if self.kind == "constant_velocity":
+            names = {f.name for f in dataclasses.fields(ConstantVelocityPredictor)}
+            unknown = sorted(set(self.params) - names)
+            if unknown:
+                raise ValueError(
+                    f"unknown constant-velocity predictor option(s) {unknown}; "
+                    f"valid options are {sorted(names)}."
+                )
+            return ConstantVelocityPredictor(**self.params)
+        if self.kind == "checkpoint":
+            if not self.checkpoint:
+                raise ValueError("predictor kind 'checkpoint' needs a checkpoint path.")
+            from calibration.forecaster import load_predictor
+
+            return load_predictor(self.checkpoint)
+        raise ValueError(
+            f"unknown predictor kind {self.kind!r}; choose 'constant_velocity' or 'checkpoint'."
+        )

@@ -1,0 +1,204 @@
+"""Run the planner over every scenario × start–goal pair of a dataset, in parallel.
+
+Each worker process builds its own predictor (from a picklable factory, e.g.
+:class:`~calibration.planning.predictors.PredictorSpec`) and its own MPCs. An episode that
+raises is recorded (outcome ``timeout``, the message in ``error``) and never stops the run.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import traceback
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from rich.progress import Progress
+
+from calibration.data.tracks import read_tracks
+from calibration.planning.mpc import PlannerConfig
+from calibration.planning.predictors import Predictor
+from calibration.planning.scenarios import (
+    PAIRS,
+    Scenario,
+    build_scenario,
+    dataset_scenarios,
+    start_goal,
+)
+from calibration.planning.simulator import ARTEFACT_COLUMNS, Episode, SimConfig, simulate
+
+PredictorFactory = Callable[[], Predictor]
+_WORKER: dict = {}
+
+
+def _init_worker(factory: PredictorFactory, planner_cfg: PlannerConfig, sim_cfg: SimConfig) -> None:
+    """Per-process state: the predictor (built once here) and the configs. A factory that
+    fails is remembered, so that every episode reports its message (not a broken pool)."""
+    _WORKER.update(planner_cfg=planner_cfg, sim_cfg=sim_cfg)
+    try:
+        _WORKER["predictor"] = factory()
+    except Exception as exc:  # noqa: BLE001 - reported per episode
+        _WORKER["predictor"] = exc
+
+
+def _run_episode(scenario: Scenario, pair: str, keep_artefacts: bool) -> dict:
+    """One episode as a row; an exception becomes a ``timeout`` row with its message."""
+    try:
+        if isinstance(_WORKER["predictor"], Exception):
+            raise _WORKER["predictor"]
+        start, goal = start_goal(scenario.rect, pair)
+        episode = simulate(
+            scenario,
+            start,
+            goal,
+            _WORKER["predictor"],
+            _WORKER["planner_cfg"],
+            _WORKER["sim_cfg"],
+            pair,
+        )
+    except Exception as exc:  # noqa: BLE001 - one bad episode must not stop a dataset run
+        episode = Episode(scenario.name, pair, error=_describe(exc))
+    return _row(episode, keep_artefacts)
+
+
+def _row(episode: Episode, keep_artefacts: bool) -> dict:
+    """``Episode.record()``, without the array columns unless ``keep_artefacts``."""
+    row = episode.record()
+    for column in () if keep_artefacts else ARTEFACT_COLUMNS:
+        del row[column]
+    return row
+
+
+def _describe(exc: BaseException) -> str:
+    """``Type: message`` plus the innermost frame, for the ``error`` column."""
+    frame = traceback.extract_tb(exc.__traceback__)[-1:] if exc.__traceback__ else []
+    where = f" at {frame[0].filename}:{frame[0].lineno}" if frame else ""
+    return f"{type(exc).__name__}: {exc}{where}"
+
+
+def run_scenarios(
+    scenarios: Sequence[Scenario],
+    predictor_factory: PredictorFactory,
+    planner_cfg: PlannerConfig | None = None,
+    sim_cfg: SimConfig | None = None,
+    workers: int | None = None,
+    pairs: Sequence[str] = PAIRS,
+    progress: bool = True,
+    keep_artefacts: bool = False,
+) -> pd.DataFrame:
+    """Episodes ``[len(scenarios) × len(pairs)]`` rows, in scenario then pair order.
+
+    ``workers``: processes (default all cores); 1 runs in this process. ``keep_artefacts``
+    keeps the ``path`` and ``predictions`` columns (arrays, for plots). Episodes that raise
+    become rows with an ``error``; a run in which every episode failed raises RuntimeError.
+    With ``workers > 1`` the caller's main module must be import-safe (``if __name__ ==
+    "__main__":``), since workers are spawned.
+    """
+    planner_cfg, sim_cfg = planner_cfg or PlannerConfig(), sim_cfg or SimConfig()
+    tasks = [(scenario, pair, keep_artefacts) for scenario in scenarios for pair in pairs]
+    workers = max(1, min(workers or os.cpu_count() or 1, len(tasks) or 1))
+    rows: list[dict | None] = [None] * len(tasks)
+    with Progress(disable=not progress, transient=True) as bar:
+        task_bar = bar.add_task("planning episodes", total=len(tasks))
+        if workers == 1:
+            _init_worker(predictor_factory, planner_cfg, sim_cfg)
+            for i, task in enumerate(tasks):
+                rows[i] = _run_episode(*task)
+                bar.advance(task_bar)
+        else:
+            context = multiprocessing.get_context("spawn")  # safe beside torch / MLflow threads
+            with ProcessPoolExecutor(
+                workers, context, _init_worker, (predictor_factory, planner_cfg, sim_cfg)
+            ) as pool:
+                futures = {pool.submit(_run_episode, *task): i for i, task in enumerate(tasks)}
+                for future in as_completed(futures):
+                    i = futures[future]
+                    try:
+                        rows[i] = future.result()
+                    except Exception as exc:  # noqa: BLE001 - e.g. a worker that died
+                        scenario, pair, _ = tasks[i]
+                        rows[i] = _row(
+                            Episode(scenario.name, pair, error=_describe(exc)), keep_artefacts
+                        )
+                    bar.advance(task_bar)
+    episodes = pd.DataFrame(rows, columns=list(_row(Episode("", ""), keep_artefacts)))
+    if len(episodes) and (episodes["error"] != "").all():
+        raise RuntimeError(
+            f"every one of the {len(episodes)} episodes failed, so there is nothing to score; "
+            f"the first error: {episodes['error'].iloc[0]}"
+        )
+    return episodes
+
+
+def run_dataset(
+    dataset: str,
+    data_dir: str | Path,
+    predictor_factory: PredictorFactory,
+    planner_cfg: PlannerConfig | None = None,
+    sim_cfg: SimConfig | None = None,
+    workers: int | None = None,
+    max_scenarios: int | None = None,
+    progress: bool = True,
+    keep_artefacts: bool = False,
+) -> pd.DataFrame:
+    """Plan every scenario (window) × pair of ``dataset``; ``max_scenarios`` keeps the first few.
+
+    One row per episode (columns of :class:`Episode`, plus ``dataset`` first).
+    """
+    sim_cfg = sim_cfg or SimConfig()
+    scenarios = dataset_scenarios(
+        dataset,
+        data_dir,
+        sim_cfg.window_frames,
+        sim_cfg.window_stride,
+        sim_cfg.split_cut,
+        sim_cfg.split_val_share,
+    )
+    if max_scenarios is not None:
+        scenarios = scenarios[:max_scenarios]
+    episodes = run_scenarios(
+        scenarios,
+        predictor_factory,
+        planner_cfg,
+        sim_cfg,
+        workers,
+        progress=progress,
+        keep_artefacts=keep_artefacts,
+    )
+    episodes.insert(0, "dataset", dataset)
+    return episodes
+
+
+def plan_scene_file(
+    path: str | Path,
+    start: Sequence[float],
+    goal: Sequence[float],
+    predictor: Predictor,
+    planner_cfg: PlannerConfig | None = None,
+    sim_cfg: SimConfig | None = None,
+) -> Episode:
+    """One episode through a user's four-column tracks file, from its first frame to its last.
+
+    Parse errors come from ``read_tracks`` (``DataFileError``); a start or goal more than
+    ``scene_margin`` outside the rectangle of the file's positions raises ``ValueError``.
+    """
+    planner_cfg, sim_cfg = planner_cfg or PlannerConfig(), sim_cfg or SimConfig()
+    tracks = read_tracks(path)
+    scenario = build_scenario(tracks, 0, len(np.unique(tracks[:, 0])), Path(path).stem)
+    lo, hi = scenario.rect[:2] - sim_cfg.scene_margin, scenario.rect[2:] + sim_cfg.scene_margin
+    for name, point in (("start", start), ("goal", goal)):
+        point = np.asarray(point, dtype=np.float64)
+        if point.shape != (2,) or not np.all(np.isfinite(point)):
+            raise ValueError(f"{name}={list(point.ravel())} must be two finite numbers [x, y].")
+        if np.any(point < lo) or np.any(point > hi):
+            raise ValueError(
+                f"{name}={point.tolist()} lies outside the scene of {path}: x in "
+                f"[{lo[0]:.2f}, {hi[0]:.2f}], y in [{lo[1]:.2f}, {hi[1]:.2f}] (the pedestrians' "
+                f"rectangle with a {sim_cfg.scene_margin} m margin); pick a point inside it."
+            )
+    return simulate(
+        scenario, np.asarray(start, float), np.asarray(goal, float), predictor, planner_cfg, sim_cfg
+    )

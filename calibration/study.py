@@ -1,0 +1,131 @@
+"""``python -m calibration.study -m experiment=table3 seed=0``: the paper's study as sweeps.
+
+Each Hydra job is one study *cell* (architecture × loss × dataset × split × space × seed ×
+profile). A cell is identified by a key hashed from everything that changes its model; its
+MLflow run carries the key as tag ``cell_key``. Re-running a sweep
+
+- skips a cell whose run is FINISHED and tagged ``cell_complete`` (and planned, if asked);
+- resumes an interrupted training from its ``last.ckpt`` in the same run;
+- evaluates / plans a trained cell that lacks test / planning metrics;
+- never reuses a run that failed before writing any checkpoint (a new run is started).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from calibration.tracking import prepare_tracking_uri
+from calibration.train import module_options
+
+
+def cell_key(cfg: DictConfig) -> str:
+    """Hash of the cell's model options, loss, training settings, data, space, seed, profile."""
+    options = module_options(cfg)
+    options["profile"] = OmegaConf.to_container(cfg.profile, resolve=True)
+    blob = json.dumps(options, sort_keys=True, default=str)
+    return hashlib.sha1(blob.encode()).hexdigest()[:16]
+
+
+def latest_cell_run(client, experiment: str, key: str):
+    """The most recent MLflow run of the cell ``key``, or None."""
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return None
+    runs = client.search_runs(
+        [exp.experiment_id],
+        filter_string=f"tags.cell_key = '{key}'",
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+    )
+    return runs[0] if runs else None
+
+
+def resumable_checkpoint(run) -> str | None:
+    """``last.ckpt`` of an unfinished run, when it exists."""
+    last = Path(run.data.tags.get("ckpt_dir", "")) / "last.ckpt"
+    return str(last) if run.data.tags.get("ckpt_dir") and last.is_file() else None
+
+
+def evaluation_config(cfg: DictConfig, ckpt: str) -> DictConfig:
+    """An ``evaluate`` config for ``ckpt`` with this job's paths."""
+    return OmegaConf.create(
+        {
+            "ckpt": ckpt,
+            "weights": None,
+            "out_dir": None,
+            "space": None,
+            "batch_size": cfg.study.eval_batch_size,
+            "samples": cfg.study.samples,
+            "seed": cfg.seed,
+            "paths": OmegaConf.to_container(cfg.paths, resolve=True),
+        }
+    )
+
+
+def run_cell(cfg: DictConfig) -> str:
+    """Bring one cell to completion; returns its MLflow run id."""
+    import mlflow
+
+    from calibration.evaluate import evaluate
+    from calibration.train import train
+
+    key = cell_key(cfg)
+    uri = prepare_tracking_uri(cfg.paths.tracking_uri)
+    client = mlflow.MlflowClient(tracking_uri=uri)
+    run = latest_cell_run(client, cfg.experiment, key)
+    cell = f"{cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/{cfg.split.name}/seed {cfg.seed}"
+
+    def done(r) -> bool:
+        tags, metrics = r.data.tags, r.data.metrics
+        return (
+            r.info.status == "FINISHED"
+            and tags.get("cell_complete") == "true"
+            and (not cfg.study.plan or "plan/success_rate" in metrics)
+        )
+
+    if run is not None and done(run):
+        print(f"skip {cell}: finished in run {run.info.run_id}")
+        return run.info.run_id
+    if run is None or "ckpt_best" not in run.data.tags:
+        resume = resumable_checkpoint(run) if run is not None else None
+        train_cfg = cfg.copy()
+        OmegaConf.update(train_cfg, "ckpt_path", resume)
+        print(f"{'resume' if resume else 'train'} {cell}")
+        run_id = train(train_cfg, extra_tags={"cell_key": key})["run_id"]
+        run = client.get_run(run_id)
+    run_id, tags = run.info.run_id, run.data.tags
+    if "test/mean_abs_desv" not in run.data.metrics:
+        evaluate(evaluation_config(cfg, tags["ckpt_best"]))
+    if cfg.study.plan and "plan/success_rate" not in client.get_run(run_id).data.metrics:
+        from calibration.plan import plan_checkpoint
+
+        plan_checkpoint(cfg, tags["ckpt_best"], cfg.data.name)
+    client.set_tag(run_id, "cell_complete", "true")
+    client.update_run(run_id, status="FINISHED")
+    return run_id
+
+
+@hydra.main(config_path="../configs", config_name="study", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    """One cell; a failure is reported and leaves the cell incomplete, so the rest of a sweep
+    goes on and a re-run picks the cell up again."""
+    try:
+        run_cell(cfg)
+    except Exception as err:  # noqa: BLE001 - any failure of one cell must not stop the sweep
+        print(
+            f"error in cell {cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/"
+            f"{cfg.split.name}/seed {cfg.seed}: {type(err).__name__}: {err}",
+            file=sys.stderr,
+        )
+        if not cfg.study.keep_going:
+            sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()

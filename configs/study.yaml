@@ -1,0 +1,33 @@
+# One study cell per job: python -m calibration.study -m experiment=table3 seed=0
+# (see calibration/study.py). Everything of configs/train.yaml applies.
+defaults:
+  - train
+  - planning: default
+  - _self_
+  - experiment: null
+  - override hydra/launcher: joblib
+
+trainer:
+  threads: 1                  # torch threads per job (jobs run side by side)
+
+study:
+  plan: false                 # plan the cell with the MPC after evaluation (Table III)
+  max_scenarios: ${profile.plan_max_scenarios}
+  samples: 20                 # best-of-N
+  eval_batch_size: 64
+  keep_going: true            # a failed cell is reported, the sweep goes on
+
+hydra:
+  launcher:
+    n_jobs: ${oc.env:CALIBRATION_JOBS,2}   # parallel jobs on the local cores
+    backend: loky
+  sweep:
+    dir: ${paths.runs_dir}/hydra/study
+    subdir: ${hydra.job.override_dirname}
+  job:
+    chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [experiment]
+planning:
+  workers: 1                  # jobs already run side by side

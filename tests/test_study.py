@@ -1,0 +1,111 @@
+"""The study driver: cells run once, are skipped when finished, resumed when interrupted;
+a two-job sweep end to end on tiny settings; planning a trained checkpoint; the report."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import mlflow
+import pandas as pd
+
+from calibration.config import compose_config
+from calibration.reporting.build import write_report
+from calibration.study import cell_key, run_cell
+
+TINY = [
+    "data=eth",
+    "profile.max_epochs=1",
+    "model.net.hidden_size=16",
+    "model.net.embedding_size=8",
+    "profile.plan_max_scenarios=1",
+    "planning.figures.pairs=[bottom_top]",
+]
+
+
+def study_cfg(tmp_path, tracking_uri, data_dir, *extra):
+    return compose_config(
+        "study",
+        [
+            f"paths.runs_dir={tmp_path}/runs",
+            f"paths.tracking_uri={tracking_uri}",
+            f"paths.data_dir={data_dir}",
+            "model=vlstm",
+            *TINY,
+            *extra,
+        ],
+    )
+
+
+def test_cell_runs_once_then_is_skipped_and_planned_on_demand(
+    tmp_path, tracking_uri, data_dir, capsys
+):
+    cfg = study_cfg(tmp_path, tracking_uri, data_dir, "loss=nll")
+    run_id = run_cell(cfg)
+    client = mlflow.MlflowClient(tracking_uri)
+    run = client.get_run(run_id)
+    assert run.data.tags["cell_complete"] == "true" and run.data.tags["cell_key"] == cell_key(cfg)
+    assert "test/mean_abs_desv" in run.data.metrics and "plan/success_rate" not in run.data.metrics
+
+    assert run_cell(cfg) == run_id and "skip" in capsys.readouterr().out
+    planned = study_cfg(tmp_path, tracking_uri, data_dir, "loss=nll", "study.plan=true")
+    assert cell_key(planned) == cell_key(cfg)  # planning does not change the trained cell
+    assert run_cell(planned) == run_id
+    run = client.get_run(run_id)
+    assert {"plan/success_rate", "plan/collision_rate", "plan/timeout_rate"} <= set(
+        run.data.metrics
+    )
+    episodes = pd.read_csv(f"{run.data.tags['plan_dir']}/episodes.csv")
+    assert len(episodes) == 4 and set(episodes["outcome"]) <= {"success", "collision", "timeout"}
+    assert len(client.search_runs([run.info.experiment_id])) == 1
+
+
+def test_interrupted_training_resumes_in_the_same_run(tmp_path, tracking_uri, data_dir):
+    cfg = study_cfg(tmp_path, tracking_uri, data_dir, "loss=cdf")
+    run_id = run_cell(cfg)
+    client = mlflow.MlflowClient(tracking_uri)
+    # simulate a crash after the last checkpoint: the run is FAILED, ckpt_best not yet recorded
+    client.delete_tag(run_id, "ckpt_best")
+    client.delete_tag(run_id, "cell_complete")
+    client.update_run(run_id, status="FAILED")
+    assert run_cell(cfg) == run_id
+    run = client.get_run(run_id)
+    assert run.info.status == "FINISHED" and run.data.tags["cell_complete"] == "true"
+
+
+def test_two_job_sweep_then_report(tmp_path, tracking_uri, data_dir):
+    args = [
+        sys.executable,
+        "-m",
+        "calibration.study",
+        "-m",
+        "model=vlstm",
+        "loss=nll,cdf",
+        f"paths.runs_dir={tmp_path}/runs",
+        f"paths.tracking_uri={tracking_uri}",
+        f"paths.data_dir={data_dir}",
+        *TINY,
+    ]
+    proc = subprocess.run(args, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    client = mlflow.MlflowClient(tracking_uri)
+    exp = client.get_experiment_by_name("calibration")
+    runs = client.search_runs([exp.experiment_id], "tags.cell_complete = 'true'")
+    assert sorted(r.data.tags["loss"] for r in runs) == ["cdf", "nll"]
+
+    again = subprocess.run(args, capture_output=True, text=True)
+    assert again.returncode == 0 and again.stdout.count("skip ") == 2
+
+    written = write_report(
+        compose_config(
+            "report",
+            [
+                f"paths.tracking_uri={tracking_uri}",
+                f"out_dir={tmp_path}/reports",
+                "allow_missing=true",
+            ],
+        )
+    )
+    assert (tmp_path / "reports" / "README.md") in written
+    appendix = (tmp_path / "reports" / "tables" / "appendix_vlstm.tex").read_text()
+    assert "mlflow" in appendix.lower() and "--" in appendix
