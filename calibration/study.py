@@ -18,10 +18,25 @@ import sys
 from pathlib import Path
 
 import hydra
+from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from calibration.tracking import prepare_tracking_uri
 from calibration.train import module_options
+
+
+class PrepareTrackingStore(Callback):
+    """Hydra callback: create / migrate the MLflow store once before parallel jobs start
+    (concurrent first use of a new sqlite database races on its schema migrations)."""
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        import mlflow
+
+        uri = prepare_tracking_uri(config.paths.tracking_uri)
+        mlflow.MlflowClient(tracking_uri=uri).search_experiments()
+
+    def on_run_start(self, config: DictConfig, **kwargs) -> None:
+        self.on_multirun_start(config)
 
 
 def cell_key(cfg: DictConfig) -> str:

@@ -5,7 +5,7 @@ defaults:
   - planning: default
   - _self_
   - experiment: null
-  - override hydra/launcher: joblib
+  - override hydra/launcher: local   # hydra/launcher=slurm on a cluster
 
 trainer:
   threads: 1                  # torch threads per job (jobs run side by side)
@@ -18,9 +18,9 @@ study:
   keep_going: true            # a failed cell is reported, the sweep goes on
 
 hydra:
-  launcher:
-    n_jobs: ${oc.env:CALIBRATION_JOBS,2}   # parallel jobs on the local cores
-    backend: loky
+  callbacks:
+    tracking_store:
+      _target_: calibration.study.PrepareTrackingStore
   sweep:
     dir: ${paths.runs_dir}/hydra/study
     subdir: ${hydra.job.override_dirname}

@@ -168,3 +168,32 @@ def test_cli_bad_input_is_one_clear_error(tmp_path, args, phrase, monkeypatch):
     assert proc.returncode != 0
     assert phrase in proc.stderr + proc.stdout
     assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("arch", ["vlstm", "slstm", "social_stgcnn", "dstigcn"])
+@pytest.mark.parametrize("loss", ["nll", "mhd", "cdf"])
+def test_every_architecture_and_loss_takes_an_optimiser_step_on_real_data(data_dir, arch, loss):
+    from calibration.data.datamodule import SceneDataset, collate_scenes
+    from calibration.data.splits import build_split
+    from calibration.forecaster import Forecaster
+    from calibration.train import module_options
+
+    cfg = compose_config("train", [f"model={arch}", f"loss={loss}", "data=zara"])
+    torch.manual_seed(0)
+    module = Forecaster(**module_options(cfg))
+    scenes = build_split(data_dir, "zara", "in_distribution")["train"]
+    batch = collate_scenes([SceneDataset(scenes)[i] for i in range(6)])
+    optimizer = module.configure_optimizers()
+    optimizer = optimizer["optimizer"] if isinstance(optimizer, dict) else optimizer
+    before = [p.detach().clone() for p in module.parameters()]
+    module.train()
+    disp, pos = module.distributions(batch)
+    gauss, target = module.in_space(batch, disp, pos)
+    loss_value = module.criterion(gauss.mean, gauss.cov, target, batch.step_mask)
+    optimizer.zero_grad()
+    loss_value.backward()
+    assert torch.isfinite(loss_value)
+    assert all(torch.isfinite(p.grad).all() for p in module.parameters() if p.grad is not None)
+    optimizer.step()
+    changed = sum(not torch.equal(a, p) for a, p in zip(before, module.parameters(), strict=True))
+    assert changed > 0
