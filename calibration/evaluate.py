@@ -53,8 +53,12 @@ def _from_weights(cfg: DictConfig):
     )
     uri = prepare_tracking_uri(cfg.paths.tracking_uri)
     client = mlflow.MlflowClient(tracking_uri=uri)
-    experiment = client.get_experiment_by_name(cfg.experiment)
-    exp_id = experiment.experiment_id if experiment else client.create_experiment(cfg.experiment)
+    experiment = client.get_experiment_by_name(cfg.paths.mlflow_experiment)
+    exp_id = (
+        experiment.experiment_id
+        if experiment
+        else client.create_experiment(cfg.paths.mlflow_experiment)
+    )
     tags = {
         "arch": arch,
         "loss": "published",

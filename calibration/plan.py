@@ -59,8 +59,8 @@ def plan_dataset(
     from calibration.planning import rollout_stem
     from calibration.planning.metrics import summarise
     from calibration.planning.plots import plot_rollout
-    from calibration.planning.runner import run_dataset
-    from calibration.planning.scenarios import dataset_scenarios, start_goal
+    from calibration.planning.runner import configured_scenarios, run_dataset
+    from calibration.planning.scenarios import start_goal
     from calibration.planning.simulator import simulate
 
     planner_cfg, sim_cfg = _configs(planning)
@@ -70,14 +70,7 @@ def plan_dataset(
     episodes.to_csv(tmp, index=False)
     tmp.replace(out_dir / "episodes.csv")
     summary = summarise(episodes)
-    scenarios = dataset_scenarios(
-        dataset,
-        data_dir,
-        sim_cfg.window_frames,
-        sim_cfg.window_stride,
-        sim_cfg.split_cut,
-        sim_cfg.split_val_share,
-    )
+    scenarios = configured_scenarios(dataset, data_dir, sim_cfg)
     predictor = spec()
     for index in planning.figures.scenarios:
         if index >= len(scenarios):
@@ -131,8 +124,8 @@ def new_run(cfg: DictConfig, tags: dict[str, str]) -> tuple[str, str]:
 
     uri = prepare_tracking_uri(cfg.paths.tracking_uri)
     client = mlflow.MlflowClient(tracking_uri=uri)
-    exp = client.get_experiment_by_name(cfg.experiment)
-    exp_id = exp.experiment_id if exp else client.create_experiment(cfg.experiment)
+    exp = client.get_experiment_by_name(cfg.paths.mlflow_experiment)
+    exp_id = exp.experiment_id if exp else client.create_experiment(cfg.paths.mlflow_experiment)
     run = client.create_run(
         exp_id,
         tags=tags | {"git_commit": git_commit()},

@@ -1,5 +1,6 @@
 """``python -m calibration.report [profile=quick] [allow_missing=false] [out_dir=reports]
-[experiment=calibration]``: the paper's tables and figures regenerated from MLflow runs.
+[paths.mlflow_experiment=calibration]``: the paper's tables and figures regenerated from
+MLflow runs.
 
 Reads MLflow only (see ``configs/report.yaml``); writes ``<out_dir>/README.md`` with the
 tables, the paper's claims checked, the left-out runs, and the files it lists.

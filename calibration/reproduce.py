@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> None:
     cfg = compose_config("study", [f"profile={profile}"])
     print(
         f"projected paper profile on this machine: "
-        f"{projected_paper_hours(cfg.paths.tracking_uri, cfg.experiment, profile)}"
+        f"{projected_paper_hours(cfg.paths.tracking_uri, cfg.paths.mlflow_experiment, profile)}"
     )
     sys.exit(report.returncode)
 

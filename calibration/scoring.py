@@ -13,9 +13,8 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import Tensor
-from torch.utils.data import DataLoader
 
-from calibration.data.datamodule import SceneDataset, collate_scenes
+from calibration.data.datamodule import scene_loader
 from calibration.data.windows import SceneSet
 from calibration.gaussian import Gaussian2D
 from calibration.losses import NLLLoss
@@ -43,7 +42,7 @@ def score(
     seed: int = 0,
 ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
     """Metrics over every (pedestrian, step) of ``scenes`` and the per-pedestrian predictions."""
-    loader = DataLoader(SceneDataset(scenes), batch_size=batch_size, collate_fn=collate_scenes)
+    loader = scene_loader(scenes, batch_size, shuffle=False)
     esv, ade, fde = DeltaESV(), ADE(), FDE()
     bon = BestOfN(n=n_samples, generator=seed)
     nll, nll_sum, nll_count = NLLLoss(), 0.0, 0

@@ -93,7 +93,7 @@ def run_cell(cfg: DictConfig) -> str:
     key = cell_key(cfg)
     uri = prepare_tracking_uri(cfg.paths.tracking_uri)
     client = mlflow.MlflowClient(tracking_uri=uri)
-    run = latest_cell_run(client, cfg.experiment, key)
+    run = latest_cell_run(client, cfg.paths.mlflow_experiment, key)
     cell = f"{cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/{cfg.split.name}/seed {cfg.seed}"
 
     def done(r) -> bool:

@@ -17,7 +17,6 @@ max_scenarios: null       # plan only the first few scenarios
 scene_file: null          # a user's four-column tracks file: one episode from start to goal
 start: null
 goal: null
-experiment: calibration
 
 hydra:
   run:

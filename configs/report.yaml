@@ -1,11 +1,10 @@
-# python -m calibration.report [profile=quick] [allow_missing=false] [out_dir=reports] [experiment=calibration]
+# python -m calibration.report [profile=quick] [allow_missing=false] [out_dir=reports] [paths.mlflow_experiment=calibration]
 # Reads MLflow only: the runs tagged profile=<profile.name> and space=<space>.
 defaults:
   - paths: default
   - profile: quick
   - _self_
 
-experiment: calibration
 space: position
 allow_missing: false   # true: render cells without a usable run as --, instead of refusing
 out_dir: reports

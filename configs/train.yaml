@@ -12,7 +12,6 @@ defaults:
 seed: 0
 space: position          # position | displacement: where losses and calibration metrics live
 ckpt_path: null          # .../last.ckpt resumes that training (same MLflow run)
-experiment: calibration  # MLflow experiment name
 windows:
   min_peds: 2            # a window needs this many pedestrians present in all 20 frames
 monitor: val/loss        # checkpoint selection metric (lower is better)

@@ -129,3 +129,22 @@ def test_download_from_a_folder_verifies_every_file(data_dir, tmp_path):
     (bad_source / "all_data" / "biwi_eth.txt").write_text("tampered\n")
     with pytest.raises(SystemExit, match="SHA-256"):
         download(str(bad_source), tmp_path)
+
+
+def test_size_buckets_cover_every_scene_once_and_cut_padding(data_dir):
+    from calibration.data.datamodule import SizeBucketSampler
+
+    scenes = build_split(data_dir, "univ", "in_distribution")["train"]
+    sizes = np.diff(scenes.ptr)
+    sampler = SizeBucketSampler(sizes, 16, shuffle=True, seed=0)
+    sampler.set_epoch(3)
+    batches = list(sampler)
+    assert sorted(i for b in batches for i in b) == list(range(len(sizes)))
+    sampler.set_epoch(3)
+    assert list(sampler) == batches  # same epoch, same batches (resumable)
+    padded = sum(len(b) * sizes[b].max() for b in batches)
+    rng = np.random.default_rng(0).permutation(len(sizes))
+    random_padded = sum(
+        len(rng[i : i + 16]) * sizes[rng[i : i + 16]].max() for i in range(0, len(rng), 16)
+    )
+    assert padded < 0.8 * random_padded

@@ -455,7 +455,7 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
     assert table["ours"].isna().sum() == 14 + 2 * 8  # the cell in tp_result, appendix row + AVE
 
     with pytest.raises(NoRunsError, match="no runs in MLflow experiment 'other'"):
-        write_report(compose_config("report", [*args, "experiment=other"]))
+        write_report(compose_config("report", [*args, "paths.mlflow_experiment=other"]))
 
 
 def test_cli_error_without_store(tmp_path):

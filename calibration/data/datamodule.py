@@ -8,7 +8,7 @@ import lightning as L
 import numpy as np
 import torch
 from torch import Tensor
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, Sampler
 
 from calibration import OBS_LEN
 from calibration.data.splits import build_split
@@ -69,6 +69,66 @@ def collate_scenes(items: list[tuple[int, np.ndarray, np.ndarray]]) -> SceneBatc
     )
 
 
+class SizeBucketSampler(Sampler[list[int]]):
+    """Batches of scenes with similar pedestrian counts, so little compute goes to padding.
+
+    Shuffling: a permutation seeded by (seed, epoch) — Lightning calls :meth:`set_epoch`, so a
+    resumed run sees the same batches — cut into pools of ``pool`` batches, each pool
+    sorted by scene size and split into batches, the batches then shuffled. Without shuffling:
+    scenes sorted by size.
+    """
+
+    def __init__(
+        self, sizes: np.ndarray, batch_size: int, shuffle: bool, seed: int = 0, pool: int = 20
+    ) -> None:
+        self.sizes = np.asarray(sizes)
+        self.batch_size = batch_size
+        self.shuffle = shuffle
+        self.seed = seed
+        self.pool = pool
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return -(-len(self.sizes) // self.batch_size)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __iter__(self):
+        if not self.shuffle:
+            order = np.argsort(self.sizes, kind="stable")
+            yield from (
+                order[i : i + self.batch_size].tolist()
+                for i in range(0, len(order), self.batch_size)
+            )
+            return
+        rng = np.random.default_rng((self.seed, self.epoch))
+        perm = rng.permutation(len(self.sizes))
+        step = self.batch_size * self.pool
+        batches = []
+        for i in range(0, len(perm), step):
+            chunk = perm[i : i + step]
+            chunk = chunk[np.argsort(self.sizes[chunk], kind="stable")]
+            batches += [
+                chunk[j : j + self.batch_size].tolist()
+                for j in range(0, len(chunk), self.batch_size)
+            ]
+        yield from (batches[k] for k in rng.permutation(len(batches)))
+
+
+def scene_loader(
+    scenes: SceneSet, batch_size: int, shuffle: bool, seed: int = 0, num_workers: int = 0
+) -> DataLoader:
+    """Batches of whole scenes, bucketed by size (see :class:`SizeBucketSampler`)."""
+    sampler = SizeBucketSampler(np.diff(scenes.ptr), batch_size, shuffle, seed)
+    return DataLoader(
+        SceneDataset(scenes),
+        batch_sampler=sampler,
+        collate_fn=collate_scenes,
+        num_workers=num_workers,
+    )
+
+
 class TrajectoryDataModule(L.LightningDataModule):
     """Train / val / test scene windows of one dataset under one split (see ``build_split``)."""
 
@@ -116,15 +176,8 @@ class TrajectoryDataModule(L.LightningDataModule):
 
     def _loader(self, part: str, shuffle: bool) -> DataLoader:
         self.setup()
-        generator = torch.Generator().manual_seed(self.seed) if shuffle else None
-        return DataLoader(
-            SceneDataset(self.parts[part]),
-            batch_size=self.batch_size if shuffle else self.eval_batch_size,
-            shuffle=shuffle,
-            generator=generator,
-            collate_fn=collate_scenes,
-            num_workers=self.num_workers,
-        )
+        size = self.batch_size if shuffle else self.eval_batch_size
+        return scene_loader(self.parts[part], size, shuffle, self.seed, self.num_workers)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", shuffle=True)

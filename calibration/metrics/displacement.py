@@ -179,22 +179,18 @@ class ADE(_MeanError):
     ``update(pred_pos [B, N, T, 2], target [B, N, T, 2], mask [B, N] | None)``.
     """
 
+    _error_sums = staticmethod(_ade_update)
+
     def update(self, pred_pos: Tensor, target: Tensor, mask: Tensor | None = None) -> None:
-        total, count = _ade_update(pred_pos, target, mask)
+        total, count = self._error_sums(pred_pos, target, mask)
         self.total += total
         self.count += count
 
 
-class FDE(_MeanError):
-    """Final displacement error of the mean trajectory.
+class FDE(ADE):
+    """Final displacement error of the mean trajectory (same ``update`` as :class:`ADE`)."""
 
-    ``update(pred_pos [B, N, T, 2], target [B, N, T, 2], mask [B, N] | None)``.
-    """
-
-    def update(self, pred_pos: Tensor, target: Tensor, mask: Tensor | None = None) -> None:
-        total, count = _fde_update(pred_pos, target, mask)
-        self.total += total
-        self.count += count
+    _error_sums = staticmethod(_fde_update)
 
 
 class BestOfN(Metric):

@@ -133,6 +133,18 @@ def run_scenarios(
     return episodes
 
 
+def configured_scenarios(dataset: str, data_dir: str | Path, sim_cfg: SimConfig) -> list[Scenario]:
+    """The dataset's scenarios under the simulator config's window and split options."""
+    return dataset_scenarios(
+        dataset,
+        data_dir,
+        sim_cfg.window_frames,
+        sim_cfg.window_stride,
+        sim_cfg.split_cut,
+        sim_cfg.split_val_share,
+    )
+
+
 def run_dataset(
     dataset: str,
     data_dir: str | Path,
@@ -149,14 +161,7 @@ def run_dataset(
     One row per episode (columns of :class:`Episode`, plus ``dataset`` first).
     """
     sim_cfg = sim_cfg or SimConfig()
-    scenarios = dataset_scenarios(
-        dataset,
-        data_dir,
-        sim_cfg.window_frames,
-        sim_cfg.window_stride,
-        sim_cfg.split_cut,
-        sim_cfg.split_val_share,
-    )
+    scenarios = configured_scenarios(dataset, data_dir, sim_cfg)
     if max_scenarios is not None:
         scenarios = scenarios[:max_scenarios]
     episodes = run_scenarios(

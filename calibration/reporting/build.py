@@ -60,7 +60,10 @@ def write_report(cfg: Mapping) -> list[Path]:
 
 def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     runset = load_runs(
-        str(cfg["paths"]["tracking_uri"]), cfg["experiment"], cfg["profile"]["name"], cfg["space"]
+        str(cfg["paths"]["tracking_uri"]),
+        cfg["paths"]["mlflow_experiment"],
+        cfg["profile"]["name"],
+        cfg["space"],
     )
     prov = runset.provenance
     log.info("%d runs matched %r, %d used", prov.matched, prov.query, prov.used)

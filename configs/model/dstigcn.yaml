@@ -12,7 +12,8 @@ train:
     weight_decay: 0.0001
     scheduler: {name: multistep, milestones: [50, 100], gamma: 0.5}
     epochs: 100
-    batch_size: 128
+    batch_size: 32     # scenes per forward; × accumulate = 128 scene graphs per step
+    accumulate: 4      # (attention maps grow with N², so 128 padded scenes at once cost GBs)
     gradient_clip: 10.0
   cdf:
     optimizer: adam
@@ -20,5 +21,6 @@ train:
     weight_decay: 0.0
     scheduler: null
     epochs: 600
-    batch_size: 128
+    batch_size: 32
+    accumulate: 4
     gradient_clip: null

@@ -4,3 +4,4 @@ runs_dir: runs
 checkpoints_dir: ${paths.runs_dir}/checkpoints
 # Embedded MLflow store; MLFLOW_TRACKING_URI points at another (e.g. a shared server).
 tracking_uri: ${oc.env:MLFLOW_TRACKING_URI,sqlite:///runs/mlflow.db}
+mlflow_experiment: calibration   # MLflow experiment of every run
