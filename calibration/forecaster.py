@@ -185,9 +185,7 @@ class CheckpointPredictor:
 
     def __init__(self, path: str | Path) -> None:
         self.module = load_forecaster(path)
-        self.tracking = dict(
-            torch.load(path, map_location="cpu", weights_only=True).get("tracking") or {}
-        )
+        self.tracking = read_tracking(path)
 
     @torch.no_grad()
     def predict(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -61,10 +61,21 @@ def latest_cell_run(client, experiment: str, key: str):
     return runs[0] if runs else None
 
 
+def readable(path: str | Path) -> bool:
+    """Whether ``path`` is a checkpoint torch can read (not missing, truncated or corrupted)."""
+    import torch
+
+    try:
+        torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # noqa: BLE001 - any unreadable file counts the same
+        return False
+    return True
+
+
 def resumable_checkpoint(run) -> str | None:
-    """``last.ckpt`` of an unfinished run, when it exists."""
+    """``last.ckpt`` of an unfinished run, when it exists and is readable."""
     last = Path(run.data.tags.get("ckpt_dir", "")) / "last.ckpt"
-    return str(last) if run.data.tags.get("ckpt_dir") and last.is_file() else None
+    return str(last) if run.data.tags.get("ckpt_dir") and readable(last) else None
 
 
 def evaluation_config(cfg: DictConfig, ckpt: str) -> DictConfig:
@@ -107,6 +118,16 @@ def run_cell(cfg: DictConfig) -> str:
     if run is not None and done(run):
         print(f"skip {cell}: finished in run {run.info.run_id}")
         return run.info.run_id
+    best = run.data.tags.get("ckpt_best") if run is not None else None
+    if best and not readable(best):
+        print(
+            f"cell {cell}: checkpoint {best} of run {run.info.run_id} is missing or corrupted; "
+            "that run is marked FAILED and the cell is trained again in a new run"
+        )
+        client.set_tag(run.info.run_id, "cell_error", f"unreadable checkpoint {best}")
+        client.set_tag(run.info.run_id, "cell_complete", "false")
+        client.update_run(run.info.run_id, status="FAILED")
+        run = None
     if run is None or "ckpt_best" not in run.data.tags:
         resume = resumable_checkpoint(run) if run is not None else None
         train_cfg = cfg.copy()

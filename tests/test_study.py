@@ -109,3 +109,19 @@ def test_two_job_sweep_then_report(tmp_path, tracking_uri, data_dir):
     assert (tmp_path / "reports" / "README.md") in written
     appendix = (tmp_path / "reports" / "tables" / "appendix_vlstm.tex").read_text()
     assert "mlflow" in appendix.lower() and "--" in appendix
+
+
+def test_corrupted_checkpoint_is_reported_and_the_cell_retrained(
+    tmp_path, tracking_uri, data_dir, capsys
+):
+    cfg = study_cfg(tmp_path, tracking_uri, data_dir, "loss=nll")
+    first = run_cell(cfg)
+    client = mlflow.MlflowClient(tracking_uri)
+    best = client.get_run(first).data.tags["ckpt_best"]
+    with open(best, "wb") as handle:
+        handle.write(b"truncated")
+    planned = study_cfg(tmp_path, tracking_uri, data_dir, "loss=nll", "study.plan=true")
+    second = run_cell(planned)
+    assert second != first and "missing or corrupted" in capsys.readouterr().out
+    assert client.get_run(first).info.status == "FAILED"
+    assert client.get_run(second).data.tags["cell_complete"] == "true"
