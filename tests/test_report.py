@@ -40,7 +40,7 @@ SMALL = TableSpec(
 )
 SMALL_LATEX = r"""\begin{table}[htbp]
 \centering
-\caption{Small. * = trained with the CDF loss. Bold: best of each architecture's group (lower errors, $\Delta$ESV closer to zero, higher SR and min. intrusion distance, lower rest). $\pm$: std over seeds where there are several; for planning, the standard error over episodes. --: no usable run.}
+\caption{Small. * = trained with the CDF loss. Bold: best of each architecture's group (lower errors, $\Delta$ESV closer to zero, higher SR and min. intrusion distance, lower rest). $\pm$: std over seeds where there are several; for planning, the standard error over episodes. --: no usable run, or undefined (navigation time and path length without a success, intrusion distance without an intrusion).}
 \label{tab:small}
 \begin{tabular}{llcc}
 \toprule

@@ -274,6 +274,11 @@ def _lookup(cells: pd.DataFrame) -> dict[tuple, tuple[float, float]]:
     return dict(zip(keys, zip(cells["mean"], cells["std"], strict=True), strict=True))
 
 
+#: Planning statistics undefined by construction (no successful / no intruding episode):
+#: printed as gaps, never a reason to refuse a table whose run exists.
+UNDEFINED_OK = frozenset({"nav_time_mean", "path_len_mean", "min_intr_dist_mean"})
+
+
 def missing_cells(cells: pd.DataFrame, spec: TableSpec) -> list[str]:
     """``dataset/arch/loss [setting] (what is missing)`` for every cell without a value."""
     have = {k for k, (mean, _) in _lookup(cells).items() if np.isfinite(mean)}
@@ -282,7 +287,12 @@ def missing_cells(cells: pd.DataFrame, spec: TableSpec) -> list[str]:
     for setting, dataset, (arch, loss) in itertools.product(
         spec.settings, spec.datasets, spec.methods
     ):
-        lacking = [m for m in spec.columns if (setting, dataset, arch, loss, m) not in have]
+        cell = (setting, dataset, arch, loss)
+        lacking = [
+            m
+            for m in spec.columns
+            if (*cell, m) not in have and not (m in UNDEFINED_OK and cell in cells_with_values)
+        ]
         if lacking:
             where = f" {setting}" if len(spec.settings) > 1 else ""
             what = (
@@ -355,7 +365,8 @@ def notes(latex: bool) -> str:
         f"* = trained with the CDF loss. Bold: best of each architecture's group (lower "
         f"errors, {desv} closer to zero, higher SR and min. intrusion distance, lower "
         f"rest). {pm}: std over seeds where there are several; for planning, the standard "
-        f"error over episodes. {MISSING}: no usable run."
+        f"error over episodes. {MISSING}: no usable run, or undefined (navigation time and "
+        f"path length without a success, intrusion distance without an intrusion)."
     )
 
 
