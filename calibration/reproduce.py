@@ -10,6 +10,7 @@ skips finished cells and resumes interrupted ones. Other arguments go to every s
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -57,11 +58,12 @@ def projected_paper_hours(tracking_uri: str, experiment: str, profile: str) -> s
     if not counted:
         return "no timed runs to project from"
     seeds = len(PAPER_SEEDS.split(","))
+    jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
     hours = total_s * seeds / 3600
     return (
-        f"{hours:,.0f} CPU-core-hours of training for the paper profile ({counted} cells × "
-        f"{seeds} seeds at the paper's epochs, from measured batch times; divide by the "
-        "parallel jobs; planning every scenario comes on top)"
+        f"about {hours / jobs:,.0f} h wall on {jobs} parallel jobs ({hours:,.0f} job-hours) of "
+        f"training: {counted} cells × {seeds} seeds at the paper's epochs, from the batch times "
+        "measured in this run; planning every scenario comes on top"
     )
 
 
