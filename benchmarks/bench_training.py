@@ -13,7 +13,7 @@ import time
 
 import torch
 
-from calibration.data.datamodule import SceneDataset, collate_scenes
+from calibration.data.datamodule import scene_loader
 from calibration.data.splits import build_split
 from calibration.gaussian import Gaussian2D
 from calibration.losses import NLLLoss
@@ -70,17 +70,12 @@ def main() -> None:
             print(f"  {dataset:6s} {split:16s} {dt:6.2f} s   {sizes}")
 
     scenes = build_split(data_dir, args.dataset, "in_distribution")["train"]
-    dataset = SceneDataset(scenes)
-    gen = torch.Generator().manual_seed(0)
-    order = torch.randperm(len(dataset), generator=gen).tolist()
-    batches = [
-        collate_scenes([dataset[j] for j in order[i : i + args.batch_size]])
-        for i in range(0, len(order), args.batch_size)
-    ]
+    batches = list(scene_loader(scenes, args.batch_size, shuffle=True, seed=0))
     print(
         f"\ntraining throughput on {args.dataset} in-distribution train "
         f"({len(scenes)} scenes, {scenes.num_sequences} sequences, {args.batch_size} scenes "
-        f"per step, {torch.get_num_threads()} threads, {args.seconds:.0f} s each)"
+        f"per step, size-bucketed as in training, {torch.get_num_threads()} threads, "
+        f"{args.seconds:.0f} s each)"
     )
     print(f"  {'model':14s} {'seq/s':>10s} {'scenes/s':>10s}   anchor")
     for name in ARCHITECTURES:
