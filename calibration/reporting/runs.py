@@ -169,7 +169,7 @@ def load_runs(tracking_uri: str, experiment: str, profile: str, space: str) -> R
     if not records:
         raise NoRunsError(
             f"no runs in MLflow experiment '{experiment}' at {tracking_uri} match "
-            f'"{query}"; {make} (or choose profile=, space=, experiment=).'
+            f'"{query}"; {make} (or choose profile=, space=, paths.mlflow_experiment=).'
         )
     runs, excluded = select_runs(pd.DataFrame(records))
     commits = tuple(sorted({c for c in runs["git_commit"] if isinstance(c, str)}))
