@@ -1,8 +1,11 @@
-"""Which scene files make up each dataset, and where the data root is."""
+"""Which scene files make up each dataset, and where each lies under the data root.
+
+The data root itself is the config value ``paths.data_dir``: ``CALIBRATION_DATA`` when set,
+else ``data/eth_ucy`` (``configs/paths/default.yaml``).
+"""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 #: The paper's four datasets, plus zara1 / zara2 for the conventional five-split protocol.
@@ -29,11 +32,6 @@ def scenes_of(dataset: str) -> tuple[str, ...]:
             f"unknown dataset {dataset!r}; choose one of {sorted(DATASETS)} (data=<name>)."
         )
     return DATASETS[dataset]
-
-
-def resolve_data_dir(configured: str | Path) -> Path:
-    """The data root: ``CALIBRATION_DATA`` when set, else the configured ``paths.data_dir``."""
-    return Path(os.environ.get("CALIBRATION_DATA") or configured).expanduser()
 
 
 def scene_file(data_dir: str | Path, scene: str, part: str = "all_data") -> Path:
