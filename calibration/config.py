@@ -1,7 +1,11 @@
-"""Compose the project's Hydra configs (``configs/``) outside ``@hydra.main`` (tests, drivers)."""
+"""The project's Hydra configs (``configs/``): composing them outside ``@hydra.main`` (tests,
+drivers) and the entry points' handling of user errors."""
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from omegaconf import DictConfig
@@ -17,3 +21,13 @@ def compose_config(name: str, overrides: list[str] = ()) -> DictConfig:
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
         return compose(name, overrides=list(overrides))
+
+
+@contextmanager
+def user_errors_exit() -> Iterator[None]:
+    """A user error (bad option, file, checkpoint) ends the command as one line, exit code 1."""
+    try:
+        yield
+    except (ValueError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(1)

@@ -9,11 +9,12 @@ split=leave_one_out out_dir=<dir>`` does the same for a published state_dict, in
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
+
+from calibration.config import user_errors_exit
 
 
 def _from_checkpoint(cfg: DictConfig):
@@ -117,11 +118,8 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
 
 @hydra.main(config_path="../configs", config_name="evaluate", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    try:
+    with user_errors_exit():
         evaluate(cfg)
-    except (ValueError, FileNotFoundError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(1)
 
 
 if __name__ == "__main__":

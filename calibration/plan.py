@@ -10,12 +10,12 @@ episode in a user's own scene.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from calibration.config import user_errors_exit
 from calibration.tracking import git_commit, log_to_run, prepare_tracking_uri
 
 
@@ -200,11 +200,8 @@ def plan_own_scene(cfg: DictConfig) -> dict:
 
 @hydra.main(config_path="../configs", config_name="plan", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    try:
+    with user_errors_exit():
         plan(cfg)
-    except (ValueError, FileNotFoundError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(1)
 
 
 if __name__ == "__main__":

@@ -8,22 +8,20 @@ tables, the paper's claims checked, the left-out runs, and the files it lists.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
+
+from calibration.config import user_errors_exit
 
 
 @hydra.main(config_path="../configs", config_name="report", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     from calibration.reporting import write_report
 
-    try:
+    with user_errors_exit():
         paths = write_report(cfg)
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(1)
     print(f"wrote {len(paths)} files; start at {Path(cfg.out_dir) / 'README.md'}")
 
 

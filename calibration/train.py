@@ -7,12 +7,12 @@ resumes the same run.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from calibration.config import user_errors_exit
 from calibration.tracking import git_commit, prepare_tracking_uri
 
 
@@ -176,11 +176,8 @@ def train(cfg: DictConfig, extra_tags: dict[str, str] | None = None) -> dict[str
 
 @hydra.main(config_path="../configs", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    try:
+    with user_errors_exit():
         train(cfg)
-    except (ValueError, FileNotFoundError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(1)
 
 
 if __name__ == "__main__":
