@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from calibration import PRED_LEN
 from calibration.data.datamodule import SceneBatch
 from calibration.gaussian import Gaussian2D
 from calibration.losses import NLLLoss, build_loss
@@ -60,13 +61,26 @@ class Forecaster(L.LightningModule):
         self.val_fde = FDE()
 
     def forward(self, obs: Tensor, mask: Tensor) -> Gaussian2D:
-        """Per-step displacement Gaussians, leading shape ``[B, N, 12]``."""
-        return Gaussian2D.from_raw(self.net(obs, mask))
+        """Per-step displacement Gaussians of the horizon, leading shape ``[B, N, 12]``."""
+        return Gaussian2D.from_raw(self.net(obs, mask)[:, :, -PRED_LEN:])
 
-    def distributions(self, batch: SceneBatch) -> tuple[Gaussian2D, Gaussian2D]:
-        """(displacement, position) Gaussians of a batch, leading shape ``[B, N, 12]``."""
-        disp = self(batch.obs, batch.mask)
-        return disp, disp.cumulate(batch.obs[:, :, -1], dim=2)
+    def distributions(self, batch: SceneBatch) -> tuple[Gaussian2D, Gaussian2D, Tensor]:
+        """(displacement, position) Gaussians of the horizon, leading shape ``[B, N, 12]``, and
+        the raw outputs for the observed transitions (``[B, N, S, 5]``, S = 0 unless the
+        architecture was built with ``score_observed``)."""
+        raw = self.net(batch.obs, batch.mask)
+        disp = Gaussian2D.from_raw(raw[:, :, -PRED_LEN:])
+        return disp, disp.cumulate(batch.obs[:, :, -1], dim=2), raw[:, :, :-PRED_LEN]
+
+    def observed_loss(self, batch: SceneBatch, raw: Tensor) -> Tensor:
+        """Loss on the one-step predictions ``raw [B, N, S, 5]`` of observed displacements 2..S+1.
+        One-step predictions start from true positions, so position and displacement space
+        coincide up to a shift, which none of the losses sees; they are scored as displacements.
+        """
+        gauss = Gaussian2D.from_raw(raw)
+        target = batch.obs.diff(dim=2)[:, :, 1:]
+        mask = batch.mask[..., None].expand(*batch.mask.shape, raw.shape[2])
+        return self.criterion(gauss.mean, gauss.cov, target, mask)
 
     def in_space(
         self, batch: SceneBatch, disp: Gaussian2D, pos: Gaussian2D
@@ -78,10 +92,15 @@ class Forecaster(L.LightningModule):
         return disp, path[:, :, 1:] - path[:, :, :-1]
 
     def _shared_step(self, batch: SceneBatch, stage: str) -> Tensor:
-        disp, pos = self.distributions(batch)
+        disp, pos, observed = self.distributions(batch)
         gauss, target = self.in_space(batch, disp, pos)
         step_mask = batch.step_mask
         loss = self.criterion(gauss.mean, gauss.cov, target, step_mask)
+        if stage == "train" and observed.shape[2]:  # horizon and observation steps weigh alike
+            steps = observed.shape[2]
+            loss = (PRED_LEN * loss + steps * self.observed_loss(batch, observed)) / (
+                PRED_LEN + steps
+            )
         n_scenes = batch.obs.shape[0]
         self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=n_scenes)
         if stage != "train":

@@ -187,7 +187,7 @@ def test_every_architecture_and_loss_takes_an_optimiser_step_on_real_data(data_d
     optimizer = optimizer["optimizer"] if isinstance(optimizer, dict) else optimizer
     before = [p.detach().clone() for p in module.parameters()]
     module.train()
-    disp, pos = module.distributions(batch)
+    disp, pos, _ = module.distributions(batch)
     gauss, target = module.in_space(batch, disp, pos)
     loss_value = module.criterion(gauss.mean, gauss.cov, target, batch.step_mask)
     optimizer.zero_grad()
@@ -197,3 +197,25 @@ def test_every_architecture_and_loss_takes_an_optimiser_step_on_real_data(data_d
     optimizer.step()
     changed = sum(not torch.equal(a, p) for a, p in zip(before, module.parameters(), strict=True))
     assert changed > 0
+
+
+@pytest.mark.parametrize("arch", ["vlstm", "slstm"])
+def test_lstms_can_also_score_the_observed_transitions(data_dir, arch):
+    from calibration.data.datamodule import SceneDataset, collate_scenes
+    from calibration.data.splits import build_split
+    from calibration.forecaster import Forecaster
+    from calibration.train import module_options
+
+    scenes = build_split(data_dir, "zara", "in_distribution")["train"]
+    batch = collate_scenes([SceneDataset(scenes)[i] for i in range(4)])
+    losses, horizons = [], []
+    for flag in (False, True):
+        cfg = compose_config("train", [f"model={arch}", f"model.net.score_observed={flag}"])
+        torch.manual_seed(0)
+        module = Forecaster(**module_options(cfg)).eval()  # eval: dropout off, same weights
+        disp, _, observed = module.distributions(batch)
+        assert observed.shape[2] == (6 if flag else 0)
+        horizons.append(disp.mean)
+        losses.append(module.training_step(batch, 0))
+    torch.testing.assert_close(horizons[0], horizons[1])  # the horizon is unchanged
+    assert not torch.isclose(losses[0], losses[1])  # the observed steps enter the loss

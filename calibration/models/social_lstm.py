@@ -56,9 +56,11 @@ class SocialLSTM(nn.Module):
         neighborhood_size: float = 8.0,
         dropout: float = 0.5,
         pred_len: int = PRED_LEN,
+        score_observed: bool = False,
     ) -> None:
         super().__init__()
         self.pred_len = pred_len
+        self.score_observed = score_observed
         self.hidden_size = hidden_size
         self.grid_size = grid_size
         self.neighborhood_size = neighborhood_size
@@ -85,17 +87,21 @@ class SocialLSTM(nn.Module):
         return h.view(b, n, -1), c.view(b, n, -1)
 
     def forward(self, obs: Tensor, mask: Tensor) -> Tensor:
-        """``obs [B, N, T_obs, 2]`` positions, ``mask [B, N]`` → raw ``[B, N, pred_len, 5]``."""
+        """``obs [B, N, T_obs, 2]`` positions, ``mask [B, N]`` → raw ``[B, N, pred_len, 5]``;
+        with ``score_observed`` the one-step predictions of the observed transitions come first
+        (``[B, N, T_obs - 2 + pred_len, 5]``), as for :class:`VanillaLSTM`."""
         check_scenes(obs, mask)
         mask = mask.bool()
         obs = torch.where(mask[:, :, None, None], obs, 0.0)
         disp = obs.diff(dim=2)
         h = obs.new_zeros(*obs.shape[:2], self.hidden_size)
         state = (h, torch.zeros_like(h))
+        outputs = []
         for t in range(disp.shape[2]):
             state = self._step(disp[:, :, t], obs[:, :, t + 1], state, mask)
+            if self.score_observed and t + 1 < disp.shape[2]:
+                outputs.append(self.output(state[0]))  # predicts observed displacement t + 2
         pos = obs[:, :, -1]
-        outputs = []
         for k in range(self.pred_len):
             raw = self.output(state[0])
             outputs.append(raw)

@@ -2,6 +2,8 @@
 quancore/social-lstm): per-step displacement → Linear 2→64 → ReLU → Dropout 0.5 →
 LSTMCell(64, 128) → Linear 128→5. Observed displacements are fed during the observation;
 over the horizon the predicted mean displacements are fed back (no teacher forcing).
+``score_observed=True`` also returns the one-step predictions of the observed transitions
+(as the original scores them too): raw ``[B, N, T_obs - 2 + pred_len, 5]``, horizon last.
 """
 
 from __future__ import annotations
@@ -23,9 +25,11 @@ class VanillaLSTM(nn.Module):
         hidden_size: int = 128,
         dropout: float = 0.5,
         pred_len: int = PRED_LEN,
+        score_observed: bool = False,
     ) -> None:
         super().__init__()
         self.pred_len = pred_len
+        self.score_observed = score_observed
         self.hidden_size = hidden_size
         self.input_embedding = nn.Sequential(
             nn.Linear(2, embedding_size), nn.ReLU(), nn.Dropout(dropout)
@@ -34,18 +38,22 @@ class VanillaLSTM(nn.Module):
         self.output = nn.Linear(hidden_size, 5)
 
     def forward(self, obs: Tensor, mask: Tensor) -> Tensor:
-        """``obs [B, N, T_obs, 2]``, ``mask [B, N]`` → raw ``[B, N, pred_len, 5]``."""
+        """``obs [B, N, T_obs, 2]``, ``mask [B, N]`` → raw ``[B, N, pred_len, 5]`` (see the
+        module docstring for ``score_observed``)."""
         check_scenes(obs, mask)
         mask = mask.bool()
         disp = obs[mask].diff(dim=1)  # [P, T_obs - 1, 2], real pedestrians only
         h = disp.new_zeros(len(disp), self.hidden_size)
         c = torch.zeros_like(h)
+        outputs = []
         for t in range(disp.shape[1]):
             h, c = self.cell(self.input_embedding(disp[:, t]), (h, c))
-        outputs = [self.output(h)]
+            if self.score_observed and t + 1 < disp.shape[1]:
+                outputs.append(self.output(h))  # predicts observed displacement t + 2
+        outputs.append(self.output(h))
         for _ in range(self.pred_len - 1):
             h, c = self.cell(self.input_embedding(outputs[-1][:, :2]), (h, c))
             outputs.append(self.output(h))
-        raw = obs.new_zeros(*mask.shape, self.pred_len, 5)
+        raw = obs.new_zeros(*mask.shape, len(outputs), 5)
         raw[mask] = torch.stack(outputs, 1)
         return raw

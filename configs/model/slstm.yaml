@@ -6,6 +6,7 @@ net:
   grid_size: 4
   neighborhood_size: 8.0
   dropout: 0.5
+  score_observed: false   # true: also score the observed transitions (the original does)
 beta: 1.0            # CDF-loss weight (paper, Implementation Details)
 train:
   nll:               # the original's settings: RMSprop 1e-3, 200 epochs, 10 scenes per step

@@ -4,6 +4,7 @@ net:
   embedding_size: 64
   hidden_size: 128
   dropout: 0.5
+  score_observed: false   # true: also score the observed transitions (the original does)
 beta: 2.0            # CDF-loss weight (paper, Implementation Details)
 train:
   nll:               # the original's settings: RMSprop 1e-3, 200 epochs, 10 scenes per step
