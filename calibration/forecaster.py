@@ -86,10 +86,8 @@ class Forecaster(L.LightningModule):
         self, batch: SceneBatch, disp: Gaussian2D, pos: Gaussian2D
     ) -> tuple[Gaussian2D, Tensor]:
         """The Gaussian and target ``[B, N, 12, 2]`` of the configured space."""
-        if self.hparams.space == "position":
-            return pos, batch.fut
-        path = torch.cat((batch.obs[:, :, -1:], batch.fut), dim=2)
-        return disp, path[:, :, 1:] - path[:, :, :-1]
+        space = self.hparams.space
+        return (pos if space == "position" else disp), batch.targets(space)
 
     def _shared_step(self, batch: SceneBatch, stage: str) -> Tensor:
         disp, pos, observed = self.distributions(batch)

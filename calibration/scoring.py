@@ -24,14 +24,6 @@ from calibration.metrics import ADE, FDE, BestOfN, DeltaESV
 PredictFn = Callable[[Tensor, Tensor], Gaussian2D]
 
 
-def targets_in_space(obs: Tensor, fut: Tensor, space: str) -> Tensor:
-    """Targets ``[B, N, 12, 2]``: future positions, or per-step displacements."""
-    if space == "position":
-        return fut
-    path = torch.cat((obs[:, :, -1:], fut), dim=2)
-    return path[:, :, 1:] - path[:, :, :-1]
-
-
 @torch.no_grad()
 def score(
     predict: PredictFn,
@@ -54,7 +46,7 @@ def score(
         disp = predict(batch.obs, batch.mask)
         pos = disp.cumulate(batch.obs[:, :, -1], dim=2)
         gauss = pos if space == "position" else disp
-        target = targets_in_space(batch.obs, batch.fut, space)
+        target = batch.targets(space)
         step_mask = batch.step_mask
         esv.update(gauss.mean, gauss.cov, target, step_mask)
         ade.update(pos.mean, batch.fut, batch.mask)

@@ -29,6 +29,12 @@ class SceneBatch:
     ped_ids: Tensor
     scene_index: Tensor
 
+    def targets(self, space: str) -> Tensor:
+        """Targets ``[B, N, 12, 2]``: future positions, or per-step displacements."""
+        if space == "position":
+            return self.fut
+        return torch.cat((self.obs[:, :, -1:], self.fut), dim=2).diff(dim=2)
+
     @property
     def step_mask(self) -> Tensor:
         """mask expanded over predicted steps: ``[B, N, 12]``."""
