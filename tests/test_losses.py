@@ -92,7 +92,15 @@ def test_mhd_is_nll_plus_ten_mean_distance():
 
 # --- masking, gradients, registry --------------------------------------------------------
 
-ALL_LOSSES = [NLLLoss(), MHDLoss(), CDFLoss(beta=2.0), CDFLoss(beta=1.0, mean_term="mse")]
+ALL_LOSSES = [
+    NLLLoss(),
+    MHDLoss(),
+    CDFLoss(beta=2.0),
+    CDFLoss(beta=1.0, mean_term="mse"),
+    CDFLoss(beta=2.0, grid="level"),
+    CDFLoss(beta=2.0, pooling="scene"),
+    CDFLoss(beta=2.0, grid="level", pooling="scene"),
+]
 
 
 @pytest.mark.parametrize("loss", ALL_LOSSES, ids=lambda m: repr(m))
@@ -137,6 +145,9 @@ def test_build_loss_by_name_and_errors():
         build_loss("cdf")
     with pytest.raises(ValueError, match="mean_term"):
         build_loss("cdf", beta=1.0, mean_term="l1")
+    for option in ("grid", "pooling"):
+        with pytest.raises(ValueError, match=rf"unknown {option} 'x'.*loss\.{option}=<name>"):
+            build_loss("cdf", beta=1.0, **{option: "x"})
 
 
 def test_shape_and_empty_mask_errors():
@@ -185,11 +196,12 @@ def calibrated_inputs(n, scale, seed):
     return g.mean, g.cov * scale, target, torch.ones(1, n, 2, dtype=torch.bool)
 
 
-def test_cdf_term_small_when_calibrated_large_when_not():
-    loss = CDFLoss(beta=1.0)
-    _, calibrated, _ = loss.terms(*calibrated_inputs(4000, 1.0, seed=6))
-    _, wide, _ = loss.terms(*calibrated_inputs(4000, 4.0, seed=6))
-    _, narrow, _ = loss.terms(*calibrated_inputs(4000, 0.25, seed=6))
+@pytest.mark.parametrize("grid", ["paper", "level"])
+def test_cdf_term_small_when_calibrated_large_when_not(grid):
+    loss = CDFLoss(beta=1.0, grid=grid)
+    calibrated = loss.terms(*calibrated_inputs(4000, 1.0, seed=6)).cdf
+    wide = loss.terms(*calibrated_inputs(4000, 4.0, seed=6)).cdf
+    narrow = loss.terms(*calibrated_inputs(4000, 0.25, seed=6)).cdf
     assert (calibrated < 0.02).all()
     assert (wide > 0.1).all() and (narrow > 0.05).all()
 
@@ -219,13 +231,13 @@ def test_truncated_equals_dense_with_a_huge_distance():
     )
 
 
-def test_steps_without_pedestrians_are_skipped():
+@pytest.mark.parametrize("grid", ["paper", "level"])
+def test_steps_without_pedestrians_are_skipped(grid):
     mean, cov, target, mask = make_inputs(B=2, N=4, T=3, seed=9)
     mask[:, :, 1] = False
     keep = [0, 2]
-    loss = CDFLoss(beta=2.0)
-    steps, _, _ = loss.terms(mean, cov, target, mask)
-    assert steps.tolist() == keep
+    loss = CDFLoss(beta=2.0, grid=grid)
+    assert loss.terms(mean, cov, target, mask).step.tolist() == keep
     full = loss(mean, cov, target, mask)
     part = loss(mean[:, :, keep], cov[:, :, keep], target[:, :, keep], mask[:, :, keep])
     assert torch.allclose(full, part, atol=1e-14)
@@ -234,8 +246,9 @@ def test_steps_without_pedestrians_are_skipped():
 def test_cdf_loss_guards_non_finite_and_inexact_distances():
     mean, cov, target, mask = make_inputs(seed=10)
     cov[0, 0, 0] = 0.0  # valid entry with a singular covariance
-    with pytest.raises(ValueError, match="NaN or infinite"):
-        CDFLoss(beta=1.0)(mean, cov, target, mask)
+    for grid in ("paper", "level"):
+        with pytest.raises(ValueError, match="NaN or infinite"):
+            CDFLoss(beta=1.0, grid=grid)(mean, cov, target, mask)
     d2 = torch.tensor([1.0, 1e14], dtype=torch.float64)  # 1e16 bins: indices inexact in float64
     with pytest.raises(ValueError, match=r"2\*\*53"):
         cdf_error(d2, torch.zeros(2, dtype=torch.long), torch.tensor([2]), 0.01, 0.005)
@@ -308,3 +321,76 @@ def test_one_huge_distance_costs_nothing_and_equals_reference():
     assert abs(ours.item() - ref.item() / k) < 1e-12
     assert torch.allclose(ours_d2.grad, ref_d2.grad, rtol=1e-6, atol=1e-9)
     assert ref_d2.grad.abs().min() > 1e-3  # every distance, the outlier too, has a gradient
+
+
+# --- level grid --------------------------------------------------------------------------
+
+
+def dense_level_loss(mean, cov, target, mask, beta, levels=100, width=0.01):
+    """Obvious reference: per step, a loop over the levels of the smoothed empirical CDF."""
+    per_step = []
+    for t in range(mean.shape[2]):
+        m = mask[:, :, t]
+        if not m.any():
+            continue
+        mu, x = mean[:, :, t][m], target[:, :, t][m]
+        u = 1 - torch.exp(-squared_mahalanobis(mu, cov[:, :, t][m], x) / 2)
+        errors = []
+        for j in range(levels):
+            p = (j + 0.5) / levels
+            errors.append((torch.sigmoid((p - u) / width).mean() - p).abs())
+        per_step.append(beta * torch.stack(errors).mean() + (x - mu).norm(dim=-1).mean())
+    return torch.stack(per_step).mean()
+
+
+@pytest.mark.parametrize("levels, width", [(100, 0.01), (7, 0.2)])
+def test_level_grid_equals_dense_reference(levels, width):
+    inputs = make_inputs(B=2, N=6, T=3, seed=13)
+    loss = CDFLoss(beta=2.0, grid="level", levels=levels, level_width=width)
+    assert_same_value_and_grad(
+        loss, lambda m, c, x, k: dense_level_loss(m, c, x, k, 2.0, levels, width), inputs
+    )
+
+
+def test_level_grid_tends_to_mean_abs_desv_per_step():
+    """As the sigmoid narrows, L_CDF,t on 100 levels is step t's mean |ΔESV| (the metric)."""
+    from calibration.metrics.esv import delta_esv
+
+    mean, cov, target, mask = make_inputs(B=4, N=50, T=3, seed=14, p_valid=0.8)
+    terms = CDFLoss(beta=1.0, grid="level", level_width=1e-9).terms(mean, cov, target, mask)
+    for t, value in zip(terms.step.tolist(), terms.cdf.tolist(), strict=True):
+        m = mask[:, :, t]
+        metric = delta_esv(mean[:, :, t][m], cov[:, :, t][m], target[:, :, t][m])
+        assert abs(value - metric["mean_abs_desv"].item()) < 1e-6  # the metric is float32
+
+
+def test_level_grid_ignores_a_huge_distance_beyond_its_level():
+    """No max-D dependence: an outlier at D = 60 (u = 1 − 1e-13) or D = 10⁸ weighs the same."""
+    near = placed_inputs([[0.1, 0.7, 1.5, 2.2, 60.0]])
+    far = placed_inputs([[0.1, 0.7, 1.5, 2.2, 1e8]])
+    loss = CDFLoss(beta=1.0, grid="level")
+    assert abs(loss.terms(*near).cdf.item() - loss.terms(*far).cdf.item()) < 1e-10
+
+
+# --- pooling -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("grid", ["paper", "level"])
+def test_scene_pooling_is_the_mean_of_per_scene_losses(grid):
+    mean, cov, target, mask = make_inputs(B=4, N=5, T=3, seed=15)
+    mask[2] = False  # a scene without pedestrians does not count
+    mask[1, :, 0] = False  # nor does a step without pedestrians within its scene
+    pooled = CDFLoss(beta=2.0, grid=grid, pooling="scene")
+    single = CDFLoss(beta=2.0, grid=grid)  # one scene at a time: both poolings agree
+    a = leaf(mean, cov, target)
+    b = leaf(mean, cov, target)
+    value = pooled(*a, mask)
+    scenes = [s for s in range(4) if mask[s].any()]
+    ref = torch.stack([single(*(t[s : s + 1] for t in b), mask[s : s + 1]) for s in scenes])
+    ref = ref.mean()
+    value.backward()
+    ref.backward()
+    assert abs(value.item() - ref.item()) < 1e-12
+    for ga, gb in zip(a, b, strict=True):
+        assert torch.allclose(ga.grad, gb.grad, atol=1e-12)
+    assert abs(value.item() - single(mean, cov, target, mask).item()) > 1e-3  # not pooled

@@ -40,11 +40,31 @@ is a count), which is exact. Time and memory are O(distances · W), whatever max
 over-confident outlier at D = 10⁸ means 10¹⁰ bins but no extra work); no loop over steps,
 pedestrians or bins. Everything is float64, and bin indices must stay exact in it: a grid
 beyond 2⁵³ bins (D ≳ 9e13 at bin_step 0.01) is refused.
+
+Level grid (``grid="level"``, beyond the paper)
+-----------------------------------------------
+The paper's bins are even in d² up to max D, so with heavy-tailed residuals most of them lie
+in the tail. The level grid compares instead the smooth empirical CDF of the confidence levels
+u_i = 1 − exp(−D_i / 2) (uniform on [0, 1] when calibrated) with the identity on L even
+levels p_j = (j − ½) / L::
+
+    F̂(p_j) = mean_i σ((p_j − u_i) / level_width),   L_CDF,t = mean_j |F̂(p_j) − p_j|
+
+For L = 100 these are the levels of mean |ΔESV|, which the loss tends to as level_width → 0.
+Cost O(distances · L), whatever max D is; no max-D dependence at all.
+
+Pooling
+-------
+``pooling="batch"`` (default) pools the pedestrians of all scenes of the batch per step, as
+above. ``pooling="scene"`` computes one L_CDF and one mean term per scene and step, averages
+them over that scene's steps and then over the batch's scenes: the original implementations'
+loop of one scene per forward pass, with the losses of a batch's scenes averaged.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
@@ -54,6 +74,8 @@ from calibration.losses.nll import valid_entries
 TAIL_LOGIT = 40.0
 MAX_GRID_BINS = 2**53
 MEAN_TERMS = ("l2", "mse")
+GRIDS = ("paper", "level")
+POOLINGS = ("batch", "scene")
 
 
 def window_half_width(bin_step: float, temperature: float) -> int:
@@ -65,14 +87,18 @@ def window_half_width(bin_step: float, temperature: float) -> int:
     return max(0, math.ceil(math.sqrt(TAIL_LOGIT * temperature) / bin_step - 0.5))
 
 
+def raise_non_finite() -> None:
+    raise ValueError(
+        "a squared Mahalanobis distance is NaN or infinite: check the predicted covariances."
+    )
+
+
 def grid_bins(d2: Tensor, group: Tensor, n_groups: int, bin_step: float) -> Tensor:
     """Bins k_s = ⌊max D / bin_step⌋ + 1 of each group's grid ``[n_groups]`` (int64)."""
     dmax = d2.new_zeros(n_groups).scatter_reduce(0, group, d2.detach(), "amax", include_self=False)
     dmax_host = dmax.tolist()
     if not all(math.isfinite(v) for v in dmax_host):
-        raise ValueError(
-            "a squared Mahalanobis distance is NaN or infinite: check the predicted covariances."
-        )
+        raise_non_finite()
     bins = [math.floor(max(v, 0.0) / bin_step) + 1 for v in dmax_host]
     if max(bins) > MAX_GRID_BINS:
         raise ValueError(
@@ -191,6 +217,23 @@ def cdf_error(
     return (total + gaps.new_zeros(n_groups).index_add(0, gap_grp, gaps)) / bins
 
 
+def level_cdf_error(
+    d2: Tensor, group: Tensor, count: Tensor, levels: int, level_width: float
+) -> Tensor:
+    """L_CDF on the confidence-level grid (module docstring) of S groups of squared distances.
+
+    ``d2 [M]``, ``group [M]`` in [0, S), ``count [S]`` (all > 0) → float64 ``[S]``; the
+    weights are ``[M, levels]``.
+    """
+    if not bool(torch.isfinite(d2.detach()).all()):
+        raise_non_finite()
+    u = -torch.expm1(-d2.double() / 2)  # [M] confidence level of each distance
+    p = (torch.arange(levels, dtype=torch.float64, device=d2.device) + 0.5) / levels  # [L]
+    weights = torch.sigmoid((p[None] - u[:, None]) / level_width)  # [M, L]
+    cdf = weights.new_zeros(count.numel(), levels).index_add(0, group, weights)
+    return (cdf / count[:, None] - p).abs().mean(1)
+
+
 def estimated_cdf(
     d2: Tensor, bin_step: float = 0.01, temperature: float = 0.005
 ) -> tuple[Tensor, Tensor]:
@@ -210,11 +253,24 @@ def estimated_cdf(
     return centres.to(d2.dtype), density.cumsum(0).to(d2.dtype)
 
 
+class CDFTerms(NamedTuple):
+    """The loss's groups G, one per (scene, step) pool with a valid pedestrian, and their terms
+    ``[G]``: ``scene`` (0 for every group under batch pooling: all scenes form one pool),
+    ``step`` (index along dim 2), ``cdf`` (L_CDF of the pool) and ``mean`` (its mean term)."""
+
+    scene: Tensor
+    step: Tensor
+    cdf: Tensor
+    mean: Tensor
+
+
 class CDFLoss(nn.Module):
-    """β · L_CDF + mean term, averaged over predicted steps (see the module docstring).
+    """β · L_CDF + mean term, averaged over steps, then scenes (see the module docstring).
 
     Inputs as in :mod:`calibration.losses.nll`: ``mean [B, N, T, 2]``, ``cov [B, N, T, 2, 2]``,
-    ``target [B, N, T, 2]``, ``mask [B, N, T]`` → scalar.
+    ``target [B, N, T, 2]``, ``mask [B, N, T]`` → scalar. ``grid``: ``paper`` (bins in d²,
+    ``bin_step``, ``temperature``) or ``level`` (``levels`` confidence levels, sigmoid width
+    ``level_width``); ``pooling``: ``batch`` or ``scene``.
     """
 
     def __init__(
@@ -223,48 +279,83 @@ class CDFLoss(nn.Module):
         bin_step: float = 0.01,
         temperature: float = 0.005,
         mean_term: str = "l2",
+        grid: str = "paper",
+        levels: int = 100,
+        level_width: float = 0.01,
+        pooling: str = "batch",
     ) -> None:
         super().__init__()
         if beta < 0:
             raise ValueError(f"CDF loss beta must be ≥ 0, got {beta}")
-        if bin_step <= 0 or temperature <= 0:
+        if bin_step <= 0 or temperature <= 0 or level_width <= 0 or levels < 1:
             raise ValueError(
-                f"CDF loss bin_step and temperature must be > 0, got {bin_step}, {temperature}"
+                "CDF loss bin_step, temperature and level_width must be > 0 and levels ≥ 1, got "
+                f"{bin_step}, {temperature}, {level_width}, {levels}"
             )
-        if mean_term not in MEAN_TERMS:
-            raise ValueError(f"unknown mean_term {mean_term!r}; choose one of {list(MEAN_TERMS)}")
+        for option, value, choices in (
+            ("mean_term", mean_term, MEAN_TERMS),
+            ("grid", grid, GRIDS),
+            ("pooling", pooling, POOLINGS),
+        ):
+            if value not in choices:
+                raise ValueError(
+                    f"unknown {option} {value!r}; choose one of {list(choices)} "
+                    f"(loss.{option}=<name>)."
+                )
         self.beta = float(beta)
         self.bin_step = float(bin_step)
         self.temperature = float(temperature)
         self.mean_term = mean_term
+        self.grid = grid
+        self.levels = int(levels)
+        self.level_width = float(level_width)
+        self.pooling = pooling
 
-    def terms(
-        self, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor
-    ) -> tuple[Tensor, Tensor, Tensor]:
-        """Per step with a valid pedestrian: ``steps [S]`` (indices along dim 2),
-        ``cdf_term [S]`` (L_CDF,t) and ``mean_term [S]``."""
+    def terms(self, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor) -> CDFTerms:
+        """The per-pool terms of :class:`CDFTerms`, pools sorted by (scene, step)."""
         g, x, step = valid_entries(mean, cov, target, mask)
-        steps, group = torch.unique(step, return_inverse=True)
-        count = torch.bincount(group, minlength=steps.numel())
+        n_steps = mean.shape[2]
+        scene = torch.zeros_like(step)
+        if self.pooling == "scene":
+            scene = torch.arange(mean.shape[0], device=mask.device)[:, None, None]
+            scene = scene.expand(mask.shape)[mask]
+        keys, group = torch.unique(scene * n_steps + step, return_inverse=True)
+        count = torch.bincount(group, minlength=keys.numel())
         d2 = g.mahalanobis_sq(x)
-        cdf_term = cdf_error(d2, group, count, self.bin_step, self.temperature)
+        if self.grid == "level":
+            cdf_term = level_cdf_error(d2, group, count, self.levels, self.level_width)
+        else:
+            cdf_term = cdf_error(d2, group, count, self.bin_step, self.temperature)
         diff = x - g.mean
         per = (
             diff.square().sum(-1)
             if self.mean_term == "mse"
             else torch.linalg.vector_norm(diff, dim=-1)
         )
-        mean_term = per.new_zeros(steps.numel(), dtype=torch.float64).index_add(
+        mean_term = per.new_zeros(keys.numel(), dtype=torch.float64).index_add(
             0, group, per.double()
         )
-        return steps, cdf_term.to(d2.dtype), (mean_term / count).to(d2.dtype)
+        return CDFTerms(
+            keys // n_steps,
+            keys % n_steps,
+            cdf_term.to(d2.dtype),
+            (mean_term / count).to(d2.dtype),
+        )
 
     def forward(self, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor) -> Tensor:
-        _, cdf_term, mean_term = self.terms(mean, cov, target, mask)
-        return (self.beta * cdf_term + mean_term).mean()
+        terms = self.terms(mean, cov, target, mask)
+        per_pool = self.beta * terms.cdf + terms.mean  # [G]
+        _, unit = torch.unique(terms.scene, return_inverse=True)  # scenes with a pool
+        steps = torch.bincount(unit).to(per_pool.dtype)
+        return (per_pool.new_zeros(steps.numel()).index_add(0, unit, per_pool) / steps).mean()
 
     def extra_repr(self) -> str:
+        grid = (
+            f"bin_step={self.bin_step}, temperature={self.temperature}"
+            if self.grid == "paper"
+            else f"levels={self.levels}, level_width={self.level_width}"
+        )
         return (
-            f"beta={self.beta}, bin_step={self.bin_step}, temperature={self.temperature}, "
-            f"mean_term={self.mean_term!r}"
+            f"beta={self.beta}, grid={self.grid!r}, {grid}, mean_term={self.mean_term!r}, "
+            f"pooling={self.pooling!r}"
         )
