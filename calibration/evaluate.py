@@ -32,9 +32,9 @@ def _from_weights(cfg: DictConfig):
     import mlflow
 
     from calibration.forecaster import check_space
-    from calibration.gaussian import Gaussian2D
     from calibration.models import build_model
     from calibration.models.weights import load_published_weights
+    from calibration.scoring import RawPredictor
     from calibration.tracking import git_commit, prepare_tracking_uri
 
     if "model" not in cfg or "data" not in cfg:
@@ -74,11 +74,8 @@ def _from_weights(cfg: DictConfig):
     run = client.create_run(exp_id, tags=tags, run_name=f"{arch}-weights-{dataset}")
     client.set_terminated(run.info.run_id)
     out_dir = Path(cfg.out_dir or Path(cfg.paths.runs_dir) / "eval" / f"{arch}-{dataset}")
-
-    def predict(obs, mask):
-        return Gaussian2D.from_raw(net(obs, mask))
-
-    return predict, data, space, out_dir, {"run_id": run.info.run_id, "tracking_uri": uri}
+    tracking = {"run_id": run.info.run_id, "tracking_uri": uri}
+    return RawPredictor(net), data, space, out_dir, tracking
 
 
 def evaluate(cfg: DictConfig) -> dict[str, float]:
@@ -96,8 +93,15 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     predict, data, space, out_dir, tracking = (
         _from_checkpoint(cfg) if cfg.ckpt else _from_weights(cfg)
     )
-    scenes = build_split(str(cfg.paths.data_dir), **data)["test"]
-    metrics, predictions = score(predict, scenes, space, cfg.batch_size, cfg.samples, cfg.seed)
+    splits = build_split(str(cfg.paths.data_dir), **data)
+    dropout, recalibrator = bool(cfg.get("eval_dropout")), None
+    if cfg.get("recalibration"):
+        from calibration.recalibrate import prepare
+
+        recalibrator, tracking, out_dir = prepare(cfg, predict, splits, tracking, out_dir)
+    metrics, predictions = score(
+        predict, splits["test"], space, cfg.batch_size, cfg.samples, cfg.seed, dropout, recalibrator
+    )
     out_dir.mkdir(parents=True, exist_ok=True)
     pred_path = save_predictions(out_dir / "predictions.npz", predictions, space)
     metrics_path = out_dir / "metrics.json"
@@ -108,7 +112,11 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
             tracking["run_id"],
             metrics,
             [metrics_path, pred_path],
-            tags={"eval_space": space, "predictions": str(pred_path.resolve())},
+            tags={
+                "eval_space": space,
+                "eval_dropout": str(dropout).lower(),
+                "predictions": str(pred_path.resolve()),
+            },
         )
     for key, value in metrics.items():
         print(f"{key:>20s}  {value: .4f}")

@@ -3,16 +3,25 @@
 Metrics (flat keys): ``test/ade``, ``test/fde`` (mean trajectory), ``test/bon_ade``,
 ``test/bon_fde`` (best of ``n_samples``), ``test/desv_{1,2,3}``, ``test/mean_abs_desv`` and
 ``test/nll`` (in the configured space).
+
+Dropout at scoring (``dropout=True``, the ``eval_dropout`` option): the predictor's dropout
+layers (``nn.Dropout*``, and DSTIGCN's ``always_dropout`` flag) stay active while every other
+layer (BatchNorm) is in eval mode, as the original DSTIGCN scores; the dropout masks are drawn
+from ``seed``. A ``recalibrator`` rescales the position Gaussians' covariances before scoring
+(the planner's space; :mod:`calibration.recalibration`); means, ADE / FDE and the best-of-N
+samples (drawn from the model's displacement Gaussians) are unchanged.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from calibration.data.datamodule import scene_loader
 from calibration.data.windows import SceneSet
@@ -20,8 +29,41 @@ from calibration.gaussian import Gaussian2D
 from calibration.losses import NLLLoss
 from calibration.metrics import ADE, FDE, BestOfN, DeltaESV
 
+if TYPE_CHECKING:
+    from calibration.recalibration import Recalibrator
+
 #: ``(obs [B, N, 8, 2], mask [B, N]) -> displacement Gaussians [B, N, 12]``
 PredictFn = Callable[[Tensor, Tensor], Gaussian2D]
+
+
+class RawPredictor(nn.Module):
+    """A network emitting raw Gaussian parameters ``[B, N, 12, 5]`` as a :data:`PredictFn`."""
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, obs: Tensor, mask: Tensor) -> Gaussian2D:
+        return Gaussian2D.from_raw(self.net(obs, mask))
+
+
+@contextmanager
+def dropout_active(module: nn.Module, active: bool = True) -> Iterator[None]:
+    """Inside the block, ``module``'s dropout is on (``active``) or off; restored after."""
+    layers = [m for m in module.modules() if isinstance(m, nn.modules.dropout._DropoutNd)]
+    flagged = [m for m in module.modules() if hasattr(m, "always_dropout")]
+    saved = [m.training for m in layers], [m.always_dropout for m in flagged]
+    for m in layers:
+        m.train(active)
+    for m in flagged:
+        m.always_dropout = active or m.always_dropout
+    try:
+        yield
+    finally:
+        for m, training in zip(layers, saved[0], strict=True):
+            m.train(training)
+        for m, flag in zip(flagged, saved[1], strict=True):
+            m.always_dropout = flag
 
 
 @torch.no_grad()
@@ -32,8 +74,23 @@ def score(
     batch_size: int = 64,
     n_samples: int = 20,
     seed: int = 0,
+    dropout: bool = False,
+    recalibrator: Recalibrator | None = None,
 ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
-    """Metrics over every (pedestrian, step) of ``scenes`` and the per-pedestrian predictions."""
+    """Metrics over every (pedestrian, step) of ``scenes`` and the per-pedestrian predictions
+    (``dropout`` and ``recalibrator``: see the module docstring)."""
+    if dropout and not isinstance(predict, nn.Module):
+        raise ValueError("eval_dropout=true needs a network predictor (a checkpoint or weights).")
+    if recalibrator is not None and space != "position":
+        raise ValueError(
+            "a recalibration rescales position Gaussians; score it with space=position."
+        )
+    with torch.random.fork_rng(devices=[]), dropout_active(predict) if dropout else nullcontext():
+        torch.manual_seed(seed)
+        return _score(predict, scenes, space, batch_size, n_samples, seed, recalibrator)
+
+
+def _score(predict, scenes, space, batch_size, n_samples, seed, recalibrator):
     loader = scene_loader(scenes, batch_size, shuffle=False)
     esv, ade, fde = DeltaESV(), ADE(), FDE()
     bon = BestOfN(n=n_samples, generator=seed)
@@ -45,6 +102,8 @@ def score(
     for batch in loader:
         disp = predict(batch.obs, batch.mask)
         pos = disp.cumulate(batch.obs[:, :, -1], dim=2)
+        if recalibrator is not None:
+            pos = recalibrator.transform(pos)
         gauss = pos if space == "position" else disp
         target = batch.targets(space)
         step_mask = batch.step_mask

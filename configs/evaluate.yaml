@@ -13,7 +13,10 @@ out_dir: null       # default: <checkpoint folder>/eval, or runs/eval/<model>-<d
 space: null         # default: the space the checkpoint was trained in (weights: position)
 batch_size: 64      # scenes per forward pass
 samples: 20         # best-of-N
-seed: 0
+seed: 0             # best-of-N samples and, with eval_dropout, the dropout masks
+eval_dropout: false # true: dropout layers stay active at scoring (as the original DSTIGCN)
+recalibration: null # scale | scale_per_step | isotonic: post-hoc, fitted on fit_split, new run
+fit_split: null     # val (default for checkpoints) | train; published weights must name one
 
 # Published weights (plain state_dicts) instead of a checkpoint; the architecture options are
 # model.net.*, e.g. model.net.integer_offsets=true for DSTIGCN's original behaviour.

@@ -1,0 +1,178 @@
+"""Fit a post-hoc recalibration of a checkpoint on its validation split, then score the test split.
+
+``python -m calibration.recalibrate ckpt=<best.ckpt> method=scale|scale_per_step|isotonic``
+fits the recalibrator (:mod:`calibration.recalibration`) on the checkpoint's validation
+windows, saves it beside the checkpoint (``<stem>.recal-<method>-<split>.json``), logs its
+scales to the checkpoint's MLflow run as params, and scores the test split in a new MLflow run
+tagged ``recalibration``, ``base_loss`` and ``parent_run`` (the cell's own run keeps its own
+test metrics). Everything of ``evaluate`` applies; ``evaluate`` and ``plan`` take
+``recalibration=<method>`` the same way. Published weights (``weights=``) come without a
+validation split of their own: pass ``fit_split=val`` or ``fit_split=train`` explicitly.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from calibration.config import user_errors_exit
+
+FIT_SPLITS = ("val", "train")
+#: tags of the training run a recalibrated run does not inherit (they name the cell's own run)
+OWN_TAGS = ("cell_key", "cell_complete", "predictions", "plan_dir", "mlflow.runName")
+
+
+def planner_p_col(cfg: DictConfig) -> float:
+    """The planner's collision probability: ``planning.planner.p_col``, or its default."""
+    from calibration.planning.mpc import PlannerConfig
+
+    return float(OmegaConf.select(cfg, "planning.planner.p_col", default=PlannerConfig.p_col))
+
+
+def fit_split(cfg: DictConfig) -> str:
+    """The split a recalibrator is fitted on; never test, explicit for published weights."""
+    split = cfg.get("fit_split")
+    if split is None and cfg.get("weights"):
+        raise ValueError(
+            "published weights come without a validation split of their own: pass "
+            "fit_split=val (the validation part of this split=) or fit_split=train."
+        )
+    split = split or "val"
+    if split not in FIT_SPLITS:
+        raise ValueError(
+            f"fit_split={split!r}: a recalibrator is fitted on one of {list(FIT_SPLITS)}, "
+            "never on the test windows it is scored on."
+        )
+    return split
+
+
+def fit(
+    method: str,
+    predict,
+    scenes,
+    split: str,
+    batch_size: int = 64,
+    seed: int = 0,
+    dropout: bool = False,
+    p_col: float = 0.2,
+):
+    """A recalibrator ``method`` fitted on ``scenes`` (the ``split`` windows) through
+    ``predict`` in position space, under the same dropout mode as the scoring."""
+    from calibration.gaussian import Gaussian2D
+    from calibration.recalibration import build
+    from calibration.scoring import score
+
+    recalibrator = build(method, **({"p_col": p_col} if method == "isotonic" else {}))
+    if len(scenes) == 0:
+        raise ValueError(
+            f"the {split} split has no windows to fit recalibration={method} on; pass "
+            f"fit_split={'train' if split == 'val' else 'val'}."
+        )
+    _, pred = score(predict, scenes, "position", batch_size, 1, seed, dropout)
+    gauss = Gaussian2D(*(torch.from_numpy(pred[k]).double() for k in ("pos_mean", "pos_cov")))
+    recalibrator.fit_info = {"split": split, "eval_dropout": dropout}
+    return recalibrator.fit(gauss, torch.from_numpy(pred["gt"]).double())
+
+
+def recalibrator_path(cfg: DictConfig, out_dir: Path, method: str, split: str) -> Path:
+    """Beside the checkpoint (or in ``out_dir`` for published weights)."""
+    tail = f"-p{planner_p_col(cfg):g}" if method == "isotonic" else ""
+    tail += f"-{split}" + ("-dropout" if cfg.get("eval_dropout") else "")
+    if cfg.get("ckpt"):
+        ckpt = Path(cfg.ckpt)
+        return ckpt.parent / f"{ckpt.stem}.recal-{method}{tail}.json"
+    return out_dir / f"recal-{method}{tail}.json"
+
+
+def recalibrated_run(tracking: dict, tracking_uri: str, tags: dict[str, str]) -> dict:
+    """A new MLflow run with the tags of ``tracking``'s run (none of its cell bookkeeping)
+    plus ``tags``; returns its ``{"run_id", "tracking_uri"}``."""
+    import mlflow
+
+    client = mlflow.MlflowClient(tracking_uri=tracking_uri)
+    parent = client.get_run(tracking["run_id"])
+    inherited = {k: v for k, v in parent.data.tags.items() if k not in OWN_TAGS}
+    base = inherited.get("loss", "?")
+    tags = inherited | {"base_loss": base, "loss": f"{base}+{tags['recalibration']}"} | tags
+    run = client.create_run(
+        parent.info.experiment_id,
+        tags=tags | {"parent_run": tracking["run_id"]},
+        run_name=f"{parent.info.run_name}-{tags['recalibration']}",
+    )
+    client.set_terminated(run.info.run_id)
+    return {"run_id": run.info.run_id, "tracking_uri": tracking_uri}
+
+
+def prepare(cfg: DictConfig, predict, splits: dict, tracking: dict, out_dir: Path):
+    """The recalibrator of ``cfg.recalibration`` (loaded, or fitted and saved), the tracking of
+    the run its test scores go to, and their output folder."""
+    from calibration.recalibration import build, load
+
+    method = cfg.recalibration
+    build(method)  # an unknown method fails before any work
+    split = fit_split(cfg)
+    path = recalibrator_path(cfg, out_dir, method, split)
+    if path.is_file():
+        recalibrator = load(path)
+        print(f"recalibration {method}: loaded {path}")
+    else:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            recalibrator = fit(
+                method,
+                predict,
+                splits[split],
+                split,
+                cfg.batch_size,
+                cfg.seed,
+                bool(cfg.get("eval_dropout")),
+                planner_p_col(cfg),
+            )
+        for warning in caught:
+            print(f"warning: {warning.message}")
+        recalibrator.save(path)
+        info = recalibrator.fit_info
+        print(
+            f"recalibration {method} fitted on {info['points']} {split} points: scales "
+            f"{[round(s, 4) for s in recalibrator.scales]}, {split} mean |ΔESV| "
+            f"{info['mean_abs_desv_before']:.4f} → {info['mean_abs_desv_after']:.4f}; "
+            f"wrote {path}"
+        )
+    uri = tracking.get("tracking_uri") or cfg.paths.tracking_uri
+    if tracking.get("run_id"):
+        log_params(uri, tracking["run_id"], recalibrator.params())
+        tracking = recalibrated_run(
+            tracking, uri, {"recalibration": method, "recalibration_file": str(path.resolve())}
+        )
+    if not cfg.get("out_dir"):
+        out_dir = out_dir.with_name(f"{out_dir.name}-{method}")
+    return recalibrator, tracking, out_dir
+
+
+def log_params(tracking_uri: str, run_id: str, params: dict[str, str]) -> None:
+    """Params once per key: a refit that disagrees with a logged value is reported, not fatal."""
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=tracking_uri)
+    for key, value in params.items():
+        try:
+            client.log_param(run_id, key, value)
+        except MlflowException:
+            print(f"note: run {run_id} already has param {key} with another value; kept it")
+
+
+@hydra.main(config_path="../configs", config_name="recalibrate", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    from calibration.evaluate import evaluate
+
+    with user_errors_exit():
+        evaluate(cfg)
+
+
+if __name__ == "__main__":
+    main()

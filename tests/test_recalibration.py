@@ -1,0 +1,156 @@
+"""Post-hoc recalibration: recovered scales on synthetic Gaussians, no test leak, means kept."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from calibration.gaussian import Gaussian2D
+from calibration.metrics.esv import delta_esv
+from calibration.recalibrate import fit, fit_split
+from calibration.recalibration import METHODS, SCALE_BOUND, build, load
+from calibration.scoring import RawPredictor, score
+
+
+def synthetic(shrink, n=2000, steps=12, seed=0):
+    """Targets drawn from random PD Gaussians ``[n, steps]``, covariances then divided by
+    ``shrink`` (a scalar or one value per step): predictions ``shrink`` × over-confident."""
+    gen = torch.Generator().manual_seed(seed)
+    true = Gaussian2D.from_raw(torch.randn(n, steps, 5, generator=gen, dtype=torch.float64))
+    target = true.sample(1, generator=gen)[0]
+    shrink = torch.as_tensor(shrink, dtype=torch.float64).expand(steps)
+    return Gaussian2D(true.mean, true.cov / shrink[:, None, None]), target
+
+
+def mean_abs_desv(gauss, target):
+    return delta_esv(gauss.mean, gauss.cov, target)["mean_abs_desv"].item()
+
+
+def test_scale_recovers_the_shrink_and_calibrates():
+    gauss, target = synthetic(3.0)
+    recal = build("scale").fit(gauss, target)
+    assert recal.scales[0] == pytest.approx(3.0, rel=0.02)
+    fresh, fresh_target = synthetic(3.0, seed=1)  # scored on draws it was not fitted on
+    assert mean_abs_desv(fresh, fresh_target) > 0.2
+    assert mean_abs_desv(recal.transform(fresh), fresh_target) <= 0.01
+    assert recal.fit_info["mean_abs_desv_after"] <= 0.01 < recal.fit_info["mean_abs_desv_before"]
+
+
+def test_per_step_and_isotonic_recover_per_step_shrinks():
+    shrink = torch.linspace(0.5, 4.0, 12)
+    gauss, target = synthetic(shrink, n=4000)
+    per_step = build("scale_per_step").fit(gauss, target)
+    assert np.allclose(per_step.scales, shrink, rtol=0.03)
+    isotonic = build("isotonic", p_col=0.2).fit(gauss, target)
+    assert np.allclose(isotonic.scales, shrink, rtol=0.05)
+    # its map sends the validation confidence levels onto uniform ones, monotonically
+    u = (-torch.expm1(-gauss.mahalanobis_sq(target) / 2)).numpy()
+    levels = isotonic.calibrated_level(u)
+    assert (np.diff(np.asarray(isotonic.knots), axis=1) >= 0).all()
+    for t in range(12):
+        share = (levels[:, t][:, None] <= np.linspace(0.05, 0.95, 19)).mean(0)
+        assert np.abs(share - np.linspace(0.05, 0.95, 19)).max() < 0.02
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_recalibration_keeps_means_and_round_trips(method, tmp_path):
+    gauss, target = synthetic(2.0, n=500)
+    recal = build(method).fit(gauss, target)
+    out = recal.transform(gauss)
+    assert torch.equal(out.mean, gauss.mean)
+    again = load(recal.save(tmp_path / "r.json"))
+    assert type(again) is type(recal) and again.scales == recal.scales
+    assert torch.equal(again.transform(gauss).cov, out.cov)
+    json.loads((tmp_path / "r.json").read_text())  # plain JSON, no pickle
+    assert all(isinstance(v, str) for v in recal.params().values())
+
+
+def test_scale_at_the_search_bound_warns():
+    gauss, target = synthetic(1e5, n=200)
+    with pytest.warns(UserWarning, match="search bound"):
+        recal = build("scale").fit(gauss, target)
+    assert recal.scales[0] == pytest.approx(SCALE_BOUND, rel=0.02)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        build("scale").fit(*synthetic(2.0, n=200))  # inside the bounds: silent
+
+
+def test_bad_method_and_split_are_user_errors():
+    from omegaconf import OmegaConf
+
+    with pytest.raises(ValueError, match=r"unknown recalibration 'temp'.*recalibration=<method>"):
+        build("temp")
+    with pytest.raises(ValueError, match="never on the test windows"):
+        fit_split(OmegaConf.create({"fit_split": "test"}))
+    with pytest.raises(ValueError, match="published weights .* fit_split=val"):
+        fit_split(OmegaConf.create({"weights": "w.pth", "fit_split": None}))
+    assert fit_split(OmegaConf.create({"ckpt": "best.ckpt"})) == "val"
+
+
+class ConstantVelocity(torch.nn.Module):
+    """Last observed displacement repeated, isotropic σ = 0.1 per step (a miscalibrated
+    predictor of real pedestrians), as raw Gaussian parameters."""
+
+    def forward(self, obs, mask):
+        step = obs[:, :, -1] - obs[:, :, -2]  # [B, N, 2]
+        raw = torch.zeros(*obs.shape[:2], 12, 5, dtype=obs.dtype)
+        raw[..., :2] = step[:, :, None]
+        raw[..., 2:4] = np.log(0.1)
+        return raw
+
+
+@pytest.fixture(scope="module")
+def zara(data_dir):
+    from calibration.data.splits import build_split
+
+    return build_split(str(data_dir), "zara", "in_distribution")
+
+
+def test_fitted_on_validation_windows_only(zara, tmp_path):
+    """Through the entry points' path (``prepare``), with the test windows poisoned by NaN
+    futures: a fit that read them would raise, or give the test windows' scale."""
+    from dataclasses import replace
+
+    from omegaconf import OmegaConf
+
+    from calibration.recalibrate import prepare
+
+    predict = RawPredictor(ConstantVelocity())
+    poisoned = replace(zara["test"], positions=np.full_like(zara["test"].positions, np.nan))
+    splits = {"train": zara["train"], "val": zara["val"], "test": poisoned}
+    cfg = OmegaConf.create(
+        {
+            "recalibration": "scale",
+            "ckpt": str(tmp_path / "best.ckpt"),
+            "batch_size": 64,
+            "seed": 0,
+            "paths": {"tracking_uri": "unused"},
+        }
+    )
+    recal, tracking, out_dir = prepare(cfg, predict, splits, {}, tmp_path / "eval")
+    assert recal.scales == fit("scale", predict, zara["val"], "val").scales
+    assert recal.scales != fit("scale", predict, zara["test"], "val").scales  # a leak's value
+    assert recal.fit_info["split"] == "val" and tracking == {} and out_dir.name == "eval-scale"
+    assert (tmp_path / "best.recal-scale-val.json").is_file()  # saved beside the checkpoint
+
+
+def test_recalibrated_scores_keep_ade_and_match_the_fit(zara):
+    predict = RawPredictor(ConstantVelocity())
+    recal = fit("scale", predict, zara["val"], "val")
+    raw, raw_pred = score(predict, zara["test"], n_samples=2)
+    cal, cal_pred = score(predict, zara["test"], n_samples=2, recalibrator=recal)
+    for key in ("test/ade", "test/fde", "test/bon_ade", "test/bon_fde"):
+        assert cal[key] == raw[key]
+    assert np.array_equal(cal_pred["pos_mean"], raw_pred["pos_mean"])
+    assert not np.array_equal(cal_pred["pos_cov"], raw_pred["pos_cov"])
+    # the scored metric on the validation windows is the objective the fit minimised
+    val = score(predict, zara["val"], n_samples=1, recalibrator=recal)[0]["test/mean_abs_desv"]
+    info = recal.fit_info
+    assert val == pytest.approx(info["mean_abs_desv_after"], abs=1e-6)
+    assert info["mean_abs_desv_after"] < info["mean_abs_desv_before"] - 0.02
+    with pytest.raises(ValueError, match="space=position"):
+        score(predict, zara["test"], space="displacement", recalibrator=recal)
