@@ -90,14 +90,16 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
             "no checkpoint given; pass ckpt=<path to best.ckpt or last.ckpt> "
             "(or weights=<file.pth> model=<arch> data=<dataset>)."
         )
+    if cfg.get("recalibration"):
+        from calibration.recalibrate import check_options, prepare
+
+        check_options(cfg)
     predict, data, space, out_dir, tracking = (
         _from_checkpoint(cfg) if cfg.ckpt else _from_weights(cfg)
     )
     splits = build_split(str(cfg.paths.data_dir), **data)
     dropout, recalibrator = bool(cfg.get("eval_dropout")), None
     if cfg.get("recalibration"):
-        from calibration.recalibrate import prepare
-
         recalibrator, tracking, out_dir = prepare(cfg, predict, splits, tracking, out_dir)
     metrics, predictions = score(
         predict, splits["test"], space, cfg.batch_size, cfg.samples, cfg.seed, dropout, recalibrator

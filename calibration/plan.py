@@ -147,6 +147,11 @@ def plan(cfg: DictConfig) -> dict[str, float]:
     spec = predictor_spec(cfg.predictor, cfg.ckpt, params)
     name = Path(cfg.ckpt).parent.name if cfg.ckpt else cfg.predictor
     out_dir = Path(cfg.out_dir or Path(cfg.paths.runs_dir) / "plan" / f"{name}-{dataset}")
+    tracking = read_tracking(cfg.ckpt) if cfg.ckpt else {}
+    if cfg.recalibration:
+        from calibration.recalibrate import prepare_planning
+
+        spec, tracking, out_dir = prepare_planning(cfg, spec, tracking, out_dir)
     summary = plan_dataset(
         spec,
         dataset,
@@ -156,7 +161,6 @@ def plan(cfg: DictConfig) -> dict[str, float]:
         cfg.max_scenarios,
         cfg.planning.workers,
     )
-    tracking = read_tracking(cfg.ckpt) if cfg.ckpt else {}
     if tracking.get("run_id"):
         uri, run_id = tracking.get("tracking_uri") or cfg.paths.tracking_uri, tracking["run_id"]
     else:

@@ -89,32 +89,43 @@ def recalibrator_path(cfg: DictConfig, out_dir: Path, method: str, split: str) -
 
 
 def recalibrated_run(tracking: dict, tracking_uri: str, tags: dict[str, str]) -> dict:
-    """A new MLflow run with the tags of ``tracking``'s run (none of its cell bookkeeping)
-    plus ``tags``; returns its ``{"run_id", "tracking_uri"}``."""
+    """The MLflow run of ``tracking``'s run recalibrated as ``tags`` say (one per parent and
+    recalibrator file, so evaluation and planning share it): found, or created with the
+    parent's tags (none of its cell bookkeeping); returns its ``{"run_id", "tracking_uri"}``."""
     import mlflow
 
     client = mlflow.MlflowClient(tracking_uri=tracking_uri)
     parent = client.get_run(tracking["run_id"])
+    tags = tags | {"parent_run": tracking["run_id"]}
+    query = " AND ".join(f"tags.{k} = '{v}'" for k, v in tags.items())
+    found = client.search_runs([parent.info.experiment_id], filter_string=query, max_results=1)
+    if found:
+        return {"run_id": found[0].info.run_id, "tracking_uri": tracking_uri}
     inherited = {k: v for k, v in parent.data.tags.items() if k not in OWN_TAGS}
     base = inherited.get("loss", "?")
-    tags = inherited | {"base_loss": base, "loss": f"{base}+{tags['recalibration']}"} | tags
     run = client.create_run(
         parent.info.experiment_id,
-        tags=tags | {"parent_run": tracking["run_id"]},
+        tags=inherited | {"base_loss": base, "loss": f"{base}+{tags['recalibration']}"} | tags,
         run_name=f"{parent.info.run_name}-{tags['recalibration']}",
     )
     client.set_terminated(run.info.run_id)
     return {"run_id": run.info.run_id, "tracking_uri": tracking_uri}
 
 
+def check_options(cfg: DictConfig) -> tuple[str, str]:
+    """``(method, fit split)`` of ``cfg``, refusing bad ones before any work."""
+    from calibration.recalibration import build
+
+    build(cfg.recalibration)
+    return cfg.recalibration, fit_split(cfg)
+
+
 def prepare(cfg: DictConfig, predict, splits: dict, tracking: dict, out_dir: Path):
     """The recalibrator of ``cfg.recalibration`` (loaded, or fitted and saved), the tracking of
     the run its test scores go to, and their output folder."""
-    from calibration.recalibration import build, load
+    from calibration.recalibration import load
 
-    method = cfg.recalibration
-    build(method)  # an unknown method fails before any work
-    split = fit_split(cfg)
+    method, split = check_options(cfg)
     path = recalibrator_path(cfg, out_dir, method, split)
     if path.is_file():
         recalibrator = load(path)
@@ -127,8 +138,8 @@ def prepare(cfg: DictConfig, predict, splits: dict, tracking: dict, out_dir: Pat
                 predict,
                 splits[split],
                 split,
-                cfg.batch_size,
-                cfg.seed,
+                cfg.get("batch_size", 64),
+                cfg.get("seed", 0),
                 bool(cfg.get("eval_dropout")),
                 planner_p_col(cfg),
             )
@@ -151,6 +162,25 @@ def prepare(cfg: DictConfig, predict, splits: dict, tracking: dict, out_dir: Pat
     if not cfg.get("out_dir"):
         out_dir = out_dir.with_name(f"{out_dir.name}-{method}")
     return recalibrator, tracking, out_dir
+
+
+def prepare_planning(cfg: DictConfig, spec, tracking: dict, out_dir: Path):
+    """``plan``'s hook: ``spec`` with the recalibrator's per-step covariance scales, the run
+    the planning metrics go to, and their folder."""
+    from dataclasses import replace
+
+    from calibration import PRED_LEN
+    from calibration.data.splits import build_split
+    from calibration.forecaster import load_forecaster
+
+    check_options(cfg)
+    if spec.kind != "checkpoint":
+        raise ValueError("recalibration= plans a trained predictor: pass ckpt=<checkpoint>.")
+    module = load_forecaster(spec.checkpoint)
+    splits = build_split(str(cfg.paths.data_dir), **module.hparams.meta["data"])
+    recalibrator, tracking, out_dir = prepare(cfg, module, splits, tracking, out_dir)
+    scales = recalibrator.step_scales(PRED_LEN, torch.float64).tolist()
+    return replace(spec, cov_scales=tuple(scales)), tracking, out_dir
 
 
 def log_params(tracking_uri: str, run_id: str, params: dict[str, str]) -> None:

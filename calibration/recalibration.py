@@ -90,7 +90,7 @@ class Recalibrator:
         if not torch.isfinite(d2).all():
             raise ValueError("a validation squared Mahalanobis distance is NaN or infinite.")
         self._fit(d2)
-        after = self._scale_tensor(d2.shape[1], d2.dtype)
+        after = self.step_scales(d2.shape[1], d2.dtype)
         self.fit_info |= {
             "points": int(d2.numel()),
             "mean_abs_desv_before": float(mean_abs_desv_of_scales(d2.flatten(), d2.new_ones(1))),
@@ -103,7 +103,8 @@ class Recalibrator:
     def _fit(self, d2: Tensor) -> None:
         raise NotImplementedError
 
-    def _scale_tensor(self, steps: int, dtype: torch.dtype) -> Tensor:
+    def step_scales(self, steps: int, dtype: torch.dtype) -> Tensor:
+        """The scale of each of ``steps`` steps: ``[steps]``."""
         scales = torch.tensor(self.scales, dtype=dtype)
         if scales.numel() not in (1, steps):
             raise ValueError(
@@ -113,7 +114,7 @@ class Recalibrator:
 
     def transform(self, gauss: Gaussian2D) -> Gaussian2D:
         """Gaussians ``[..., T]`` → the same means, covariances scaled per step."""
-        scales = self._scale_tensor(gauss.shape[-1], gauss.cov.dtype).to(gauss.cov.device)
+        scales = self.step_scales(gauss.shape[-1], gauss.cov.dtype).to(gauss.cov.device)
         return Gaussian2D(gauss.mean, gauss.cov * scales[:, None, None])
 
     def params(self) -> dict[str, str]:

@@ -154,3 +154,84 @@ def test_recalibrated_scores_keep_ade_and_match_the_fit(zara):
     assert info["mean_abs_desv_after"] < info["mean_abs_desv_before"] - 0.02
     with pytest.raises(ValueError, match="space=position"):
         score(predict, zara["test"], space="displacement", recalibrator=recal)
+
+
+def test_recalibrate_a_checkpoint_end_to_end(tmp_path, tracking_uri, data_dir):
+    """Train a tiny cell, score it, recalibrate it: a new run with the cell's tags plus
+    ``recalibration`` / ``base_loss``, params on the cell's run, whose test metrics stay."""
+    import mlflow
+
+    from calibration.config import compose_config
+    from calibration.evaluate import evaluate
+    from calibration.train import train
+
+    paths = [f"paths.data_dir={data_dir}", f"paths.tracking_uri={tracking_uri}"]
+    trained = train(
+        compose_config(
+            "train",
+            paths
+            + [
+                f"paths.runs_dir={tmp_path}/runs",
+                "data=eth",
+                "profile.max_epochs=1",
+                "model.net.hidden_size=16",
+                "model.net.embedding_size=8",
+            ],
+        )
+    )
+    ckpt = trained["ckpt_best"]
+    plain = evaluate(compose_config("evaluate", paths + [f"ckpt={ckpt}"]))
+    cfg = compose_config("recalibrate", paths + [f"ckpt={ckpt}", "method=scale_per_step"])
+    recalibrated = evaluate(cfg)
+    assert recalibrated["test/ade"] == plain["test/ade"]
+    assert recalibrated["test/mean_abs_desv"] != plain["test/mean_abs_desv"]
+
+    client = mlflow.MlflowClient(tracking_uri)
+    cell = client.get_run(trained["run_id"])
+    assert cell.data.metrics["test/mean_abs_desv"] == pytest.approx(plain["test/mean_abs_desv"])
+    assert cell.data.tags["eval_dropout"] == "false"
+    scales = cell.data.params["recal/scale_per_step/val/scales"].split(",")
+    assert len(scales) == 12
+    (side,) = client.search_runs(
+        [cell.info.experiment_id], filter_string=f"tags.parent_run = '{trained['run_id']}'"
+    )
+    tags = side.data.tags
+    assert tags["recalibration"] == "scale_per_step" and tags["base_loss"] == "nll"
+    assert tags["loss"] == "nll+scale_per_step" and "cell_key" not in tags
+    assert tags["arch"] == "vlstm" and tags["dataset"] == "eth"
+    assert side.data.metrics["test/mean_abs_desv"] == pytest.approx(
+        recalibrated["test/mean_abs_desv"]
+    )
+    saved = load(tags["recalibration_file"])
+    assert [f"{s:.6g}" for s in saved.scales] == scales
+    evaluate(cfg)  # again: the saved recalibrator is loaded, the same run receives the scores
+    assert len(client.search_runs([cell.info.experiment_id])) == 2
+
+
+def test_published_weights_need_an_explicit_fit_split(data_dir, reference):
+    from calibration.config import compose_config
+    from calibration.evaluate import evaluate
+
+    cfg = compose_config(
+        "recalibrate",
+        [
+            "model=social_stgcnn",
+            f"weights={reference / 'social_stgcnn' / 'eth.pth'}",
+            "data=eth",
+            f"paths.data_dir={data_dir}",
+        ],
+    )
+    with pytest.raises(ValueError, match="fit_split=val"):
+        evaluate(cfg)
+
+
+def test_planner_sees_the_scaled_covariances():
+    from calibration.planning.predictors import ConstantVelocityPredictor, ScaledPredictor
+
+    base = ConstantVelocityPredictor()
+    scales = tuple(np.linspace(0.5, 2.0, 12))
+    obs = np.cumsum(np.ones((3, 8, 2)), axis=1)
+    mean, cov = base.predict(obs)
+    scaled_mean, scaled_cov = ScaledPredictor(base, scales).predict(obs)
+    assert np.array_equal(scaled_mean, mean)
+    np.testing.assert_allclose(scaled_cov, cov * np.asarray(scales)[None, :, None, None])

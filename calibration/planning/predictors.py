@@ -52,16 +52,31 @@ class ConstantVelocityPredictor:
 
 
 @dataclass(frozen=True)
+class ScaledPredictor:
+    """``base``'s forecasts with covariance k scaled by ``scales[k]`` (means unchanged)."""
+
+    base: Predictor
+    scales: tuple[float, ...]
+
+    def predict(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        mean, cov = self.base.predict(obs)
+        return mean, cov * np.asarray(self.scales)[None, :, None, None]
+
+
+@dataclass(frozen=True)
 class PredictorSpec:
     """A picklable recipe for a predictor, built inside each worker process.
 
     ``kind``: ``constant_velocity`` (``params`` go to :class:`ConstantVelocityPredictor`) or
     ``checkpoint`` (``checkpoint`` is loaded by ``calibration.forecaster.load_predictor``).
+    ``cov_scales``: per-step factors of a post-hoc recalibration (``calibration.recalibration``)
+    applied to the covariances; empty = none.
     """
 
     kind: str = "constant_velocity"
     checkpoint: str | None = None
     params: dict[str, Any] = field(default_factory=dict)
+    cov_scales: tuple[float, ...] = ()
 
     def __call__(self) -> Predictor:
         if self.kind == "constant_velocity":
@@ -78,7 +93,8 @@ class PredictorSpec:
                 raise ValueError("predictor kind 'checkpoint' needs a checkpoint path.")
             from calibration.forecaster import load_predictor
 
-            return load_predictor(self.checkpoint)
+            predictor = load_predictor(self.checkpoint)
+            return ScaledPredictor(predictor, self.cov_scales) if self.cov_scales else predictor
         raise ValueError(
             f"unknown predictor kind {self.kind!r}; choose 'constant_velocity' or 'checkpoint'."
         )
