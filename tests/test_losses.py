@@ -136,7 +136,8 @@ def test_build_loss_by_name_and_errors():
     assert build_loss("mhd", weight=5.0).weight == 5.0
     cdf = build_loss("cdf", beta=4.0, mean_term="mse")
     assert isinstance(cdf, CDFLoss) and cdf.beta == 4.0 and cdf.mean_term == "mse"
-    unknown = r"unknown loss 'huber'; choose one of \['nll', 'mhd', 'cdf'\] \(loss=<name>\)\."
+    assert build_loss("cdf_level", beta=1.0, grid="level").grid == "level"
+    unknown = r"unknown loss 'huber'; choose one of \[.nll., .mhd., .cdf., .cdf_level.\] \(loss"
     with pytest.raises(ValueError, match=unknown):
         build_loss("huber")
     with pytest.raises(ValueError, match=r"unknown option\(s\) \['betta'\]"):

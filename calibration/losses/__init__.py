@@ -14,13 +14,20 @@ from calibration.losses.cdf import CDFLoss, estimated_cdf
 from calibration.losses.mhd import MHDLoss
 from calibration.losses.nll import NLLLoss
 
-LOSSES: dict[str, type[nn.Module]] = {"nll": NLLLoss, "mhd": MHDLoss, "cdf": CDFLoss}
+#: ``cdf_level`` is the CDF loss under its own name (its config sets ``grid: level``), so that
+#: its runs are tagged apart from the paper's grid.
+LOSSES: dict[str, type[nn.Module]] = {
+    "nll": NLLLoss,
+    "mhd": MHDLoss,
+    "cdf": CDFLoss,
+    "cdf_level": CDFLoss,
+}
 
 __all__ = ["LOSSES", "CDFLoss", "MHDLoss", "NLLLoss", "build_loss", "estimated_cdf"]
 
 
 def build_loss(name: str, **kwargs) -> nn.Module:
-    """Instantiate the loss registered as ``name`` (``nll | mhd | cdf``) with its options."""
+    """Instantiate the loss registered as ``name`` (``nll | mhd | cdf | cdf_level``)."""
     if name not in LOSSES:
         raise ValueError(f"unknown loss {name!r}; choose one of {list(LOSSES)} (loss=<name>).")
     cls = LOSSES[name]
