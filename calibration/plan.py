@@ -98,12 +98,18 @@ def record(summary: dict[str, float], out_dir: Path, tracking_uri: str, run_id: 
 
 
 def plan_checkpoint(cfg: DictConfig, ckpt: str, dataset: str) -> dict[str, float]:
-    """The study's planning stage: plan ``ckpt`` on ``dataset`` and log to its training run."""
+    """The study's planning stage: plan ``ckpt`` on ``dataset`` and log to its training run
+    (with ``cfg.recalibration``, to its recalibrated run)."""
     from calibration.forecaster import read_tracking
 
     out_dir = Path(ckpt).parent / "plan"
+    spec, tracking = predictor_spec("checkpoint", ckpt, {}), read_tracking(ckpt)
+    if cfg.get("recalibration"):
+        from calibration.recalibrate import prepare_planning
+
+        spec, tracking, out_dir = prepare_planning(cfg, spec, tracking, out_dir)
     summary = plan_dataset(
-        predictor_spec("checkpoint", ckpt, {}),
+        spec,
         dataset,
         cfg.planning,
         str(cfg.paths.data_dir),
@@ -111,7 +117,6 @@ def plan_checkpoint(cfg: DictConfig, ckpt: str, dataset: str) -> dict[str, float
         cfg.study.max_scenarios,
         cfg.planning.workers,
     )
-    tracking = read_tracking(ckpt)
     record(
         summary, out_dir, tracking.get("tracking_uri") or cfg.paths.tracking_uri, tracking["run_id"]
     )

@@ -88,10 +88,21 @@ def recalibrator_path(cfg: DictConfig, out_dir: Path, method: str, split: str) -
     return out_dir / f"recal-{method}{tail}.json"
 
 
-def recalibrated_run(tracking: dict, tracking_uri: str, tags: dict[str, str]) -> dict:
+def side_tags(cfg: DictConfig) -> dict[str, str]:
+    """The tags that tell a recalibrated run of a checkpoint from its others."""
+    return {
+        "recalibration": cfg.recalibration,
+        "fit_split": fit_split(cfg),
+        "eval_dropout": str(bool(cfg.get("eval_dropout"))).lower(),
+    }
+
+
+def recalibrated_run(
+    tracking: dict, tracking_uri: str, tags: dict[str, str], extra: dict[str, str] | None = None
+) -> dict:
     """The MLflow run of ``tracking``'s run recalibrated as ``tags`` say (one per parent and
-    recalibrator file, so evaluation and planning share it): found, or created with the
-    parent's tags (none of its cell bookkeeping); returns its ``{"run_id", "tracking_uri"}``."""
+    tags, so evaluation and planning share it): found, or created with the parent's tags (none
+    of its cell bookkeeping) and ``extra``; returns its ``{"run_id", "tracking_uri"}``."""
     import mlflow
 
     client = mlflow.MlflowClient(tracking_uri=tracking_uri)
@@ -103,10 +114,11 @@ def recalibrated_run(tracking: dict, tracking_uri: str, tags: dict[str, str]) ->
         return {"run_id": found[0].info.run_id, "tracking_uri": tracking_uri}
     inherited = {k: v for k, v in parent.data.tags.items() if k not in OWN_TAGS}
     base = inherited.get("loss", "?")
+    method = tags["recalibration"]
     run = client.create_run(
         parent.info.experiment_id,
-        tags=inherited | {"base_loss": base, "loss": f"{base}+{tags['recalibration']}"} | tags,
-        run_name=f"{parent.info.run_name}-{tags['recalibration']}",
+        tags=inherited | {"base_loss": base, "loss": f"{base}+{method}"} | tags | (extra or {}),
+        run_name=f"{parent.info.run_name}-{method}",
     )
     client.set_terminated(run.info.run_id)
     return {"run_id": run.info.run_id, "tracking_uri": tracking_uri}
@@ -157,7 +169,7 @@ def prepare(cfg: DictConfig, predict, splits: dict, tracking: dict, out_dir: Pat
     if tracking.get("run_id"):
         log_params(uri, tracking["run_id"], recalibrator.params())
         tracking = recalibrated_run(
-            tracking, uri, {"recalibration": method, "recalibration_file": str(path.resolve())}
+            tracking, uri, side_tags(cfg), {"recalibration_file": str(path.resolve())}
         )
     if not cfg.get("out_dir"):
         out_dir = out_dir.with_name(f"{out_dir.name}-{method}")

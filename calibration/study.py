@@ -19,7 +19,7 @@ from pathlib import Path
 
 import hydra
 from hydra.experimental.callback import Callback
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from calibration.tracking import prepare_tracking_uri
 from calibration.train import module_options
@@ -89,6 +89,7 @@ def evaluation_config(cfg: DictConfig, ckpt: str) -> DictConfig:
             "batch_size": cfg.study.eval_batch_size,
             "samples": cfg.study.samples,
             "seed": cfg.seed,
+            "eval_dropout": cfg.study.eval_dropout,
             "paths": OmegaConf.to_container(cfg.paths, resolve=True),
         }
     )
@@ -117,6 +118,7 @@ def run_cell(cfg: DictConfig) -> str:
 
     if run is not None and done(run):
         print(f"skip {cell}: finished in run {run.info.run_id}")
+        recalibrated_rows(cfg, run.data.tags["ckpt_best"])
         return run.info.run_id
     best = run.data.tags.get("ckpt_best") if run is not None else None
     if best and not readable(best):
@@ -144,7 +146,41 @@ def run_cell(cfg: DictConfig) -> str:
         plan_checkpoint(cfg, tags["ckpt_best"], cfg.data.name)
     client.set_tag(run_id, "cell_complete", "true")
     client.update_run(run_id, status="FINISHED")
+    recalibrated_rows(cfg, tags["ckpt_best"])
     return run_id
+
+
+def recalibrated_rows(cfg: DictConfig, ckpt: str) -> None:
+    """The cell's post-hoc rows: each of ``study.recalibrations`` (for cells whose loss is in
+    ``study.recalibrate_losses``) scored, and planned, in its own run, once."""
+    import mlflow
+
+    from calibration.evaluate import evaluate
+    from calibration.forecaster import read_tracking
+    from calibration.recalibrate import recalibrated_run, side_tags
+
+    if cfg.loss.name not in cfg.study.recalibrate_losses:
+        return
+    uri = prepare_tracking_uri(cfg.paths.tracking_uri)
+    client = mlflow.MlflowClient(tracking_uri=uri)
+    for method in cfg.study.recalibrations:
+        eval_cfg = evaluation_config(cfg, ckpt)
+        eval_cfg.recalibration = method
+        side = recalibrated_run(read_tracking(ckpt), uri, side_tags(eval_cfg))["run_id"]
+        if client.get_run(side).data.tags.get("cell_complete") == "true":
+            continue
+        print(f"recalibration {method} of {ckpt}")
+        evaluate(eval_cfg)
+        if cfg.study.plan:
+            from calibration.plan import plan_checkpoint
+
+            plan_cfg = cfg.copy()
+            with open_dict(plan_cfg):
+                plan_cfg.recalibration = method
+                plan_cfg.eval_dropout = cfg.study.eval_dropout  # the same fit, the same run
+            plan_checkpoint(plan_cfg, ckpt, cfg.data.name)
+        client.set_tag(side, "cell_complete", "true")
+        client.update_run(side, status="FINISHED")
 
 
 @hydra.main(config_path="../configs", config_name="study", version_base="1.3")

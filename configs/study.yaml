@@ -15,6 +15,9 @@ study:
   max_scenarios: ${profile.plan_max_scenarios}
   samples: 20                 # best-of-N
   eval_batch_size: 64
+  eval_dropout: false         # score with dropout active (as the original DSTIGCN); tag eval_dropout
+  recalibrations: []          # post-hoc rows of a cell, e.g. [scale, isotonic] (own runs, no training)
+  recalibrate_losses: [nll]   # the losses whose cells get those rows
   keep_going: true            # a failed cell is reported, the sweep goes on
 
 hydra:

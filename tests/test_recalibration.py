@@ -235,3 +235,44 @@ def test_planner_sees_the_scaled_covariances():
     scaled_mean, scaled_cov = ScaledPredictor(base, scales).predict(obs)
     assert np.array_equal(scaled_mean, mean)
     np.testing.assert_allclose(scaled_cov, cov * np.asarray(scales)[None, :, None, None])
+
+
+def test_study_adds_the_post_hoc_rows_once(tmp_path, tracking_uri, data_dir):
+    """``study.recalibrations``: the NLL cell gets a complete ``nll+scale`` run with test and
+    planning metrics; a rerun adds nothing."""
+    import mlflow
+
+    from calibration.config import compose_config
+    from calibration.study import run_cell
+
+    cfg = compose_config(
+        "study",
+        [
+            f"paths.runs_dir={tmp_path}/runs",
+            f"paths.tracking_uri={tracking_uri}",
+            f"paths.data_dir={data_dir}",
+            "model=vlstm",
+            "loss=nll",
+            "data=eth",
+            "profile.max_epochs=1",
+            "model.net.hidden_size=16",
+            "model.net.embedding_size=8",
+            "profile.plan_max_scenarios=1",
+            "planning.figures.pairs=[bottom_top]",
+            "study.plan=true",
+            "study.recalibrations=[scale]",
+        ],
+    )
+    cell = run_cell(cfg)
+    client = mlflow.MlflowClient(tracking_uri)
+    (side,) = client.search_runs(
+        [client.get_run(cell).info.experiment_id], f"tags.parent_run = '{cell}'"
+    )
+    assert side.info.status == "FINISHED" and side.data.tags["cell_complete"] == "true"
+    assert side.data.tags["loss"] == "nll+scale"
+    assert {"test/mean_abs_desv", "plan/success_rate"} <= set(side.data.metrics)
+    cell_run = client.get_run(cell)
+    assert cell_run.data.metrics["test/ade"] == side.data.metrics["test/ade"]
+    assert "recal/scale/val/scales" in cell_run.data.params
+    assert run_cell(cfg) == cell
+    assert len(client.search_runs([side.info.experiment_id])) == 2

@@ -1,11 +1,14 @@
 # @package _global_
 # Table III (tp_result): the four architectures × NLL / CDF × four datasets, in-distribution,
-# each model then planned with the uncertainty-aware MPC on the dataset's scenarios.
+# each model then planned with the uncertainty-aware MPC on the dataset's scenarios. Beyond the
+# paper (table tp_recal): the NLL cells recalibrated after training (scale, isotonic; no
+# training) and the CDF loss on the confidence-level grid (cdf_level).
 study:
   plan: true
+  recalibrations: [scale, isotonic]
 hydra:
   sweeper:
     params:
       model: vlstm,slstm,social_stgcnn,dstigcn
-      loss: nll,cdf
+      loss: nll,cdf,cdf_level
       data: eth,hotel,univ,zara
