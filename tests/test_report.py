@@ -124,7 +124,10 @@ def test_small_table_latex_exact_and_markdown():
 def test_tables_compile(tmp_path):
     values = run_values(paper_runs())
     tables = [render_latex(table_cells(run_values(small_runs()), SMALL), SMALL)]
-    tables += [render_latex(table_cells(values, spec), spec) for spec in TABLES.values()]
+    tables += [  # the rows beyond the paper have no numbers here: printed as --
+        render_latex(table_cells(values, spec), spec, allow_missing=True)
+        for spec in TABLES.values()
+    ]
     (tmp_path / "t.tex").write_text(
         "\\documentclass{article}\\usepackage{booktabs}\n\\begin{document}\n"
         + "\\clearpage\n".join(tables)
@@ -427,7 +430,7 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
     )
     out = tmp_path / "reports"
     args = [f"paths.tracking_uri={tracking_uri}", f"out_dir={out}"]
-    with pytest.raises(MissingCellsError, match=r"tp_result: eth/vlstm/cdf \(no usable run\)"):
+    with pytest.raises(MissingCellsError, match=r"tp_result: .*eth/vlstm/cdf \(no usable run\)"):
         write_report(compose_config("report", args))
     assert not out.exists()  # refused before writing anything
 

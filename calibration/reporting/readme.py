@@ -189,6 +189,24 @@ def _ood_higher(v, _):
     return up > 4, f"mean |ΔESV| higher under leave-one-out in {up}/8 (dataset, loss) cells"
 
 
+def _cdf_beats_scaling(v, _):
+    parts, holds = [], True
+    for metric, cdf_better in (("mean_abs_dESV", lambda c, s: c < s), ("SR", lambda c, s: c > s)):
+        pairs = [
+            (v("tp_recal", d, a, "cdf", metric), v("tp_recal", d, a, "nll+scale", metric))
+            for a in ARCHS
+            for d in DATASETS
+        ]
+        wins = sum(cdf_better(c, s) for c, s in pairs)
+        holds &= wins > len(pairs) / 2
+        mean_cdf, mean_scaled = (np.mean([p[i] for p in pairs]) for i in (0, 1))
+        parts.append(
+            f"{metric} better with cdf in {wins}/{len(pairs)} pairs, mean {mean_cdf:.3f} (cdf) "
+            f"vs {mean_scaled:.3f} (nll + scaling)"
+        )
+    return holds, "; ".join(parts)
+
+
 CLAIMS = (
     Claim(
         "The CDF loss lowers mean |ΔESV| compared with NLL for every architecture, on "
@@ -216,6 +234,13 @@ CLAIMS = (
         "Calibrated (CDF-trained) predictors raise the planning success rate over their NLL twins.",
         "Table III, Fig. 4",
         _higher_sr,
+    ),
+    Claim(
+        "Calibrating in training beats calibrating afterwards: CDF-trained predictors have "
+        "lower mean |ΔESV| and higher SR than their NLL twins rescaled on validation "
+        "(NLL + scaling), in most pairs.",
+        "beyond the paper: its case for the CDF loss, without a post-hoc baseline",
+        _cdf_beats_scaling,
     ),
     Claim(
         "CDF-trained models keep ADE comparable to NLL; any increase is marginal.",

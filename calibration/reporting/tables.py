@@ -31,7 +31,17 @@ ARCH_LABEL = {
     "social_stgcnn": "Social-STGCNN",
     "dstigcn": "DSTIGCN",
 }
-LOSS_SUFFIX = {"nll": "", "mhd": "+MHD", "cdf": "*"}
+LOSS_SUFFIX = {
+    "nll": "",
+    "mhd": "+MHD",
+    "cdf": "*",
+    "cdf_level": "* (level grid)",
+    "nll+scale": " + scaling",
+    "nll+scale_per_step": " + per-step scaling",
+    "nll+isotonic": " + isotonic",
+}
+#: Beyond the paper: NLL recalibrated after training (no training) and the level-grid CDF loss.
+RECALIBRATION_LOSSES = ("nll", "nll+scale", "nll+isotonic", "cdf", "cdf_level")
 DATASET_LABEL = {"eth": "ETH", "hotel": "HOTEL", "zara": "ZARA", "univ": "UNIV", "ave": "AVE"}
 SETTING_LABEL = {IN_DIST: "In-distribution", LOO: "Leave-one-out"}
 MISSING = "--"
@@ -148,9 +158,15 @@ TABLES = {
         TableSpec(
             "tp_result",
             "Table III: trajectory prediction and uncertainty-aware MPC planning",
-            tuple((a, loss) for a in ARCHS for loss in ("nll", "cdf")),
+            tuple((a, loss) for a in ARCHS for loss in ("nll", "nll+scale", "cdf")),
             ("ADE", "FDE", "mean_abs_dESV", *PLANNING),
             average=False,
+        ),
+        TableSpec(
+            "tp_recal",
+            "Calibration in training vs after training (beyond the paper)",
+            tuple((a, loss) for a in ARCHS for loss in RECALIBRATION_LOSSES),
+            ("mean_abs_dESV", "ADE", "SR", "CR"),
         ),
         TableSpec(
             "tp_ood",
@@ -419,9 +435,10 @@ def render_markdown(cells: pd.DataFrame, spec: TableSpec, allow_missing: bool = 
 
 
 def paper_values(tables=TABLES) -> pd.DataFrame:
-    """The paper's printed numbers: ``KEYS`` + ``paper`` (float) + ``paper_note``."""
+    """The paper's printed numbers: ``KEYS`` + ``paper`` (float) + ``paper_note`` (of the
+    tables the paper has: ``tp_recal`` goes beyond it)."""
     frames = []
-    for name in tables:
+    for name in (t for t in tables if (PAPER_DIR / f"{t}.csv").is_file()):
         frame = pd.read_csv(PAPER_DIR / f"{name}.csv", dtype={"note": str}, keep_default_na=False)
         if "setting" not in frame:
             frame["setting"] = IN_DIST
