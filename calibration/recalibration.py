@@ -193,7 +193,7 @@ def build(method: str, **options) -> Recalibrator:
     if method not in RECALIBRATORS:
         raise ValueError(
             f"unknown recalibration {method!r}; choose one of {list(METHODS)} "
-            "(recalibration=<method>)."
+            "(recalibration=<method>; method=<method> for calibration.recalibrate)."
         )
     return RECALIBRATORS[method](**options)
 
