@@ -79,13 +79,14 @@ def fit(
 
 
 def recalibrator_path(cfg: DictConfig, out_dir: Path, method: str, split: str) -> Path:
-    """Beside the checkpoint (or in ``out_dir`` for published weights)."""
+    """Beside the checkpoint (in ``out_dir`` for published weights), named after it, the
+    method, the isotonic match level, the fit split and the dropout mode."""
     tail = f"-p{planner_p_col(cfg):g}" if method == "isotonic" else ""
     tail += f"-{split}" + ("-dropout" if cfg.get("eval_dropout") else "")
     if cfg.get("ckpt"):
         ckpt = Path(cfg.ckpt)
         return ckpt.parent / f"{ckpt.stem}.recal-{method}{tail}.json"
-    return out_dir / f"recal-{method}{tail}.json"
+    return out_dir / f"{Path(cfg.weights).stem}.recal-{method}{tail}.json"
 
 
 def side_tags(cfg: DictConfig) -> dict[str, str]:
