@@ -11,6 +11,9 @@ span 10³ bins except one at D = 10⁸, so the grid has 10¹⁰ bins. Only the b
 distance's kernel window are materialised (the gaps between windows are summed in closed
 form), so time and memory follow the number of distances, not max D; dense is out of reach.
 
+The last table times the loss options (``loss.grid`` × ``loss.pooling``) on one
+DSTIGCN-sized optimiser step, in this process.
+
 Dense reference: a full softmax over all k bins for every distance (O(N · k) time), evaluated
 in chunks of distances under activation checkpointing so that it fits in memory (the chunks'
 forward is recomputed during backward, as any memory-bounded dense version must).
@@ -187,6 +190,29 @@ def main(threads: int) -> None:
     )
     mem = ", ".join(f"{results[n, 10**6][0]['peak_mib']:.0f} MiB at {n}" for n in DISTANCES)
     print(f"  10⁶ bins under 1 GB: {mem} distances")
+    options_table()
+
+
+def options_table(scenes: int = 128, peds: int = 8, steps: int = 12) -> None:
+    """``loss.grid`` × ``loss.pooling`` on one DSTIGCN-sized optimiser step (best of 5)."""
+    gen = torch.Generator().manual_seed(0)
+    gauss = Gaussian2D.from_raw(torch.randn(scenes, peds, steps, 5, generator=gen) * 0.5)
+    target = gauss.mean + torch.randn(scenes, peds, steps, 2, generator=gen)
+    mask = torch.rand(scenes, peds, steps, generator=gen) < 0.8
+    print(
+        f"\nloss options, forward + backward of {int(mask.sum())} distances "
+        f"({scenes} scenes × ≤ {peds} pedestrians × {steps} steps, float32):"
+    )
+    for grid in ("paper", "level"):
+        for pooling in ("batch", "scene"):
+            loss_fn = CDFLoss(beta=BETA, grid=grid, pooling=pooling)
+            times = []
+            for _ in range(5):
+                m, c = gauss.mean.clone().requires_grad_(), gauss.cov.clone().requires_grad_()
+                t0 = time.perf_counter()
+                loss_fn(m, c, target, mask).backward()
+                times.append(time.perf_counter() - t0)
+            print(f"  grid={grid:<5} pooling={pooling:<5} {min(times) * 1e3:7.1f} ms")
 
 
 if __name__ == "__main__":

@@ -4,6 +4,8 @@
 ``predictions.npz`` into ``out_dir`` and logs both to the training's MLflow run.
 ``python -m calibration.evaluate model=social_stgcnn weights=<file.pth> data=eth
 split=leave_one_out out_dir=<dir>`` does the same for a published state_dict, in a new run.
+``eval_dropout=true`` scores with dropout active; ``recalibration=<method>`` scores a post-hoc
+recalibration (:mod:`calibration.recalibrate`) in its own run.
 """
 
 from __future__ import annotations

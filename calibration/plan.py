@@ -4,7 +4,8 @@
 runs every scenario × start–goal pair of the dataset's test part over the CPU cores, logs
 ``plan/*`` to the checkpoint's MLflow run (or a new run), writes ``episodes.csv`` and rollout
 figures into ``out_dir``. ``scene_file=<tracks.txt> start=[x,y] goal=[x,y]`` plans one
-episode in a user's own scene.
+episode in a user's own scene. ``recalibration=<method>`` plans a checkpoint with its post-hoc
+recalibrated covariances (:mod:`calibration.recalibrate`), logged to the recalibrated run.
 """
 
 from __future__ import annotations
