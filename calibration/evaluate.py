@@ -102,7 +102,7 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     splits = build_split(str(cfg.paths.data_dir), **data)
     dropout, recalibrator = bool(cfg.get("eval_dropout")), None
     if cfg.get("recalibration"):
-        recalibrator, tracking, out_dir = prepare(cfg, predict, splits, tracking, out_dir)
+        recalibrator, tracking, out_dir = prepare(cfg, predict, splits, tracking, out_dir, cfg.ckpt)
     metrics, predictions = score(
         predict, splits["test"], space, cfg.batch_size, cfg.samples, cfg.seed, dropout, recalibrator
     )

@@ -78,14 +78,15 @@ def fit(
     return recalibrator.fit(gauss, torch.from_numpy(pred["gt"]).double())
 
 
-def recalibrator_path(cfg: DictConfig, out_dir: Path, method: str, split: str) -> Path:
-    """Beside the checkpoint (in ``out_dir`` for published weights), named after it, the
-    method, the isotonic match level, the fit split and the dropout mode."""
+def recalibrator_path(
+    cfg: DictConfig, ckpt: str | None, out_dir: Path, method: str, split: str
+) -> Path:
+    """Beside the checkpoint ``ckpt`` (in ``out_dir`` for published weights), named after it,
+    the method, the isotonic match level, the fit split and the dropout mode."""
     tail = f"-p{planner_p_col(cfg):g}" if method == "isotonic" else ""
     tail += f"-{split}" + ("-dropout" if cfg.get("eval_dropout") else "")
-    if cfg.get("ckpt"):
-        ckpt = Path(cfg.ckpt)
-        return ckpt.parent / f"{ckpt.stem}.recal-{method}{tail}.json"
+    if ckpt:
+        return Path(ckpt).parent / f"{Path(ckpt).stem}.recal-{method}{tail}.json"
     return out_dir / f"{Path(cfg.weights).stem}.recal-{method}{tail}.json"
 
 
@@ -133,13 +134,16 @@ def check_options(cfg: DictConfig) -> tuple[str, str]:
     return cfg.recalibration, fit_split(cfg)
 
 
-def prepare(cfg: DictConfig, predict, splits: dict, tracking: dict, out_dir: Path):
-    """The recalibrator of ``cfg.recalibration`` (loaded, or fitted and saved), the tracking of
-    the run its test scores go to, and their output folder."""
+def prepare(
+    cfg: DictConfig, predict, splits: dict, tracking: dict, out_dir: Path, ckpt: str | None
+):
+    """The recalibrator of ``cfg.recalibration`` for checkpoint ``ckpt`` (None: ``cfg.weights``)
+    — loaded, or fitted and saved — the tracking of the run its scores go to, and their
+    output folder."""
     from calibration.recalibration import load
 
     method, split = check_options(cfg)
-    path = recalibrator_path(cfg, out_dir, method, split)
+    path = recalibrator_path(cfg, ckpt, out_dir, method, split)
     if path.is_file():
         recalibrator = load(path)
         print(f"recalibration {method}: loaded {path}")
@@ -191,7 +195,9 @@ def prepare_planning(cfg: DictConfig, spec, tracking: dict, out_dir: Path):
         raise ValueError("recalibration= plans a trained predictor: pass ckpt=<checkpoint>.")
     module = load_forecaster(spec.checkpoint)
     splits = build_split(str(cfg.paths.data_dir), **module.hparams.meta["data"])
-    recalibrator, tracking, out_dir = prepare(cfg, module, splits, tracking, out_dir)
+    recalibrator, tracking, out_dir = prepare(
+        cfg, module, splits, tracking, out_dir, spec.checkpoint
+    )
     scales = recalibrator.step_scales(PRED_LEN, torch.float64).tolist()
     return replace(spec, cov_scales=tuple(scales)), tracking, out_dir
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -125,13 +126,13 @@ def test_fitted_on_validation_windows_only(zara, tmp_path):
     cfg = OmegaConf.create(
         {
             "recalibration": "scale",
-            "ckpt": str(tmp_path / "best.ckpt"),
             "batch_size": 64,
             "seed": 0,
             "paths": {"tracking_uri": "unused"},
         }
     )
-    recal, tracking, out_dir = prepare(cfg, predict, splits, {}, tmp_path / "eval")
+    ckpt = str(tmp_path / "best.ckpt")
+    recal, tracking, out_dir = prepare(cfg, predict, splits, {}, tmp_path / "eval", ckpt)
     assert recal.scales == fit("scale", predict, zara["val"], "val").scales
     assert recal.scales != fit("scale", predict, zara["test"], "val").scales  # a leak's value
     assert recal.fit_info["split"] == "val" and tracking == {} and out_dir.name == "eval-scale"
@@ -274,5 +275,7 @@ def test_study_adds_the_post_hoc_rows_once(tmp_path, tracking_uri, data_dir):
     cell_run = client.get_run(cell)
     assert cell_run.data.metrics["test/ade"] == side.data.metrics["test/ade"]
     assert "recal/scale/val/scales" in cell_run.data.params
+    ckpt_dir = Path(cell_run.data.tags["ckpt_best"]).parent
+    assert [p.name for p in ckpt_dir.glob("*.json")] == ["best.recal-scale-val.json"]  # one fit
     assert run_cell(cfg) == cell
     assert len(client.search_runs([side.info.experiment_id])) == 2
