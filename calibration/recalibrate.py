@@ -20,6 +20,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from calibration.config import user_errors_exit
+from calibration.recalibration import build, load
 
 FIT_SPLITS = ("val", "train")
 #: tags of the training run a recalibrated run does not inherit (they name the cell's own run)
@@ -58,15 +59,15 @@ def fit(
     batch_size: int = 64,
     seed: int = 0,
     dropout: bool = False,
-    p_col: float = 0.2,
+    **options,
 ):
     """A recalibrator ``method`` fitted on ``scenes`` (the ``split`` windows) through
-    ``predict`` in position space, under the same dropout mode as the scoring."""
+    ``predict`` in position space, under the same dropout mode as the scoring; ``options``
+    go to the recalibrator (``p_col`` for isotonic)."""
     from calibration.gaussian import Gaussian2D
-    from calibration.recalibration import build
     from calibration.scoring import score
 
-    recalibrator = build(method, **({"p_col": p_col} if method == "isotonic" else {}))
+    recalibrator = build(method, **options)
     if len(scenes) == 0:
         raise ValueError(
             f"the {split} split has no windows to fit recalibration={method} on; pass "
@@ -78,16 +79,21 @@ def fit(
     return recalibrator.fit(gauss, torch.from_numpy(pred["gt"]).double())
 
 
+def method_options(method: str, cfg: DictConfig) -> dict:
+    """The recalibrator's options from ``cfg``: the planner's p_col for ``isotonic``."""
+    return {"p_col": planner_p_col(cfg)} if method == "isotonic" else {}
+
+
 def recalibrator_path(
     cfg: DictConfig, ckpt: str | None, out_dir: Path, method: str, split: str
 ) -> Path:
     """Beside the checkpoint ``ckpt`` (in ``out_dir`` for published weights), named after it,
     the method, the isotonic match level, the fit split and the dropout mode."""
-    tail = f"-p{planner_p_col(cfg):g}" if method == "isotonic" else ""
-    tail += f"-{split}" + ("-dropout" if cfg.get("eval_dropout") else "")
+    label = build(method, **method_options(method, cfg)).label
+    tail = f"{label}-{split}" + ("-dropout" if cfg.get("eval_dropout") else "")
     if ckpt:
-        return Path(ckpt).parent / f"{Path(ckpt).stem}.recal-{method}{tail}.json"
-    return out_dir / f"{Path(cfg.weights).stem}.recal-{method}{tail}.json"
+        return Path(ckpt).parent / f"{Path(ckpt).stem}.recal-{tail}.json"
+    return out_dir / f"{Path(cfg.weights).stem}.recal-{tail}.json"
 
 
 def side_tags(cfg: DictConfig) -> dict[str, str]:
@@ -128,7 +134,6 @@ def recalibrated_run(
 
 def check_options(cfg: DictConfig) -> tuple[str, str]:
     """``(method, fit split)`` of ``cfg``, refusing bad ones before any work."""
-    from calibration.recalibration import build
 
     build(cfg.recalibration)
     return cfg.recalibration, fit_split(cfg)
@@ -140,7 +145,6 @@ def prepare(
     """The recalibrator of ``cfg.recalibration`` for checkpoint ``ckpt`` (None: ``cfg.weights``)
     — loaded, or fitted and saved — the tracking of the run its scores go to, and their
     output folder."""
-    from calibration.recalibration import load
 
     method, split = check_options(cfg)
     path = recalibrator_path(cfg, ckpt, out_dir, method, split)
@@ -158,7 +162,7 @@ def prepare(
                 cfg.get("batch_size", 64),
                 cfg.get("seed", 0),
                 bool(cfg.get("eval_dropout")),
-                planner_p_col(cfg),
+                **method_options(method, cfg),
             )
         for warning in caught:
             print(f"warning: {warning.message}")
@@ -203,7 +207,8 @@ def prepare_planning(cfg: DictConfig, spec, tracking: dict, out_dir: Path):
 
 
 def log_params(tracking_uri: str, run_id: str, params: dict[str, str]) -> None:
-    """Params once per key: a refit that disagrees with a logged value is reported, not fatal."""
+    """Params once per key: one that cannot be logged (a refit that disagrees with a logged
+    value) is reported, not fatal."""
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
@@ -211,8 +216,8 @@ def log_params(tracking_uri: str, run_id: str, params: dict[str, str]) -> None:
     for key, value in params.items():
         try:
             client.log_param(run_id, key, value)
-        except MlflowException:
-            print(f"note: run {run_id} already has param {key} with another value; kept it")
+        except MlflowException as err:  # e.g. logged before with another value
+            print(f"note: param {key} not logged to run {run_id}: {err}")
 
 
 @hydra.main(config_path="../configs", config_name="recalibrate", version_base="1.3")

@@ -117,10 +117,17 @@ class Recalibrator:
         scales = self.step_scales(gauss.shape[-1], gauss.cov.dtype).to(gauss.cov.device)
         return Gaussian2D(gauss.mean, gauss.cov * scales[:, None, None])
 
+    @property
+    def label(self) -> str:
+        """The method and its options, as they name params and files."""
+        return self.method
+
     def params(self) -> dict[str, str]:
-        """MLflow params: the scales, under ``recal/<method>/<fit split>/``."""
-        prefix = f"recal/{self.method}/{self.fit_info.get('split', '?')}"
-        return {f"{prefix}/scales": ",".join(f"{s:.6g}" for s in self.scales)}
+        """MLflow params: the scales, under ``recal/<label>/<fit split>[-dropout]/``."""
+        split = self.fit_info.get("split", "?") + (
+            "-dropout" * bool(self.fit_info.get("eval_dropout"))
+        )
+        return {f"recal/{self.label}/{split}/scales": ",".join(f"{s:.6g}" for s in self.scales)}
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
@@ -178,8 +185,9 @@ class IsotonicRecalibrator(Recalibrator):
             [np.interp(u[..., t], knots, grid) for t, knots in enumerate(self.knots)], -1
         )
 
-    def params(self) -> dict[str, str]:
-        return {f"{k}@p_col={self.p_col:g}": v for k, v in super().params().items()}
+    @property
+    def label(self) -> str:
+        return f"isotonic-p{self.p_col:g}"
 
 
 RECALIBRATORS: dict[str, type[Recalibrator]] = {

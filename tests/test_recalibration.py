@@ -182,7 +182,7 @@ def test_recalibrate_a_checkpoint_end_to_end(tmp_path, tracking_uri, data_dir):
     )
     ckpt = trained["ckpt_best"]
     plain = evaluate(compose_config("evaluate", paths + [f"ckpt={ckpt}"]))
-    cfg = compose_config("recalibrate", paths + [f"ckpt={ckpt}", "method=scale_per_step"])
+    cfg = compose_config("recalibrate", paths + [f"ckpt={ckpt}", "method=isotonic"])
     recalibrated = evaluate(cfg)
     assert recalibrated["test/ade"] == plain["test/ade"]
     assert recalibrated["test/mean_abs_desv"] != plain["test/mean_abs_desv"]
@@ -191,14 +191,14 @@ def test_recalibrate_a_checkpoint_end_to_end(tmp_path, tracking_uri, data_dir):
     cell = client.get_run(trained["run_id"])
     assert cell.data.metrics["test/mean_abs_desv"] == pytest.approx(plain["test/mean_abs_desv"])
     assert cell.data.tags["eval_dropout"] == "false"
-    scales = cell.data.params["recal/scale_per_step/val/scales"].split(",")
+    scales = cell.data.params["recal/isotonic-p0.2/val/scales"].split(",")
     assert len(scales) == 12
     (side,) = client.search_runs(
         [cell.info.experiment_id], filter_string=f"tags.parent_run = '{trained['run_id']}'"
     )
     tags = side.data.tags
-    assert tags["recalibration"] == "scale_per_step" and tags["base_loss"] == "nll"
-    assert tags["loss"] == "nll+scale_per_step" and "cell_key" not in tags
+    assert tags["recalibration"] == "isotonic" and tags["base_loss"] == "nll"
+    assert tags["loss"] == "nll+isotonic" and "cell_key" not in tags
     assert tags["arch"] == "vlstm" and tags["dataset"] == "eth"
     assert side.data.metrics["test/mean_abs_desv"] == pytest.approx(
         recalibrated["test/mean_abs_desv"]
