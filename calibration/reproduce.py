@@ -50,9 +50,8 @@ def projected_paper_hours(tracking_uri: str, experiment: str, profile: str) -> s
         m, tags = run.data.metrics, run.data.tags
         if "time/batch_s" not in m or "cell_key" not in tags:
             continue
-        model = compose_config("train", [f"model={tags['arch']}"]).model
-        regime = "cdf" if tags["loss"] == "cdf" else "nll"
-        epochs = model.train[regime].epochs
+        cell = compose_config("train", [f"model={tags['arch']}", f"loss={tags['loss']}"])
+        epochs = cell.model.train[cell.loss.regime].epochs
         total_s += m["time/batch_s"] * m["time/full_epoch_batches"] * epochs
         counted += 1
     if not counted:
