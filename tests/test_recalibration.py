@@ -279,3 +279,12 @@ def test_study_adds_the_post_hoc_rows_once(tmp_path, tracking_uri, data_dir):
     assert [p.name for p in ckpt_dir.glob("*.json")] == ["best.recal-scale-val.json"]  # one fit
     assert run_cell(cfg) == cell
     assert len(client.search_runs([side.info.experiment_id])) == 2
+
+
+def test_a_split_without_validation_windows_names_the_fix(data_dir):
+    from calibration.data.splits import build_split
+
+    empty = build_split(str(data_dir), "zara", "in_distribution", val_share=0.0)["val"]
+    assert len(empty) == 0
+    with pytest.raises(ValueError, match="val split has no windows.*pass fit_split=train"):
+        fit("scale", RawPredictor(ConstantVelocity()), empty, "val")
