@@ -18,6 +18,8 @@ def compose_config(name: str, overrides: list[str] = ()) -> DictConfig:
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
+    import calibration.planning.config  # noqa: F401 - registers the config group ``planning``
+
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
         return compose(name, overrides=list(overrides))

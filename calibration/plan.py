@@ -1,10 +1,11 @@
 """Plan with the uncertainty-aware MPC in closed loop.
 
 ``python -m calibration.plan ckpt=<path> data=zara`` (or ``predictor=constant_velocity``)
-runs every scenario × start–goal pair of the dataset's test part over the CPU cores, logs
-``plan/*`` to the checkpoint's MLflow run (or a new run), writes ``episodes.csv`` and rollout
-figures into ``out_dir``. ``scene_file=<tracks.txt> start=[x,y] goal=[x,y]`` plans one
-episode in a user's own scene.
+runs every scenario × start–goal pair of the dataset's test part (after the checkpoint's own
+temporal cut) over the CPU cores under ``planning.sim.protocol`` (paper | strict), logs
+``plan/*`` (paper) or ``plan_strict/*`` to the checkpoint's MLflow run (or a new run), writes
+``episodes.csv`` and rollout figures into ``out_dir``. ``scene_file=<tracks.txt>
+start=[x,y] goal=[x,y]`` plans one episode in a user's own scene.
 """
 
 from __future__ import annotations
@@ -16,61 +17,64 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from calibration.config import user_errors_exit
+from calibration.planning.config import from_node, metric_prefix
 from calibration.tracking import git_commit, log_to_run, prepare_tracking_uri
 
 
-def _configs(planning: DictConfig):
-    from calibration.planning.mpc import PlannerConfig
-    from calibration.planning.simulator import SimConfig
-
-    return (
-        PlannerConfig.from_dict(OmegaConf.to_container(planning.planner, resolve=True)),
-        SimConfig.from_dict(OmegaConf.to_container(planning.sim, resolve=True)),
-    )
+def scenario_cut(split: str, cut: float | None) -> float | None:
+    """The temporal cut whose later frames are the test part of ``split`` (``None``: whole
+    files, as under leave-one-out)."""
+    return None if split == "leave_one_out" else float(cut)
 
 
-def predictor_spec(predictor: str, ckpt: str | None, params: dict):
-    """The picklable predictor recipe: a checkpoint, or the constant-velocity baseline."""
+def predictor_spec(predictor: str, ckpt: str | None, params: dict, split) -> tuple:
+    """``(picklable predictor recipe, test cut)``: a checkpoint, planned after the cut of its
+    own training split, or the constant-velocity baseline under the config's ``split``."""
     from calibration.planning.predictors import PredictorSpec
 
     if ckpt:
         from calibration.forecaster import load_forecaster
 
-        load_forecaster(ckpt)  # refuse a non-predictor checkpoint before spawning workers
-        return PredictorSpec(kind="checkpoint", checkpoint=str(ckpt))
+        data = load_forecaster(ckpt).hparams.meta["data"]  # refuses a non-predictor checkpoint
+        cut = scenario_cut(data["split"], data.get("cut"))
+        return PredictorSpec(kind="checkpoint", checkpoint=str(ckpt)), cut
     if predictor != "constant_velocity":
         raise ValueError(
             f"unknown predictor {predictor!r}; pass ckpt=<checkpoint> or "
             "predictor=constant_velocity."
         )
-    return PredictorSpec(kind="constant_velocity", params=params)
+    spec = PredictorSpec(kind="constant_velocity", params=params)
+    return spec, scenario_cut(split.name, split.get("cut"))
 
 
 def plan_dataset(
     spec,
     dataset: str,
+    cut: float | None,
     planning: DictConfig,
+    protocol: str | None,
     data_dir: str,
     out_dir: Path,
     max_scenarios: int | None,
-    workers: int | None,
 ) -> dict[str, float]:
-    """Episodes of ``dataset`` → ``episodes.csv``, figures and the ``plan/*`` summary."""
+    """Episodes of ``dataset`` under ``protocol`` (default: the config's) → ``episodes.csv``,
+    figures, ``planning.json`` in ``out_dir``; returns the ``<prefix>/*`` summary."""
     from calibration.planning import rollout_stem
     from calibration.planning.metrics import summarise
     from calibration.planning.plots import plot_rollout
-    from calibration.planning.runner import configured_scenarios, run_dataset
+    from calibration.planning.runner import configured_scenarios, run_scenarios
     from calibration.planning.scenarios import start_goal
     from calibration.planning.simulator import simulate
 
-    planner_cfg, sim_cfg = _configs(planning)
-    episodes = run_dataset(dataset, data_dir, spec, planner_cfg, sim_cfg, workers, max_scenarios)
+    planner_cfg, sim_cfg = from_node(planning, protocol)
+    scenarios = configured_scenarios(dataset, data_dir, cut, planner_cfg, sim_cfg)
+    episodes = run_scenarios(
+        scenarios[:max_scenarios], spec, planner_cfg, sim_cfg, planning.workers
+    )
+    episodes.insert(0, "dataset", dataset)
     out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = out_dir / "episodes.csv.tmp"
-    episodes.to_csv(tmp, index=False)
-    tmp.replace(out_dir / "episodes.csv")
-    summary = summarise(episodes)
-    scenarios = configured_scenarios(dataset, data_dir, sim_cfg)
+    write_episodes(episodes, out_dir)
+    summary = summarise(episodes, metric_prefix(sim_cfg.protocol))
     predictor = spec()
     for index in planning.figures.scenarios:
         if index >= len(scenarios):
@@ -82,34 +86,48 @@ def plan_dataset(
             plot_rollout(
                 scenario, episode, start, goal, out_dir / rollout_stem(scenario.name, pair)
             )
-    (out_dir / "planning.json").write_text(
-        json.dumps(OmegaConf.to_container(planning, resolve=True), indent=2) + "\n"
-    )
+    resolved = OmegaConf.to_container(planning, resolve=True)
+    resolved["sim"]["protocol"], resolved["scenario_cut"] = sim_cfg.protocol, cut
+    (out_dir / "planning.json").write_text(json.dumps(resolved, indent=2) + "\n")
     return summary
 
 
+def write_episodes(episodes, out_dir: Path) -> Path:
+    """``episodes.csv`` (one row per episode; ``steps`` and ``nav_time_s`` both), atomically."""
+    tmp = out_dir / "episodes.csv.tmp"
+    episodes.to_csv(tmp, index=False)
+    return tmp.replace(out_dir / "episodes.csv")
+
+
 def record(summary: dict[str, float], out_dir: Path, tracking_uri: str, run_id: str) -> None:
-    """Log the summary, the episodes and the figures to ``run_id``."""
-    artifacts = sorted(out_dir.glob("*.png")) + [
-        out_dir / "episodes.csv",
-        out_dir / "planning.json",
-    ]
-    log_to_run(tracking_uri, run_id, summary, artifacts, tags={"plan_dir": str(out_dir.resolve())})
+    """Log the summary to ``run_id``, the folder's files under the protocol's prefix, and the
+    tags ``<prefix>_protocol`` and ``<prefix>_dir``."""
+    import mlflow
+
+    protocol = json.loads((out_dir / "planning.json").read_text())["sim"]["protocol"]
+    prefix = metric_prefix(protocol)
+    tags = {f"{prefix}_protocol": protocol, f"{prefix}_dir": str(out_dir.resolve())}
+    log_to_run(tracking_uri, run_id, summary, tags=tags)
+    client = mlflow.MlflowClient(tracking_uri=prepare_tracking_uri(tracking_uri))
+    client.log_artifacts(run_id, str(out_dir), artifact_path=prefix)
 
 
-def plan_checkpoint(cfg: DictConfig, ckpt: str, dataset: str) -> dict[str, float]:
-    """The study's planning stage: plan ``ckpt`` on ``dataset`` and log to its training run."""
+def plan_checkpoint(cfg: DictConfig, ckpt: str, dataset: str, protocol: str) -> dict[str, float]:
+    """The study's planning stage: plan ``ckpt`` on ``dataset`` under ``protocol`` and log to
+    its training run."""
     from calibration.forecaster import read_tracking
 
-    out_dir = Path(ckpt).parent / "plan"
+    spec, cut = predictor_spec("checkpoint", ckpt, {}, None)
+    out_dir = Path(ckpt).parent / metric_prefix(protocol)
     summary = plan_dataset(
-        predictor_spec("checkpoint", ckpt, {}),
+        spec,
         dataset,
+        cut,
         cfg.planning,
+        protocol,
         str(cfg.paths.data_dir),
         out_dir,
         cfg.study.max_scenarios,
-        cfg.planning.workers,
     )
     tracking = read_tracking(ckpt)
     record(
@@ -144,17 +162,13 @@ def plan(cfg: DictConfig) -> dict[str, float]:
         raise ValueError("pass data=<eth|hotel|univ|zara> (the dataset whose test part to plan).")
     dataset = cfg.data.name
     params = OmegaConf.to_container(cfg.constant_velocity, resolve=True)
-    spec = predictor_spec(cfg.predictor, cfg.ckpt, params)
+    spec, cut = predictor_spec(cfg.predictor, cfg.ckpt, params, cfg.split)
     name = Path(cfg.ckpt).parent.name if cfg.ckpt else cfg.predictor
-    out_dir = Path(cfg.out_dir or Path(cfg.paths.runs_dir) / "plan" / f"{name}-{dataset}")
+    protocol = from_node(cfg.planning)[1].protocol
+    default_dir = Path(cfg.paths.runs_dir) / "plan" / f"{name}-{dataset}-{protocol}"
+    out_dir = Path(cfg.out_dir or default_dir)
     summary = plan_dataset(
-        spec,
-        dataset,
-        cfg.planning,
-        str(cfg.paths.data_dir),
-        out_dir,
-        cfg.max_scenarios,
-        cfg.planning.workers,
+        spec, dataset, cut, cfg.planning, None, str(cfg.paths.data_dir), out_dir, cfg.max_scenarios
     )
     tracking = read_tracking(cfg.ckpt) if cfg.ckpt else {}
     if tracking.get("run_id"):
@@ -165,34 +179,39 @@ def plan(cfg: DictConfig) -> dict[str, float]:
         )
     record(summary, out_dir, uri, run_id)
     for key, value in summary.items():
-        print(f"{key:>32s}  {value: .4f}")
-    print(f"wrote {out_dir / 'episodes.csv'}; logged to run {run_id}")
+        print(f"{key:>36s}  {value: .4f}")
+    print(f"wrote {out_dir / 'episodes.csv'} (protocol {protocol}); logged to run {run_id}")
     return summary
 
 
 def plan_own_scene(cfg: DictConfig) -> dict:
-    """One episode in a user's tracks file from ``start`` to ``goal``."""
+    """One episode in a user's tracks file from ``start`` to ``goal``: ``episodes.csv`` (the
+    dataset mode's columns), ``episode.json`` and the rollout figure in ``out_dir``."""
     import numpy as np
+    import pandas as pd
 
-    from calibration.data.tracks import read_tracks
     from calibration.planning.plots import plot_rollout
     from calibration.planning.runner import plan_scene_file
-    from calibration.planning.scenarios import build_scenario
     from calibration.planning.simulator import ARTEFACT_COLUMNS
 
     if cfg.start is None or cfg.goal is None:
         raise ValueError("scene_file= needs start=[x,y] and goal=[x,y].")
     params = OmegaConf.to_container(cfg.constant_velocity, resolve=True)
-    predictor = predictor_spec(cfg.predictor, cfg.ckpt, params)()
-    planner_cfg, sim_cfg = _configs(cfg.planning)
+    predictor = predictor_spec(cfg.predictor, cfg.ckpt, params, cfg.split)[0]()
+    planner_cfg, sim_cfg = from_node(cfg.planning)
     start, goal = np.asarray(list(cfg.start), float), np.asarray(list(cfg.goal), float)
-    episode = plan_scene_file(cfg.scene_file, start, goal, predictor, planner_cfg, sim_cfg)
+    scenario, episode, notes = plan_scene_file(
+        cfg.scene_file, start, goal, predictor, planner_cfg, sim_cfg
+    )
+    for note in notes:
+        print(note)
     out_dir = Path(cfg.out_dir or Path(cfg.paths.runs_dir) / "plan" / Path(cfg.scene_file).stem)
     out_dir.mkdir(parents=True, exist_ok=True)
-    tracks = read_tracks(cfg.scene_file)
-    scenario = build_scenario(tracks, 0, len(np.unique(tracks[:, 0])), Path(cfg.scene_file).stem)
     plot_rollout(scenario, episode, start, goal, out_dir / "rollout")
-    row = {k: v for k, v in episode.record().items() if k not in ARTEFACT_COLUMNS}
+    row = {"dataset": scenario.name} | {
+        k: v for k, v in episode.record().items() if k not in ARTEFACT_COLUMNS
+    }
+    write_episodes(pd.DataFrame([row]), out_dir)
     (out_dir / "episode.json").write_text(json.dumps(row, indent=2, default=str) + "\n")
     print(json.dumps(row, indent=2, default=str))
     return row

@@ -4,9 +4,10 @@ Each Hydra job is one study *cell* (architecture × loss × dataset × split × 
 profile). A cell is identified by a key hashed from everything that changes its model; its
 MLflow run carries the key as tag ``cell_key``. Re-running a sweep
 
-- skips a cell whose run is FINISHED and tagged ``cell_complete`` (and planned, if asked);
+- skips a cell whose run is FINISHED and tagged ``cell_complete`` (and planned under each of
+  ``study.protocols``, if asked);
 - resumes an interrupted training from its ``last.ckpt`` in the same run;
-- evaluates / plans a trained cell that lacks test / planning metrics;
+- evaluates / plans a trained cell that lacks test / planning metrics (per protocol);
 - never reuses a run that failed before writing any checkpoint (a new run is started).
 """
 
@@ -21,6 +22,7 @@ import hydra
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from calibration.planning.config import metric_prefix
 from calibration.tracking import prepare_tracking_uri
 from calibration.train import module_options
 
@@ -107,12 +109,15 @@ def run_cell(cfg: DictConfig) -> str:
     run = latest_cell_run(client, cfg.paths.mlflow_experiment, key)
     cell = f"{cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/{cfg.split.name}/seed {cfg.seed}"
 
+    protocols = cfg.study.protocols if cfg.study.plan else ()
+    plan_keys = {p: f"{metric_prefix(p)}/success_rate" for p in protocols}
+
     def done(r) -> bool:
         tags, metrics = r.data.tags, r.data.metrics
         return (
             r.info.status == "FINISHED"
             and tags.get("cell_complete") == "true"
-            and (not cfg.study.plan or "plan/success_rate" in metrics)
+            and all(key in metrics for key in plan_keys.values())
         )
 
     if run is not None and done(run):
@@ -138,10 +143,12 @@ def run_cell(cfg: DictConfig) -> str:
     run_id, tags = run.info.run_id, run.data.tags
     if "test/mean_abs_desv" not in run.data.metrics:
         evaluate(evaluation_config(cfg, tags["ckpt_best"]))
-    if cfg.study.plan and "plan/success_rate" not in client.get_run(run_id).data.metrics:
-        from calibration.plan import plan_checkpoint
+    planned = client.get_run(run_id).data.metrics
+    for protocol, key in plan_keys.items():
+        if key not in planned:
+            from calibration.plan import plan_checkpoint
 
-        plan_checkpoint(cfg, tags["ckpt_best"], cfg.data.name)
+            plan_checkpoint(cfg, tags["ckpt_best"], cfg.data.name, protocol)
     client.set_tag(run_id, "cell_complete", "true")
     client.update_run(run_id, status="FINISHED")
     return run_id

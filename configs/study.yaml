@@ -12,6 +12,7 @@ trainer:
 
 study:
   plan: false                 # plan the cell with the MPC after evaluation (Table III)
+  protocols: [paper, strict]  # planned under each (paper: Table III; strict: its twin table)
   max_scenarios: ${profile.plan_max_scenarios}
   samples: 20                 # best-of-N
   eval_batch_size: 64

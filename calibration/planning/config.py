@@ -1,32 +1,189 @@
-"""Plain-dict round trip for the planning config dataclasses (Hydra / MLflow friendly)."""
+"""The planner's configuration: Table I, the open choices, the protocol, as Hydra schemas.
+
+The dataclasses are the one source of the defaults. :func:`register` stores
+:class:`PlanningConfig` in Hydra's ConfigStore as the config group ``planning`` (option
+``default``), so ``planning.planner.<field>`` / ``planning.sim.<field>`` overrides are
+type-checked and an unknown key is refused by Hydra; :func:`from_node` turns the composed
+node back into the dataclasses, which validate themselves (``ValueError`` with the fix).
+
+Two named protocols (``planning.sim.protocol``, logged as a tag; see ``docs/planning.md``):
+
+- ``paper``: collisions checked at the frames only; an episode replays the recording past
+  its 40-frame window until the goal, a collision, a freeze or ``max_time_s``;
+- ``strict``: collisions checked continuously between frames; an episode ends with its
+  window (or at ``max_time_s``, if that comes first).
+
+Both use Table I's turn-rate bound (``omega_min`` / ``omega_max`` = ∓0.2 rad/s).
+"""
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Any, Self
+import math
+from dataclasses import dataclass, field
+
+from omegaconf import DictConfig, OmegaConf
+
+from calibration import FRAME_STEP_S, OBS_LEN, PRED_LEN
+
+#: protocol → (collision check between frames, episode may run past its window)
+PROTOCOLS: dict[str, tuple[bool, bool]] = {"paper": (False, True), "strict": (True, False)}
+SHORT_HISTORY = ("pad", "skip")
 
 
-class DictConfig:
-    """Mixin for flat dataclasses of primitives: ``to_dict()`` and a validating ``from_dict``."""
+def metric_prefix(protocol: str) -> str:
+    """MLflow key prefix of a protocol's metrics: ``plan`` (paper, Table III), ``plan_strict``."""
+    return "plan" if protocol == "paper" else f"plan_{protocol}"
 
-    def to_dict(self) -> dict[str, Any]:
-        """The fields as a plain dict (tuples become lists, as in a YAML file)."""
-        return {
-            k: list(v) if isinstance(v, tuple) else v
-            for k, v in dataclasses.asdict(self).items()  # type: ignore[call-overload]
+
+@dataclass(unsafe_hash=True)
+class PlannerConfig:
+    """Every weight and bound of the MPC. Table I / Sec. IV defaults unless marked *open*."""
+
+    horizon: int = PRED_LEN
+    dt: float = FRAME_STEP_S  # open: the data's own rate
+    q_u: tuple[float, float] = (1.0, 1.0)  # diag of Q_u = I
+    q_h: float = 1e3
+    q_p: float = 1e3
+    q_md: float = 1e3
+    r_rob: float = 0.2
+    r_ped: float = 0.2
+    d_safe: float = 0.4
+    p_col: float = 0.2
+    v_min: float = 0.0
+    v_max: float = 3.0
+    omega_min: float = -0.2
+    omega_max: float = 0.2
+    v_start: float = 1.0  # start speed, heading at the goal
+    sensing_range: float = 5.0  # open: farther pedestrians enter neither cost nor constraints
+    max_slots: int = 20  # open: the nearest pedestrians in range beyond this are dropped
+    slot_bucket: int = 5  # open: slot counts are rounded up to a multiple of this
+    slack_penalty: float = 1e5  # open
+    scp_iterations: int = 3  # open
+    scp_tol: float = 1e-2  # open: stop once an accepted step improves the merit less
+    trust_theta: float = 0.5  # open: initial trust radius on θ, rad
+    trust_v: float = 1.0  # open: initial trust radius on v, m/s
+    trust_shrink: float = 0.5  # open
+    v_floor: float = 0.2  # open: floor on v̄ in the heading Jacobian
+    md_cost: str = "majorise"  # open: or "linearise" (first-order, a QP; see mpc.py)
+    turn_seeds: bool = True  # open: also seed with ±ω_max arcs and a brake (see mpc.py)
+    ed_substeps: int = 2  # open: Euclidean constraint at this many points per step (1 = Eq. 6)
+    neutral_offset: float = 10.0  # open: ℓ of an unused slot
+    goal_distance_floor: float = 0.3  # open: floor of ‖p_0 − g‖ in the goal normalisation
+
+    def __post_init__(self) -> None:
+        self.q_u = tuple(float(q) for q in self.q_u)  # a list when it comes from Hydra
+        checks = {
+            "horizon >= 1": self.horizon >= 1,
+            "dt > 0": self.dt > 0,
+            "v_min <= v_max": self.v_min <= self.v_max,
+            "omega_min <= omega_max": self.omega_min <= self.omega_max,
+            "0 < p_col < 1": 0 < self.p_col < 1,
+            "max_slots >= 1 and slot_bucket >= 1": self.max_slots >= 1 and self.slot_bucket >= 1,
+            "scp_iterations >= 1": self.scp_iterations >= 1,
+            "ed_substeps >= 1": self.ed_substeps >= 1,
+            "md_cost in (majorise, linearise)": self.md_cost in ("majorise", "linearise"),
+            "0 < trust_shrink < 1": 0 < self.trust_shrink < 1,
+            "weights >= 0": min(*self.q_u, self.q_h, self.q_p, self.q_md, self.slack_penalty) >= 0,
         }
+        failed = [name for name, ok in checks.items() if not ok]
+        if failed:
+            raise ValueError(f"planning.planner violates {failed}: {self}.")
 
-    @classmethod
-    def from_dict(cls, values: dict[str, Any] | None = None) -> Self:
-        """Build from a plain dict; unknown keys raise one clear ``ValueError``."""
-        values = dict(values or {})
-        fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-        unknown = sorted(set(values) - set(fields))
-        if unknown:
+    @property
+    def collision_radius(self) -> float:
+        """r_rob + r_ped: centre distance below which robot and pedestrian touch."""
+        return self.r_rob + self.r_ped
+
+    @property
+    def safe_radius(self) -> float:
+        """R = r_rob + r_ped + d_safe of the Euclidean constraint."""
+        return self.r_rob + self.r_ped + self.d_safe
+
+    def slots_for(self, n_pedestrians: int) -> int:
+        """Slot count for up to ``n_pedestrians`` at once: bucketed, ≥ 1, ≤ ``max_slots``."""
+        bucket = self.slot_bucket * math.ceil(max(1, n_pedestrians) / self.slot_bucket)
+        return min(self.max_slots, bucket)
+
+
+@dataclass(unsafe_hash=True)
+class SimConfig:
+    """Scenario extraction and closed-loop rules (the choices the paper leaves open)."""
+
+    protocol: str = "paper"  # paper | strict (module docstring)
+    max_time_s: float = 30.0  # an episode never runs longer (both protocols)
+    goal_tolerance: float = 0.3
+    intrusion_radius: float = 0.6
+    freeze_steps: int = 5
+    freeze_distance: float = 0.1
+    obs_len: int = OBS_LEN
+    short_history: str = "pad"  # pad: repeat the first position seen; skip: leave out
+    window_frames: int = 40
+    window_stride: int = 20
+    scene_margin: float = 1.0  # a user's start / goal farther outside the scene gets a note
+
+    def __post_init__(self) -> None:
+        if self.protocol not in PROTOCOLS:
             raise ValueError(
-                f"unknown {cls.__name__} option(s) {unknown}; valid options are {sorted(fields)}."
+                f"planning.sim.protocol={self.protocol!r} is unknown; choose one of "
+                f"{sorted(PROTOCOLS)}."
             )
-        for name, value in values.items():
-            if isinstance(value, list):
-                values[name] = tuple(value)
-        return cls(**values)
+        if not self.max_time_s > 0:
+            raise ValueError(
+                f"planning.sim.max_time_s={self.max_time_s} must be > 0 (seconds, e.g. 30)."
+            )
+        if self.short_history not in SHORT_HISTORY:
+            raise ValueError(
+                f"planning.sim.short_history={self.short_history!r}; choose one of {SHORT_HISTORY}."
+            )
+        if self.obs_len < 2 or self.freeze_steps < 1 or self.goal_tolerance <= 0:
+            raise ValueError(
+                f"planning.sim needs obs_len >= 2, freeze_steps >= 1 and goal_tolerance > 0: "
+                f"{self}."
+            )
+
+    @property
+    def continuous_collision(self) -> bool:
+        """Whether collisions are checked between frames (else at the frames only)."""
+        return PROTOCOLS[self.protocol][0]
+
+    @property
+    def past_window(self) -> bool:
+        """Whether an episode replays the recording past its window."""
+        return PROTOCOLS[self.protocol][1]
+
+
+@dataclass
+class FiguresConfig:
+    """Rollout figures like the paper's Fig. 6: these scenario indices × pairs."""
+
+    scenarios: list[int] = field(default_factory=lambda: [0])
+    pairs: list[str] = field(default_factory=lambda: ["bottom_top", "bottomleft_topright"])
+
+
+@dataclass
+class PlanningConfig:
+    """The config group ``planning``: planner, simulator, episode processes, figures."""
+
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    workers: int | None = None  # episode processes (None: all cores)
+    figures: FiguresConfig = field(default_factory=FiguresConfig)
+
+
+def register() -> None:
+    """Store :class:`PlanningConfig` as ``planning/default`` in Hydra's ConfigStore."""
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(group="planning", name="default", node=PlanningConfig)
+
+
+def from_node(planning: DictConfig, protocol: str | None = None) -> tuple[PlannerConfig, SimConfig]:
+    """The dataclasses of a composed ``planning`` node, under ``protocol`` if given."""
+    sim = OmegaConf.to_container(planning.sim, resolve=True)
+    if protocol is not None:
+        sim["protocol"] = protocol
+    planner = OmegaConf.to_container(planning.planner, resolve=True)
+    return PlannerConfig(**planner), SimConfig(**sim)
+
+
+register()

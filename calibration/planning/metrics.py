@@ -1,9 +1,11 @@
 """Planning metrics of the paper (Sec. IV-B) from a table of episodes.
 
-One outcome per episode (success / collision / timeout, rates summing to 1); navigation
-time and path length over successful episodes (mean and standard error of the mean);
-intrusion ratio (%) averaged over all episodes; minimum intrusion distance averaged over the
-episodes that had an intrusion. Keys follow ``plan/<name>``.
+One outcome per episode (success / collision / timeout / predictor failure, rates summing to
+1); navigation time (seconds, and steps) and path length over successful episodes (mean and
+standard error of the mean); intrusion ratio (%) averaged over all episodes; minimum
+intrusion distance averaged over the episodes that had an intrusion. Keys follow
+``<prefix>/<name>``: ``plan/`` under the paper protocol, ``plan_strict/`` under the strict one
+(:func:`calibration.planning.config.metric_prefix`).
 """
 
 from __future__ import annotations
@@ -25,8 +27,8 @@ def _mean_se(values: pd.Series) -> tuple[float, float]:
     return float(values.mean()), se
 
 
-def summarise(episodes: pd.DataFrame) -> dict[str, float]:
-    """``plan/*`` metrics of ``episodes`` (rows from ``Episode.record``)."""
+def summarise(episodes: pd.DataFrame, prefix: str = "plan") -> dict[str, float]:
+    """``<prefix>/*`` metrics of ``episodes`` (rows from ``Episode.record``)."""
     n = len(episodes)
     if n == 0:
         raise ValueError("no episodes to summarise; did the scenario list come out empty?")
@@ -57,5 +59,6 @@ def summarise(episodes: pd.DataFrame) -> dict[str, float]:
     total = int(episodes["kappa_total"].sum())
     out["plan/kappa_zero_share"] = float(episodes["kappa_zero"].sum() / total) if total else 0.0
     out["plan/freeze_count"] = float(episodes["frozen"].sum())
-    out["plan/errors"] = float((episodes["error"] != "").sum())
-    return out
+    crashed = (episodes["error"] != "") & (episodes["outcome"] != "predictor_failure")
+    out["plan/errors"] = float(crashed.sum())
+    return {f"{prefix}/{key.removeprefix('plan/')}": value for key, value in out.items()}

@@ -1,6 +1,6 @@
 """The uncertainty-aware MPC of the paper (Eq. 6, Table I), convexified for cvxpy + Clarabel.
 
-Sequential convex programming (``design/mpc.md``): each control step linearises around the
+Sequential convex programming (``docs/planning.md``): each control step linearises around the
 nonlinear rollout of a seed control sequence, so the linearisation point is always
 dynamically feasible, and solves up to ``scp_iterations`` convex subproblems with a trust
 region (on θ and v):
@@ -18,7 +18,7 @@ region (on θ and v):
   rollout) decreased, otherwise the trust region shrinks; the loop stops early once an
   accepted step gains less than ``scp_tol`` (relative).
 
-Beyond ``design/mpc.md`` (both config, both on by default, both measured on eth):
+Beyond that convexification (both config, both on by default, both measured on eth):
 - seeds: besides the shifted previous plan and a pure-pursuit rollout, two ±ω_max arcs and a
   brake (``turn_seeds``). Linearised about a path straight through a pedestrian, the
   half-space normals point along the path and no lateral move helps, so the SCP alone drives
@@ -50,129 +50,16 @@ from typing import NamedTuple
 import cvxpy as cp
 import numpy as np
 
-from calibration import FRAME_STEP_S, PRED_LEN
-from calibration.planning.config import DictConfig
+from calibration.planning.config import PlannerConfig
+from calibration.planning.geometry import (
+    du_toit_kappa,
+    euclidean_halfspace,
+    mahalanobis_halfspace,
+    rollout,
+    substep_matrix,
+)
 
 _SOLVED = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
-
-
-@dataclass(frozen=True)
-class PlannerConfig(DictConfig):
-    """Every weight and bound of the MPC. Table I / Sec. IV defaults unless marked *open*."""
-
-    horizon: int = PRED_LEN
-    dt: float = FRAME_STEP_S  # open: the data's own rate
-    q_u: tuple[float, float] = (1.0, 1.0)  # diag of Q_u = I
-    q_h: float = 1e3
-    q_p: float = 1e3
-    q_md: float = 1e3
-    r_rob: float = 0.2
-    r_ped: float = 0.2
-    d_safe: float = 0.4
-    p_col: float = 0.2
-    v_min: float = 0.0
-    v_max: float = 3.0
-    omega_min: float = -0.2
-    omega_max: float = 0.2
-    v_start: float = 1.0  # start speed, heading at the goal
-    sensing_range: float = 5.0  # open: farther pedestrians are ignored
-    max_slots: int = 20  # open: the nearest pedestrians in range beyond this are dropped
-    slot_bucket: int = 5  # open: slot counts are rounded up to a multiple of this
-    slack_penalty: float = 1e5  # open
-    scp_iterations: int = 3  # open
-    scp_tol: float = 1e-2  # open: stop once an accepted step improves the merit less
-    trust_theta: float = 0.5  # open: initial trust radius on θ, rad
-    trust_v: float = 1.0  # open: initial trust radius on v, m/s
-    trust_shrink: float = 0.5  # open
-    v_floor: float = 0.2  # open: floor on v̄ in the heading Jacobian
-    md_cost: str = "majorise"  # open: or "linearise" (first-order, a QP; see module doc)
-    turn_seeds: bool = True  # open: also seed with ±ω_max arcs and a brake (see module doc)
-    ed_substeps: int = 2  # open: Euclidean constraint at this many points per step (1 = Eq. 6)
-    neutral_offset: float = 10.0  # open: ℓ of an unused slot
-    goal_distance_floor: float = 0.3  # open: floor of ‖p_0 − g‖ in the goal normalisation
-
-    def __post_init__(self) -> None:
-        checks = {
-            "horizon >= 1": self.horizon >= 1,
-            "dt > 0": self.dt > 0,
-            "v_min <= v_max": self.v_min <= self.v_max,
-            "omega_min <= omega_max": self.omega_min <= self.omega_max,
-            "0 < p_col < 1": 0 < self.p_col < 1,
-            "max_slots >= 1 and slot_bucket >= 1": self.max_slots >= 1 and self.slot_bucket >= 1,
-            "scp_iterations >= 1": self.scp_iterations >= 1,
-            "ed_substeps >= 1": self.ed_substeps >= 1,
-            "md_cost in (majorise, linearise)": self.md_cost in ("majorise", "linearise"),
-            "0 < trust_shrink < 1": 0 < self.trust_shrink < 1,
-            "weights >= 0": min(*self.q_u, self.q_h, self.q_p, self.q_md, self.slack_penalty) >= 0,
-        }
-        failed = [name for name, ok in checks.items() if not ok]
-        if failed:
-            raise ValueError(f"planner config violates {failed}: {self}.")
-
-    @property
-    def collision_radius(self) -> float:
-        """r_rob + r_ped: centre distance below which robot and pedestrian touch."""
-        return self.r_rob + self.r_ped
-
-    @property
-    def safe_radius(self) -> float:
-        """R = r_rob + r_ped + d_safe of the Euclidean constraint."""
-        return self.r_rob + self.r_ped + self.d_safe
-
-    def slots_for(self, n_pedestrians: int) -> int:
-        """Slot count for up to ``n_pedestrians`` at once: bucketed, ≥ 1, ≤ ``max_slots``."""
-        bucket = self.slot_bucket * math.ceil(max(1, n_pedestrians) / self.slot_bucket)
-        return min(self.max_slots, bucket)
-
-
-def du_toit_kappa(cov: np.ndarray, p_col: float, a_col: float) -> np.ndarray:
-    """κ [...] with κ² = max(0, −2 ln(√det(2πΣ) p_col / A_col)) for ``cov [..., 2, 2]``."""
-    sqrt_det = 2 * np.pi * np.sqrt(np.maximum(np.linalg.det(cov), 1e-300))
-    return np.sqrt(np.maximum(0.0, -2.0 * np.log(sqrt_det * p_col / a_col)))
-
-
-def _unit_or_x(delta: np.ndarray) -> np.ndarray:
-    """``delta [..., 2]`` with (near-)zero rows replaced by the x axis (any direction works)."""
-    small = np.linalg.norm(delta, axis=-1, keepdims=True) < 1e-9
-    return np.where(small, np.array([1.0, 0.0]), delta)
-
-
-def mahalanobis_halfspace(p_bar: np.ndarray, mu: np.ndarray, cov_inv: np.ndarray) -> np.ndarray:
-    """Normal ``w [..., 2]`` with ℓ(p) = wᵀ(p − μ) ≤ d_MD(p) everywhere, equal at ``p_bar``.
-
-    w = Σ⁻¹(p̄ − μ) / ‖Σ^{-½}(p̄ − μ)‖ (Cauchy–Schwarz), so ℓ(p) ≥ κ implies d_MD(p) ≥ κ.
-    """
-    delta = _unit_or_x(p_bar - mu)
-    g = np.einsum("...ij,...j->...i", cov_inv, delta)
-    return g / np.sqrt(np.einsum("...i,...i->...", delta, g))[..., None]
-
-
-def euclidean_halfspace(p_bar: np.ndarray, mu: np.ndarray) -> np.ndarray:
-    """Unit normal ``e [..., 2]`` with eᵀ(p − μ) ≤ ‖p − μ‖, equal at ``p_bar``."""
-    delta = _unit_or_x(p_bar - mu)
-    return delta / np.linalg.norm(delta, axis=-1, keepdims=True)
-
-
-def rollout(state: np.ndarray, controls: np.ndarray, dt: float) -> np.ndarray:
-    """Euler unicycle rollout: ``state [3]``, ``controls [H, 2]`` → ``states [H + 1, 3]``."""
-    states = np.empty((len(controls) + 1, 3))
-    states[0] = state
-    theta = state[2] + dt * np.concatenate([[0.0], np.cumsum(controls[:, 1])])
-    states[:, 2] = theta
-    step = dt * controls[:, :1] * np.stack([np.cos(theta[:-1]), np.sin(theta[:-1])], axis=1)
-    states[1:, :2] = state[:2] + np.cumsum(step, axis=0)
-    return states
-
-
-def substep_matrix(horizon: int, substeps: int) -> np.ndarray:
-    """``[horizon · substeps, horizon + 1]``: row (t, j) interpolates times t and t + 1 at
-    (j + 1) / substeps, so the last row of each step is step t + 1 itself."""
-    rows = np.zeros((horizon * substeps, horizon + 1))
-    for t in range(horizon):
-        for j in range(substeps):
-            f = (j + 1) / substeps
-            rows[t * substeps + j, t : t + 2] = 1.0 - f, f
-    return rows
 
 
 @dataclass(frozen=True)

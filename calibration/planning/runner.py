@@ -1,12 +1,14 @@
 """Run the planner over every scenario × start–goal pair of a dataset, in parallel.
 
 Each worker process builds its own predictor (from a picklable factory, e.g.
-:class:`~calibration.planning.predictors.PredictorSpec`) and its own MPCs. An episode that
-raises is recorded (outcome ``timeout``, the message in ``error``) and never stops the run.
+:class:`~calibration.planning.predictors.PredictorSpec`) and its own MPCs. A predictor that
+fails ends its episode as ``predictor_failure``; any other exception is recorded (outcome
+``timeout``, the message in ``error``, counted in ``plan/errors``); neither stops the run.
 """
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import os
 import traceback
@@ -19,7 +21,7 @@ import pandas as pd
 from rich.progress import Progress
 
 from calibration.data.tracks import read_tracks
-from calibration.planning.mpc import PlannerConfig
+from calibration.planning.config import PlannerConfig, SimConfig
 from calibration.planning.predictors import Predictor
 from calibration.planning.scenarios import (
     PAIRS,
@@ -28,7 +30,7 @@ from calibration.planning.scenarios import (
     dataset_scenarios,
     start_goal,
 )
-from calibration.planning.simulator import ARTEFACT_COLUMNS, Episode, SimConfig, simulate
+from calibration.planning.simulator import ARTEFACT_COLUMNS, Episode, simulate
 
 PredictorFactory = Callable[[], Predictor]
 _WORKER: dict = {}
@@ -60,7 +62,7 @@ def _run_episode(scenario: Scenario, pair: str, keep_artefacts: bool) -> dict:
             pair,
         )
     except Exception as exc:  # noqa: BLE001 - one bad episode must not stop a dataset run
-        episode = Episode(scenario.name, pair, error=_describe(exc))
+        episode = Episode(scenario.name, pair, _WORKER["sim_cfg"].protocol, error=_describe(exc))
     return _row(episode, keep_artefacts)
 
 
@@ -120,9 +122,10 @@ def run_scenarios(
                         rows[i] = future.result()
                     except Exception as exc:  # noqa: BLE001 - e.g. a worker that died
                         scenario, pair, _ = tasks[i]
-                        rows[i] = _row(
-                            Episode(scenario.name, pair, error=_describe(exc)), keep_artefacts
+                        episode = Episode(
+                            scenario.name, pair, sim_cfg.protocol, error=_describe(exc)
                         )
+                        rows[i] = _row(episode, keep_artefacts)
                     bar.advance(task_bar)
     episodes = pd.DataFrame(rows, columns=list(_row(Episode("", ""), keep_artefacts)))
     if len(episodes) and (episodes["error"] != "").all():
@@ -133,21 +136,27 @@ def run_scenarios(
     return episodes
 
 
-def configured_scenarios(dataset: str, data_dir: str | Path, sim_cfg: SimConfig) -> list[Scenario]:
-    """The dataset's scenarios under the simulator config's window and split options."""
+def configured_scenarios(
+    dataset: str,
+    data_dir: str | Path,
+    cut: float | None,
+    planner_cfg: PlannerConfig,
+    sim_cfg: SimConfig,
+) -> list[Scenario]:
+    """The dataset's scenarios after the temporal ``cut`` (``None``: whole files), carrying as
+    much of the recording past each window as the protocol may replay."""
+    length = None
+    if sim_cfg.past_window:
+        length = 1 + math.floor(sim_cfg.max_time_s / planner_cfg.dt + 1e-9)
     return dataset_scenarios(
-        dataset,
-        data_dir,
-        sim_cfg.window_frames,
-        sim_cfg.window_stride,
-        sim_cfg.split_cut,
-        sim_cfg.split_val_share,
+        dataset, data_dir, sim_cfg.window_frames, sim_cfg.window_stride, cut, length
     )
 
 
 def run_dataset(
     dataset: str,
     data_dir: str | Path,
+    cut: float | None,
     predictor_factory: PredictorFactory,
     planner_cfg: PlannerConfig | None = None,
     sim_cfg: SimConfig | None = None,
@@ -158,10 +167,11 @@ def run_dataset(
 ) -> pd.DataFrame:
     """Plan every scenario (window) × pair of ``dataset``; ``max_scenarios`` keeps the first few.
 
+    ``cut``: the temporal cut of the predictor's training split (``None`` under leave-one-out).
     One row per episode (columns of :class:`Episode`, plus ``dataset`` first).
     """
-    sim_cfg = sim_cfg or SimConfig()
-    scenarios = configured_scenarios(dataset, data_dir, sim_cfg)
+    planner_cfg, sim_cfg = planner_cfg or PlannerConfig(), sim_cfg or SimConfig()
+    scenarios = configured_scenarios(dataset, data_dir, cut, planner_cfg, sim_cfg)
     if max_scenarios is not None:
         scenarios = scenarios[:max_scenarios]
     episodes = run_scenarios(
@@ -177,6 +187,64 @@ def run_dataset(
     return episodes
 
 
+def own_scene(path: str | Path) -> Scenario:
+    """A user's four-column tracks file as one scenario, its first frame to its last.
+
+    Parse errors come from ``read_tracks`` (``DataFileError``); a file of one frame raises
+    ``ValueError``.
+    """
+    tracks = read_tracks(path)
+    frames = len(np.unique(tracks[:, 0]))
+    if frames < 2:
+        raise ValueError(
+            f"scene_file={path} holds {frames} frame; the planner replays pedestrians over "
+            "time, so give it at least two frames (one line per pedestrian and frame)."
+        )
+    return build_scenario(tracks, 0, frames, Path(path).stem)
+
+
+def check_own_scene(
+    scenario: Scenario,
+    start: np.ndarray,
+    goal: np.ndarray,
+    planner_cfg: PlannerConfig,
+    sim_cfg: SimConfig,
+) -> list[str]:
+    """Refuse a start–goal pair that cannot make an episode (``ValueError``); return notes.
+
+    Refused: a point that is not two finite numbers, start within ``goal_tolerance`` of the
+    goal, a start inside a pedestrian at the first frame. Noted: a start or goal more than
+    ``scene_margin`` outside the pedestrians' rectangle (allowed: the robot may come from
+    afar, but then meets nobody for a while).
+    """
+    notes = []
+    lo, hi = scenario.rect[:2], scenario.rect[2:]
+    for name, point in (("start", start), ("goal", goal)):
+        if point.shape != (2,) or not np.all(np.isfinite(point)):
+            raise ValueError(f"{name}={list(point.ravel())} must be two finite numbers [x, y].")
+        outside = float(np.linalg.norm(np.maximum(lo - point, 0) + np.maximum(point - hi, 0)))
+        if outside > sim_cfg.scene_margin:
+            notes.append(
+                f"note: {name}={point.tolist()} lies {outside:.1f} m outside the pedestrians' "
+                f"rectangle x in [{lo[0]:.2f}, {hi[0]:.2f}], y in [{lo[1]:.2f}, {hi[1]:.2f}]."
+            )
+    gap = float(np.linalg.norm(goal - start))
+    if gap < sim_cfg.goal_tolerance:
+        raise ValueError(
+            f"start and goal are {gap:.2f} m apart, within the goal tolerance "
+            f"{sim_cfg.goal_tolerance} m, so there is nothing to plan; pick a goal farther away."
+        )
+    first = np.linalg.norm(scenario.at(0) - start, axis=1)
+    if np.any(first < planner_cfg.collision_radius):
+        p = int(np.nanargmin(first))
+        raise ValueError(
+            f"start={start.tolist()} lies {first[p]:.2f} m from pedestrian "
+            f"{scenario.ped_ids[p]:g} at the file's first frame, inside the collision radius "
+            f"{planner_cfg.collision_radius} m; move the start away from it."
+        )
+    return notes
+
+
 def plan_scene_file(
     path: str | Path,
     start: Sequence[float],
@@ -184,26 +252,14 @@ def plan_scene_file(
     predictor: Predictor,
     planner_cfg: PlannerConfig | None = None,
     sim_cfg: SimConfig | None = None,
-) -> Episode:
-    """One episode through a user's four-column tracks file, from its first frame to its last.
+) -> tuple[Scenario, Episode, list[str]]:
+    """One episode through a user's tracks file: ``(scenario, episode, console notes)``.
 
-    Parse errors come from ``read_tracks`` (``DataFileError``); a start or goal more than
-    ``scene_margin`` outside the rectangle of the file's positions raises ``ValueError``.
+    Errors (``ValueError`` / ``DataFileError``) as in :func:`own_scene` and
+    :func:`check_own_scene`. The whole file is the window, under either protocol.
     """
     planner_cfg, sim_cfg = planner_cfg or PlannerConfig(), sim_cfg or SimConfig()
-    tracks = read_tracks(path)
-    scenario = build_scenario(tracks, 0, len(np.unique(tracks[:, 0])), Path(path).stem)
-    lo, hi = scenario.rect[:2] - sim_cfg.scene_margin, scenario.rect[2:] + sim_cfg.scene_margin
-    for name, point in (("start", start), ("goal", goal)):
-        point = np.asarray(point, dtype=np.float64)
-        if point.shape != (2,) or not np.all(np.isfinite(point)):
-            raise ValueError(f"{name}={list(point.ravel())} must be two finite numbers [x, y].")
-        if np.any(point < lo) or np.any(point > hi):
-            raise ValueError(
-                f"{name}={point.tolist()} lies outside the scene of {path}: x in "
-                f"[{lo[0]:.2f}, {hi[0]:.2f}], y in [{lo[1]:.2f}, {hi[1]:.2f}] (the pedestrians' "
-                f"rectangle with a {sim_cfg.scene_margin} m margin); pick a point inside it."
-            )
-    return simulate(
-        scenario, np.asarray(start, float), np.asarray(goal, float), predictor, planner_cfg, sim_cfg
-    )
+    scenario = own_scene(path)
+    start, goal = np.asarray(start, np.float64), np.asarray(goal, np.float64)
+    notes = check_own_scene(scenario, start, goal, planner_cfg, sim_cfg)
+    return scenario, simulate(scenario, start, goal, predictor, planner_cfg, sim_cfg), notes

@@ -1,16 +1,21 @@
 """Closed-loop episodes: the MPC drives a unicycle among pedestrians replayed from the data.
 
 Each control step: the predictor sees the last ``obs_len`` frames of every pedestrian present
-(``Scenario.observation``); those within ``sensing_range`` of the robot (the nearest
-``max_slots``) go to the MPC; the robot executes the plan's first control for one frame
-(Euler, so it moves on a straight segment). Between two frames both the robot and every
+at that frame (``Scenario.observation``), exactly the scene it is scored on; of its
+predictions, those of the pedestrians within ``sensing_range`` of the robot (the nearest
+``max_slots``) enter the MPC's cost and constraints. The robot executes the plan's first
+control for one frame (Euler, so it moves on a straight segment).
+
+Collisions (centre distance below ``r_rob + r_ped``) are checked at the frames (protocol
+``paper``) or continuously (``strict``): between two frames both the robot and every
 pedestrian present at both move linearly, and the closest approach of the two motions (closed
-form) is checked against ``r_rob + r_ped``; a pedestrian present at only one of the two
-frames is checked at that frame (``continuous_collision=False`` checks the frames only, for
-comparison with frame-sampled evaluations). The episode ends at the first collision; success
-when the robot's segment passes within ``goal_tolerance`` of the goal; a timeout when it
-moved less than ``freeze_distance`` over the last ``freeze_steps`` steps (flagged
-``frozen``) or when the window ends.
+form) is checked; a pedestrian present at only one of the two frames is checked at that frame.
+The episode ends at the first collision; success when the robot's segment passes within
+``goal_tolerance`` of the goal; a timeout when it moved less than ``freeze_distance`` over the
+last ``freeze_steps`` steps (flagged ``frozen``), when the window ends (``strict``) or the
+recording ends (``paper``), or at ``max_time_s``. A predictor that raises or returns NaN, a
+wrong shape or a covariance that is not positive definite ends the episode as
+``predictor_failure`` (its message in ``error``).
 """
 
 from __future__ import annotations
@@ -21,44 +26,19 @@ from functools import lru_cache
 
 import numpy as np
 
-from calibration import OBS_LEN
-from calibration.planning.config import DictConfig
-from calibration.planning.mpc import MPC, PlannerConfig, rollout
+from calibration.planning.config import PlannerConfig, SimConfig
+from calibration.planning.geometry import closest_approach, rollout, segment_point_distance
+from calibration.planning.mpc import MPC
 from calibration.planning.predictors import Predictor
-from calibration.planning.scenarios import SHORT_HISTORY, Scenario
+from calibration.planning.scenarios import Scenario
 
-OUTCOMES = ("success", "collision", "timeout")
+OUTCOMES = ("success", "collision", "timeout", "predictor_failure")
 #: Episode columns holding arrays (for plots); drop them before writing a table.
 ARTEFACT_COLUMNS = ("path", "predictions")
 
 
-@dataclass(frozen=True)
-class SimConfig(DictConfig):
-    """Scenario extraction and closed-loop rules (the choices ``design/mpc.md`` leaves open)."""
-
-    goal_tolerance: float = 0.3
-    intrusion_radius: float = 0.6
-    freeze_steps: int = 5
-    freeze_distance: float = 0.1
-    obs_len: int = OBS_LEN
-    short_history: str = "pad"  # pad: repeat the first position seen; skip: leave out
-    window_frames: int = 40
-    window_stride: int = 20
-    split_cut: float = 0.7
-    split_val_share: float = 0.1
-    scene_margin: float = 1.0  # a user's start / goal may lie this far outside the scene
-    continuous_collision: bool = True  # False: check distances at the frames only
-
-    def __post_init__(self) -> None:
-        if self.short_history not in SHORT_HISTORY:
-            raise ValueError(
-                f"short_history={self.short_history!r}; choose one of {SHORT_HISTORY}."
-            )
-        if self.obs_len < 2 or self.freeze_steps < 1 or self.goal_tolerance <= 0:
-            raise ValueError(
-                f"simulator config needs obs_len >= 2, freeze_steps >= 1 and "
-                f"goal_tolerance > 0: {self}."
-            )
+class PredictorFailure(ValueError):
+    """The predictor raised, or returned predictions the planner cannot use."""
 
 
 @dataclass
@@ -75,10 +55,12 @@ class Episode:
     ``kappa_zero`` of ``kappa_total`` sensed (pedestrian, step) pairs had κ = 0;
     ``start_clearance_m``: distance from the start to the nearest pedestrian at frame 0 (the
     rectangle's edges pass through pedestrians, so a start can already be in contact).
+    ``nav_time_s`` = ``steps`` × dt.
     """
 
     scenario: str
     pair: str
+    protocol: str = ""
     outcome: str = "timeout"
     steps: int = 0
     nav_time_s: float = 0.0
@@ -111,25 +93,6 @@ def mpc_for(cfg: PlannerConfig, n_slots: int) -> MPC:
     return MPC(cfg, n_slots)
 
 
-def closest_approach(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
-    """Minimum distance ``[P]`` between a point moving a0 → a1 and points ``b0 → b1 [P, 2]``.
-
-    Both move linearly over the same interval. A NaN end (pedestrian absent at that frame)
-    reduces the check to the other end; NaN at both gives NaN.
-    """
-    b0 = np.where(np.isnan(b0), b1, b0)
-    b1 = np.where(np.isnan(b1), b0, b1)
-    r0, dr = a0 - b0, (a1 - a0) - (b1 - b0)
-    denom = np.einsum("pi,pi->p", dr, dr)
-    tau = np.clip(-np.einsum("pi,pi->p", r0, dr) / np.where(denom > 0, denom, 1.0), 0.0, 1.0)
-    return np.linalg.norm(r0 + tau[:, None] * dr, axis=1)
-
-
-def _segment_point_distance(a0: np.ndarray, a1: np.ndarray, g: np.ndarray) -> float:
-    """Distance from point ``g [2]`` to the segment a0 → a1."""
-    return float(closest_approach(a0, a1, g[None], g[None])[0])
-
-
 def _sense(robot: np.ndarray, obs: np.ndarray, cfg: PlannerConfig, n_slots: int) -> np.ndarray:
     """Rows of ``obs [N, T, 2]`` within sensing range of ``robot [2]``, nearest first, ≤ n_slots."""
     distance = np.linalg.norm(obs[:, -1] - robot, axis=1)
@@ -141,20 +104,45 @@ def _checked(mean: np.ndarray, cov: np.ndarray, n: int, horizon: int):
     """The first ``horizon`` steps of a prediction, after checking its shapes and values."""
     mean, cov = np.asarray(mean, np.float64), np.asarray(cov, np.float64)
     if mean.shape[0] != n or mean.shape[2:] != (2,) or cov.shape != mean.shape + (2,):
-        raise ValueError(
+        raise PredictorFailure(
             f"the predictor returned mean {mean.shape} and cov {cov.shape} for {n} pedestrians; "
             f"expected [{n}, T, 2] and [{n}, T, 2, 2] in position space."
         )
     if mean.shape[1] < horizon:
-        raise ValueError(
+        raise PredictorFailure(
             f"the predictor forecasts {mean.shape[1]} steps, the planner needs {horizon}."
         )
     mean, cov = mean[:, :horizon], cov[:, :horizon]
     if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
-        raise ValueError("the predictor returned NaN or infinite values; check the checkpoint.")
+        raise PredictorFailure("the predictor returned NaN or infinite values.")
     if np.any(np.linalg.eigvalsh(0.5 * (cov + np.swapaxes(cov, -1, -2)))[..., 0] <= 0):
-        raise ValueError("the predictor returned a covariance that is not positive definite.")
+        raise PredictorFailure("the predictor returned a covariance that is not positive definite.")
     return mean, cov
+
+
+def scene_predictions(
+    predictor: Predictor, scenario: Scenario, step: int, sim_cfg: SimConfig, horizon: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What the predictor forecasts at window frame ``step`` for everybody observed then.
+
+    Returns ``index [N]`` (columns of ``scenario.positions``), ``obs [N, obs_len, 2]``,
+    ``mean [N, horizon, 2]`` and ``cov [N, horizon, 2, 2]``; raises :class:`PredictorFailure`.
+    """
+    index, obs = scenario.observation(step, sim_cfg.obs_len, sim_cfg.short_history)
+    if not len(index):
+        return index, obs, np.zeros((0, horizon, 2)), np.zeros((0, horizon, 2, 2))
+    try:
+        prediction = predictor.predict(obs)
+    except Exception as exc:  # noqa: BLE001 - any failure of the predictor ends the episode
+        raise PredictorFailure(f"the predictor raised {type(exc).__name__}: {exc}") from exc
+    return index, obs, *_checked(*prediction, len(index), horizon)
+
+
+def step_limit(scenario: Scenario, planner_cfg: PlannerConfig, sim_cfg: SimConfig) -> int:
+    """Control steps an episode may take: the window's (``strict``) or the recording's
+    (``paper``), and never more than ``max_time_s``."""
+    recorded = scenario.n_steps if sim_cfg.past_window else scenario.window - 1
+    return min(recorded, int(math.floor(sim_cfg.max_time_s / planner_cfg.dt + 1e-9)))
 
 
 def simulate(
@@ -170,24 +158,26 @@ def simulate(
     start, goal = np.asarray(start, np.float64), np.asarray(goal, np.float64)
     H = planner_cfg.horizon
     present = ~np.isnan(scenario.positions[scenario.history :, :, 0])
-    mpc = mpc_for(planner_cfg, planner_cfg.slots_for(int(present.sum(axis=1).max())))
+    mpc = mpc_for(planner_cfg, planner_cfg.slots_for(int(present.sum(axis=1).max(initial=0))))
     heading = math.atan2(goal[1] - start[1], goal[0] - start[0])
     state = np.array([start[0], start[1], heading])
-    previous = np.tile([planner_cfg.v_start, 0.0], (H, 1))
-    episode = Episode(scenario.name, pair)
+    v_start = float(np.clip(planner_cfg.v_start, planner_cfg.v_min, planner_cfg.v_max))
+    previous = np.tile([v_start, 0.0], (H, 1))
+    episode = Episode(scenario.name, pair, sim_cfg.protocol)
     first = np.linalg.norm(scenario.at(0) - start, axis=1)
     if np.any(~np.isnan(first)):
         episode.start_clearance_m = float(np.nanmin(first))
     path, step_ms, step_min, plans = [start.copy()], [], [], []
     at_goal = np.linalg.norm(start - goal) < sim_cfg.goal_tolerance
     outcome = "success" if at_goal else "timeout"
-    for step in range(0 if at_goal else scenario.n_steps):
-        index, obs = scenario.observation(step, sim_cfg.obs_len, sim_cfg.short_history)
+    for step in range(0 if at_goal else step_limit(scenario, planner_cfg, sim_cfg)):
+        try:
+            index, obs, mean, cov = scene_predictions(predictor, scenario, step, sim_cfg, H)
+        except PredictorFailure as failure:
+            outcome, episode.error = "predictor_failure", f"step {step}: {failure}"
+            break
         sensed = _sense(state[:2], obs, planner_cfg, mpc.n_slots)
-        if len(sensed):
-            mean, cov = _checked(*predictor.predict(obs[sensed]), len(sensed), H)
-        else:
-            mean, cov = np.zeros((0, H, 2)), np.zeros((0, H, 2, 2))
+        mean, cov = mean[sensed], cov[sensed]
         plan = mpc.plan(state, goal, obs[sensed, -1], mean, cov, previous)
         plans.append(plan)
         episode.predictions.append((index[sensed], mean.astype(np.float32), cov.astype(np.float32)))
@@ -206,7 +196,7 @@ def simulate(
         if nearest < planner_cfg.collision_radius:
             outcome = "collision"
             break
-        if _segment_point_distance(path[-2], path[-1], goal) < sim_cfg.goal_tolerance:
+        if segment_point_distance(path[-2], path[-1], goal) < sim_cfg.goal_tolerance:
             outcome = "success"
             break
         if len(path) > sim_cfg.freeze_steps:

@@ -29,4 +29,5 @@ def empty_scenario(frames: int = 40) -> Scenario:
         np.zeros(0),
         0,
         np.array([0.0, 0.0, 1.0, 1.0]),
+        frames,
     )

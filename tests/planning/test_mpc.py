@@ -8,17 +8,17 @@ import pytest
 from cvxpy.reductions.solvers.solving_chain import SolvingChain
 from planning_helpers import scenario_of
 
-from calibration.planning.mpc import (
-    MPC,
-    PlannerConfig,
+from calibration.planning.config import PlannerConfig, SimConfig
+from calibration.planning.geometry import (
     du_toit_kappa,
     euclidean_halfspace,
     mahalanobis_halfspace,
     rollout,
     substep_matrix,
 )
+from calibration.planning.mpc import MPC
 from calibration.planning.predictors import ConstantVelocityPredictor
-from calibration.planning.simulator import SimConfig, mpc_for, simulate
+from calibration.planning.simulator import mpc_for, simulate
 
 
 def _random_cov(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -76,15 +76,11 @@ def test_rollout_is_euler_unicycle():
     assert np.allclose(states[2, :2], states[1, :2] + 0.4 * np.array([np.cos(0.54), np.sin(0.54)]))
 
 
-def test_problem_is_dpp_and_config_round_trips():
+def test_problem_is_dpp_and_config_is_table_one():
     cfg = PlannerConfig()
     assert MPC(cfg, 3).problem.is_dcp(dpp=True)
     quadratic = MPC(PlannerConfig(md_cost="linearise"), 3).problem
     assert quadratic.is_dcp(dpp=True) and quadratic.is_qp()
-    assert PlannerConfig.from_dict(cfg.to_dict()) == cfg
-    assert SimConfig.from_dict(SimConfig().to_dict()) == SimConfig()
-    with pytest.raises(ValueError, match="unknown PlannerConfig option"):
-        PlannerConfig.from_dict({"q_mdd": 1.0})
     with pytest.raises(ValueError, match="v_min <= v_max"):
         PlannerConfig(v_min=2.0, v_max=1.0)
     assert (cfg.q_u, cfg.q_h, cfg.q_p, cfg.q_md) == ((1.0, 1.0), 1e3, 1e3, 1e3)

@@ -11,13 +11,13 @@ import pytest
 from planning_helpers import scenario_of
 
 from calibration.data.tracks import DataFileError
+from calibration.planning.config import PlannerConfig, SimConfig
 from calibration.planning.metrics import summarise
-from calibration.planning.mpc import PlannerConfig
 from calibration.planning.plots import plot_rollout
 from calibration.planning.predictors import ConstantVelocityPredictor, PredictorSpec
 from calibration.planning.runner import plan_scene_file, run_dataset, run_scenarios
 from calibration.planning.scenarios import start_goal
-from calibration.planning.simulator import SimConfig, simulate
+from calibration.planning.simulator import OUTCOMES, simulate
 
 
 class _FailsInCrowds:
@@ -57,7 +57,7 @@ def test_run_scenarios_rows_and_error_capture():
         "bottomright_topleft",
     ]
     assert set(episodes["outcome"]) <= {"success", "collision", "timeout"}
-    assert (episodes["error"] == "").all()
+    assert (episodes["error"] == "").all() and (episodes["protocol"] == "paper").all()
     assert not {"path", "predictions"} & set(episodes.columns)  # lean rows by default
     kept = run_scenarios(
         [scenario],
@@ -70,14 +70,17 @@ def test_run_scenarios_rows_and_error_capture():
     assert kept.loc[0, "path"].shape == (kept.loc[0, "steps"] + 1, 2)
     assert len(kept.loc[0, "predictions"]) == kept.loc[0, "steps"]
     summary = summarise(episodes)
-    rates = [summary[f"plan/{o}_rate"] for o in ("success", "collision", "timeout")]
+    rates = [summary[f"plan/{o}_rate"] for o in OUTCOMES]
     assert sum(rates) == pytest.approx(1.0)
     lone = scenario_of(_crossing()[:, :1], "lone")
     mixed = run_scenarios([lone, scenario], _FailsInCrowds, workers=1, progress=False)
     assert (mixed["error"][:4] == "").all()
     failed = mixed[mixed["error"] != ""]
-    assert len(failed) > 0 and (failed["outcome"] == "timeout").all()
+    assert len(failed) == 4 and (failed["outcome"] == "predictor_failure").all()
     assert failed["error"].str.contains("checkpoint produced NaNs").all()
+    summary = summarise(mixed)
+    assert summary["plan/predictor_failure_rate"] == 0.5 and summary["plan/errors"] == 0
+    assert summary["plan/success_rate"] + summary["plan/timeout_rate"] <= 0.5
     with pytest.raises(RuntimeError, match="every one of the 4 episodes failed"):
         run_scenarios([scenario], _Exploding, workers=1, progress=False)
     with pytest.raises(RuntimeError, match="checkpoint x.ckpt does not exist"):
@@ -88,6 +91,7 @@ def test_summarise_over_successes_only():
     rows = pd.DataFrame(
         {
             "outcome": ["success", "success", "collision", "timeout"],
+            "protocol": ["paper"] * 4,
             "steps": [10, 20, 3, 39],
             "nav_time_s": [4.0, 8.0, 1.2, 15.6],
             "path_length_m": [10.0, 12.0, 3.0, 9.0],
@@ -118,6 +122,7 @@ def test_summarise_over_successes_only():
     assert s["plan/min_intrusion_m_mean"] == pytest.approx(0.4)
     assert s["plan/kappa_zero_share"] == pytest.approx(0.05)
     assert s["plan/freeze_count"] == 1 and s["plan/solver_failures"] == 1
+    assert summarise(rows, "plan_strict")["plan_strict/success_rate"] == 0.5
     with pytest.raises(ValueError, match="no episodes"):
         summarise(rows.iloc[:0])
 
@@ -132,18 +137,27 @@ def _write_tracks(path: Path, positions: np.ndarray) -> Path:
     return path
 
 
-def test_plan_scene_file_and_its_errors(tmp_path):
+def test_plan_scene_file_and_its_answers(tmp_path):
     path = _write_tracks(tmp_path / "mine.txt", _crossing())
-    episode = plan_scene_file(path, [5.0, 0.0], [5.0, 10.0], ConstantVelocityPredictor())
-    assert episode.outcome in ("success", "collision", "timeout") and episode.steps > 0
-    with pytest.raises(ValueError, match="outside the scene"):
-        plan_scene_file(path, [50.0, 0.0], [5.0, 10.0], ConstantVelocityPredictor())
+    cv = ConstantVelocityPredictor()
+    scenario, episode, notes = plan_scene_file(path, [5.0, 0.0], [5.0, 10.0], cv)
+    assert episode.outcome in OUTCOMES and episode.steps > 0 and notes == []
+    assert scenario.window == scenario.n_steps + 1 == 40  # the whole file
+    _, far, notes = plan_scene_file(path, [30.0, 0.0], [5.0, 10.0], cv)  # allowed, with a note
+    assert far.steps > 0 and len(notes) == 1 and "outside the pedestrians' rectangle" in notes[0]
     with pytest.raises(ValueError, match="two finite numbers"):
-        plan_scene_file(path, [5.0, np.nan], [5.0, 10.0], ConstantVelocityPredictor())
+        plan_scene_file(path, [5.0, np.nan], [5.0, 10.0], cv)
+    with pytest.raises(ValueError, match="nothing to plan"):
+        plan_scene_file(path, [5.0, 5.0], [5.1, 5.0], cv)
+    with pytest.raises(ValueError, match="inside the collision radius"):
+        plan_scene_file(path, [10.1, 4.0], [5.0, 10.0], cv)  # pedestrian 0 starts at (10, 4)
+    one = _write_tracks(tmp_path / "one.txt", _crossing()[:1])
+    with pytest.raises(ValueError, match="at least two frames"):
+        plan_scene_file(one, [5.0, 0.0], [5.0, 10.0], cv)
     bad = tmp_path / "bad.txt"
     bad.write_text(path.read_text() + "10 3 1.0\n")
     with pytest.raises(DataFileError, match=r"bad.txt:\d+: expected 4 columns"):
-        plan_scene_file(bad, [5.0, 0.0], [5.0, 10.0], ConstantVelocityPredictor())
+        plan_scene_file(bad, [5.0, 0.0], [5.0, 10.0], cv)
 
 
 def test_rollout_figure(tmp_path):
@@ -167,7 +181,9 @@ def test_constant_velocity_on_a_real_scenario():
     root = os.environ.get("CALIBRATION_DATA")
     if not root:
         pytest.skip("set CALIBRATION_DATA to the ETH/UCY folder to plan on a real scenario")
-    episodes = run_dataset("eth", root, PredictorSpec(), workers=1, max_scenarios=1, progress=False)
+    episodes = run_dataset(
+        "eth", root, 0.7, PredictorSpec(), workers=1, max_scenarios=1, progress=False
+    )
     assert len(episodes) == 4 and (episodes["dataset"] == "eth").all()
     assert (episodes["error"] == "").all() and (episodes["steps"] > 0).all()
     assert set(episodes["outcome"]) <= {"success", "collision", "timeout"}

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from planning_helpers import empty_scenario, scenario_of
 
-from calibration.planning.mpc import PlannerConfig
+from calibration.planning.config import PlannerConfig, SimConfig
+from calibration.planning.geometry import closest_approach
 from calibration.planning.predictors import ConstantVelocityPredictor
-from calibration.planning.simulator import SimConfig, closest_approach, simulate
+from calibration.planning.simulator import simulate
 
 CV = ConstantVelocityPredictor()
 
@@ -30,14 +31,12 @@ def test_empty_scene_goes_straight_to_the_goal():
         ({"md_cost": "linearise"}, {}),
         ({"ed_substeps": 1}, {}),
         ({"omega_min": -2.0, "omega_max": 2.0}, {}),
-        ({}, {"continuous_collision": False}),
+        ({}, {"protocol": "strict"}),
     ],
 )
 def test_pedestrian_on_the_line_is_avoided(static_ped, planner, sim):
-    cfg = PlannerConfig.from_dict(planner)
-    episode = simulate(
-        static_ped, np.zeros(2), np.array([16.0, 0.0]), CV, cfg, SimConfig.from_dict(sim)
-    )
+    cfg = PlannerConfig(**planner)
+    episode = simulate(static_ped, np.zeros(2), np.array([16.0, 0.0]), CV, cfg, SimConfig(**sim))
     assert episode.outcome == "success"
     assert episode.min_distance_m >= cfg.r_rob + cfg.r_ped
     assert np.abs(episode.path[:, 1]).max() > 0.4  # it went around, not through
@@ -64,6 +63,21 @@ def test_pedestrian_walking_into_the_robot_is_a_collision():
     )
     assert episode.outcome == "collision"
     assert episode.min_distance_m < cfg.r_rob + cfg.r_ped
+
+
+def test_protocols_differ_in_the_collision_check_only_between_frames():
+    # A pedestrian runs across the standing robot at 7.5 m/s: 1.5 m away at every frame,
+    # straight through it between two frames.
+    ys = -4.5 + 3.0 * np.arange(6)
+    runner = scenario_of(np.stack([np.zeros(6), ys], axis=1)[:, None, :])
+    cfg = PlannerConfig(v_max=0.0)
+    outcome = {
+        protocol: simulate(
+            runner, np.zeros(2), np.array([10.0, 0.0]), CV, cfg, SimConfig(protocol, freeze_steps=9)
+        ).outcome
+        for protocol in ("paper", "strict")
+    }
+    assert outcome == {"paper": "timeout", "strict": "collision"}
 
 
 def test_closest_approach_matches_dense_sampling():
@@ -125,13 +139,9 @@ class _Broken:
 @pytest.mark.parametrize(
     "mode, message", [("nan", "NaN"), ("short", "forecasts 6 steps"), ("negative", "definite")]
 )
-def test_bad_predictions_are_named(static_ped, mode, message):
-    with pytest.raises(ValueError, match=message):
-        simulate(
-            static_ped,
-            np.zeros(2),
-            np.array([16.0, 0.0]),
-            _Broken(mode),
-            PlannerConfig(),
-            SimConfig(),
-        )
+def test_bad_predictions_end_the_episode_as_predictor_failure(static_ped, mode, message):
+    episode = simulate(
+        static_ped, np.zeros(2), np.array([16.0, 0.0]), _Broken(mode), PlannerConfig(), SimConfig()
+    )
+    assert episode.outcome == "predictor_failure" and episode.steps == 0
+    assert message in episode.error
