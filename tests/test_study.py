@@ -52,11 +52,12 @@ def test_cell_runs_once_then_is_skipped_and_planned_on_demand(
     assert cell_key(planned) == cell_key(cfg)  # planning does not change the trained cell
     assert run_cell(planned) == run_id
     run = client.get_run(run_id)
-    assert {"plan/success_rate", "plan/collision_rate", "plan/timeout_rate"} <= set(
-        run.data.metrics
-    )
-    episodes = pd.read_csv(f"{run.data.tags['plan_dir']}/episodes.csv")
-    assert len(episodes) == 4 and set(episodes["outcome"]) <= {"success", "collision", "timeout"}
+    for prefix, protocol in (("plan", "paper"), ("plan_strict", "strict")):  # both protocols
+        assert {f"{prefix}/success_rate", f"{prefix}/nav_time_s_mean"} <= set(run.data.metrics)
+        assert run.data.tags[f"{prefix}_protocol"] == protocol
+        episodes = pd.read_csv(f"{run.data.tags[f'{prefix}_dir']}/episodes.csv")
+        assert len(episodes) == 4 and (episodes["protocol"] == protocol).all()
+        assert set(episodes["outcome"]) <= {"success", "collision", "timeout"}
     assert len(client.search_runs([run.info.experiment_id])) == 1
 
 
