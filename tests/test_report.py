@@ -89,7 +89,7 @@ def small_runs(drop: str | None = None) -> pd.DataFrame:
 
 def paper_runs() -> pd.DataFrame:
     """One run per study cell carrying the paper's numbers (the first table's, for a cell
-    printed twice)."""
+    printed twice; its planning numbers under both protocols)."""
     paper = paper_values()
     paper = paper[paper["dataset"] != "ave"].drop_duplicates(
         ["setting", "dataset", "architecture", "loss", "metric"]
@@ -107,6 +107,11 @@ def paper_runs() -> pd.DataFrame:
                 "split": setting,
                 "seed": "0",
                 **{METRICS[m]: v for m, v in zip(g["metric"], g["paper"], strict=True)},
+                **{
+                    METRICS[f"strict_{m}"]: v
+                    for m, v in zip(g["metric"], g["paper"], strict=True)
+                    if f"strict_{m}" in METRICS
+                },
             }
         )
     return pd.DataFrame(rows)
@@ -151,7 +156,13 @@ def test_mean_std_over_seeds_and_combined_standard_error():
     assert math.isnan(cells.loc[("ave", "nll", "ADE"), "std"])
 
     spec = TableSpec(
-        "plan", "Plan", (("vlstm", "nll"),), ("nav_time_mean",), average=False, datasets=("eth",)
+        "plan",
+        "Plan",
+        (("vlstm", "nll"),),
+        ("nav_time_mean", "strict_SR"),
+        average=False,
+        datasets=("eth",),
+        extra=("nav_steps_mean",),
     )
     runs = pd.DataFrame(
         [
@@ -162,16 +173,21 @@ def test_mean_std_over_seeds_and_combined_standard_error():
                 "dataset": "eth",
                 "split": "in_distribution",
                 "seed": str(i),
-                "plan/nav_steps_mean": m,
-                "plan/nav_steps_se": se,
+                "plan/nav_time_s_mean": m,
+                "plan/nav_time_s_se": se,
+                "plan/nav_steps_mean": m / 0.4,
+                "plan_strict/success_rate": sr,
             }
-            for i, m, se in ((0, 10.0, 0.3), (1, 12.0, 0.4))
+            for i, m, se, sr in ((0, 10.0, 0.3, 0.5), (1, 12.0, 0.4, 0.7))
         ]
     )
     plan = table_cells(run_values(runs), spec).set_index("metric")
-    assert plan.loc["nav_time_mean", "mean"] == pytest.approx(11.0)
+    assert plan.loc["nav_time_mean", "mean"] == pytest.approx(11.0)  # seconds
     assert plan.loc["nav_time_pm", "mean"] == pytest.approx(0.25)  # √(0.3² + 0.4²) / 2
-    assert "11.00 $\\pm$ 0.25" in render_latex(table_cells(run_values(runs), spec), spec)
+    assert plan.loc["nav_steps_mean", "mean"] == pytest.approx(27.5)  # kept in the CSV
+    assert plan.loc["strict_SR", "mean"] == pytest.approx(0.6)  # from plan_strict/
+    latex = render_latex(table_cells(run_values(runs), spec), spec)
+    assert "11.00 $\\pm$ 0.25" in latex and "Nav. time [s]" in latex and "27.5" not in latex
 
 
 def test_missing_cell_refused_or_marked():

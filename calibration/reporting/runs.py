@@ -31,7 +31,7 @@ TEST_METRICS = (
     "mean_abs_desv",
     "nll",
 )
-PLAN_METRICS = ("success_rate", "collision_rate", "timeout_rate") + tuple(
+PLAN_METRICS = ("success_rate", "collision_rate", "timeout_rate", "predictor_failure_rate") + tuple(
     f"{name}_{stat}"
     for name in (
         "nav_steps",
@@ -42,9 +42,13 @@ PLAN_METRICS = ("success_rate", "collision_rate", "timeout_rate") + tuple(
     )
     for stat in ("mean", "se")
 )
-METRIC_KEYS = tuple(f"test/{m}" for m in TEST_METRICS) + tuple(f"plan/{m}" for m in PLAN_METRICS)
+#: planning metrics per protocol: ``plan/`` (paper, Table III) and ``plan_strict/``
+PLAN_PREFIXES = ("plan", "plan_strict")
+METRIC_KEYS = tuple(f"test/{m}" for m in TEST_METRICS) + tuple(
+    f"{prefix}/{m}" for prefix in PLAN_PREFIXES for m in PLAN_METRICS
+)
 CELL_TAGS = ("arch", "loss", "dataset", "split", "seed")
-TAGS = (*RUN_TAGS, "cell_complete", "predictions", "plan_dir")
+TAGS = (*RUN_TAGS, "cell_complete", "predictions", *(f"{prefix}_dir" for prefix in PLAN_PREFIXES))
 EXCLUDED_COLUMNS = ["run_id", "run_name", "cell", "status", "reason"]
 
 
@@ -75,7 +79,8 @@ def cell_name(row) -> str:
 
 #: Planning statistics that are NaN by definition when no episode qualifies.
 MAY_BE_UNDEFINED = frozenset(
-    f"plan/{name}_{stat}"
+    f"{prefix}/{name}_{stat}"
+    for prefix in PLAN_PREFIXES
     for name in ("nav_steps", "nav_time_s", "path_length_m", "min_intrusion_m")
     for stat in ("mean", "se")
 )

@@ -11,6 +11,7 @@ the seeds that have every dataset. ``setting`` uses the split names (the paper's
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from dataclasses import dataclass
@@ -48,14 +49,21 @@ METRICS = {  # the paper's metric name → the MLflow key it is read from
     "SR": "plan/success_rate",
     "CR": "plan/collision_rate",
     "TR": "plan/timeout_rate",
-    "nav_time_mean": "plan/nav_steps_mean",
-    "nav_time_pm": "plan/nav_steps_se",
+    "nav_time_mean": "plan/nav_time_s_mean",  # seconds, as the paper's column
+    "nav_time_pm": "plan/nav_time_s_se",
+    "nav_steps_mean": "plan/nav_steps_mean",  # 0.4 s steps: in the CSV, not printed
+    "nav_steps_pm": "plan/nav_steps_se",
     "path_len_mean": "plan/path_length_m_mean",
     "path_len_pm": "plan/path_length_m_se",
     "intr_ratio_mean": "plan/intrusion_ratio_pct_mean",
     "intr_ratio_pm": "plan/intrusion_ratio_pct_se",
     "min_intr_dist_mean": "plan/min_intrusion_m_mean",
     "min_intr_dist_pm": "plan/min_intrusion_m_se",
+}
+#: The planning metrics under the strict protocol: ``strict_<name>`` from ``plan_strict/…``.
+PLANNING_METRICS = [m for m, key in METRICS.items() if key.startswith("plan/")]
+METRICS |= {
+    f"strict_{m}": "plan_strict/" + METRICS[m].removeprefix("plan/") for m in PLANNING_METRICS
 }
 STANDARD_ERRORS = {m for m in METRICS if m.endswith("_pm")}
 
@@ -88,7 +96,7 @@ COLUMNS = {
         Column("SR", "SR", "SR", "higher"),
         Column("CR", "CR", "CR"),
         Column("TR", "TR", "TR"),
-        Column("nav_time_mean", "Nav. time [steps]", "nav. time [steps]", pm="nav_time_pm"),
+        Column("nav_time_mean", "Nav. time [s]", "nav. time [s]", pm="nav_time_pm"),
         Column("path_len_mean", "Path len. [m]", "path len. [m]", pm="path_len_pm"),
         Column("intr_ratio_mean", r"Intr. ratio [\%]", "intr. ratio [%]", pm="intr_ratio_pm"),
         Column(
@@ -100,12 +108,20 @@ COLUMNS = {
         ),
     )
 }
+COLUMNS |= {
+    f"strict_{c.metric}": dataclasses.replace(
+        c, metric=f"strict_{c.metric}", pm=c.pm and f"strict_{c.pm}"
+    )
+    for c in list(COLUMNS.values())
+    if c.metric in PLANNING_METRICS
+}
 
 
 @dataclass(frozen=True)
 class TableSpec:
     """Rows: datasets (+ AVE) × ``methods`` (architecture, loss); columns: ``settings`` ×
-    ``columns``. Bold marks the best method of each (setting, dataset, architecture)."""
+    ``columns``. Bold marks the best method of each (setting, dataset, architecture).
+    ``extra`` metrics go into the table's CSV only."""
 
     name: str
     title: str
@@ -114,11 +130,14 @@ class TableSpec:
     settings: tuple[str, ...] = (IN_DIST,)
     average: bool = True
     datasets: tuple[str, ...] = DATASETS
+    extra: tuple[str, ...] = ()
+    in_paper: bool = True  # the paper prints it (``paper/<name>.csv``)
 
     @property
     def metrics(self) -> list[str]:
-        """The printed metrics and their ± metrics."""
-        return [*self.columns, *(COLUMNS[c].pm for c in self.columns if COLUMNS[c].pm)]
+        """The printed metrics, their ± metrics and the CSV-only ones."""
+        pms = (COLUMNS[c].pm for c in self.columns if COLUMNS[c].pm)
+        return [*self.columns, *pms, *self.extra]
 
     @property
     def rows(self) -> tuple[str, ...]:
@@ -147,10 +166,21 @@ TABLES = {
         ),
         TableSpec(
             "tp_result",
-            "Table III: trajectory prediction and uncertainty-aware MPC planning",
+            "Table III: trajectory prediction and uncertainty-aware MPC planning (protocol paper)",
             tuple((a, loss) for a in ARCHS for loss in ("nll", "cdf")),
             ("ADE", "FDE", "mean_abs_dESV", *PLANNING),
             average=False,
+            extra=("nav_steps_mean", "nav_steps_pm"),
+        ),
+        TableSpec(
+            "tp_result_strict",
+            "Table III under the strict protocol (continuous collision checks, episodes "
+            "within their window)",
+            tuple((a, loss) for a in ARCHS for loss in ("nll", "cdf")),
+            ("ADE", "FDE", "mean_abs_dESV", *(f"strict_{m}" for m in PLANNING)),
+            average=False,
+            extra=("strict_nav_steps_mean", "strict_nav_steps_pm"),
+            in_paper=False,
         ),
         TableSpec(
             "tp_ood",
@@ -276,7 +306,11 @@ def _lookup(cells: pd.DataFrame) -> dict[tuple, tuple[float, float]]:
 
 #: Planning statistics undefined by construction (no successful / no intruding episode):
 #: printed as gaps, never a reason to refuse a table whose run exists.
-UNDEFINED_OK = frozenset({"nav_time_mean", "path_len_mean", "min_intr_dist_mean"})
+UNDEFINED_OK = frozenset(
+    f"{protocol}{m}"
+    for protocol in ("", "strict_")
+    for m in ("nav_time_mean", "path_len_mean", "min_intr_dist_mean")
+)
 
 
 def missing_cells(cells: pd.DataFrame, spec: TableSpec) -> list[str]:
@@ -421,7 +455,7 @@ def render_markdown(cells: pd.DataFrame, spec: TableSpec, allow_missing: bool = 
 def paper_values(tables=TABLES) -> pd.DataFrame:
     """The paper's printed numbers: ``KEYS`` + ``paper`` (float) + ``paper_note``."""
     frames = []
-    for name in tables:
+    for name in (name for name, spec in tables.items() if spec.in_paper):
         frame = pd.read_csv(PAPER_DIR / f"{name}.csv", dtype={"note": str}, keep_default_na=False)
         if "setting" not in frame:
             frame["setting"] = IN_DIST
