@@ -9,6 +9,7 @@ from pathlib import Path
 import pandas as pd
 
 from calibration.reporting.figures import write_figures
+from calibration.reporting.paired import c2_sentences, c2_statistics
 from calibration.reporting.provenance import write_text
 from calibration.reporting.readme import check_claims, render_readme
 from calibration.reporting.runs import load_runs
@@ -42,6 +43,7 @@ def write_report(cfg: Mapping) -> list[Path]:
     """Write the report of the runs ``cfg`` selects (``configs/report.yaml``); return the paths.
 
     Under ``<out_dir>``: ``tables/<table>.tex|csv``, ``tables/paper_comparison.csv``,
+    ``tables/c2_paired.csv`` (claim C2 episode by episode),
     ``figures/fig{3..6}_*.pdf|png``, ``README.md`` and ``report.log``. Raises
     :class:`~calibration.reporting.runs.NoRunsError` when the query matches no run and
     :class:`~calibration.reporting.tables.MissingCellsError` (before writing anything) when
@@ -103,8 +105,12 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
         f"{prov.matched} runs matched by `{prov.query}` in experiment "
         f"`{prov.experiment}` ({prov.tracking_uri}); report code at {prov.git_commit}."
     )
+    c2 = c2_statistics(runset.runs)
+    paths.append(write_text(out / "tables" / "c2_paired.csv", c2.to_csv(index=False), prov))
+    for line in c2_sentences(c2):
+        log.info("claim C2 paired: %s", line.removeprefix("- ").replace("**", ""))
     readme = render_readme(
-        cells, runset.excluded, comparison, claims, figures, skipped, out, summary
+        cells, runset.excluded, comparison, claims, figures, skipped, out, summary, c2
     )
     paths.append(write_text(out / "README.md", readme, prov))
     log.info("wrote %d files under %s", len(paths) + 1, out)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from calibration.reporting.paired import c2_sentences
 from calibration.reporting.tables import (
     ARCH_LABEL,
     ARCHS,
@@ -283,6 +284,35 @@ def _agreement(comparison: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
+def protocol_paragraph(paper: pd.DataFrame, strict: pd.DataFrame) -> str:
+    """What the protocol does to SR / CR / TR: means over the Table III cells both have."""
+    rates = {"SR": "success", "CR": "collision", "TR": "timeout"}
+    keys = ["dataset", "architecture", "loss"]
+    frames = [
+        cells[cells["metric"] == f"{prefix}{m}"].set_index(keys)["mean"].rename(m)
+        for m in rates
+        for prefix, cells in (("", paper), ("strict_", strict))
+    ]
+    table = pd.concat(frames, axis=1, keys=[(p, m) for m in rates for p in ("paper", "strict")])
+    table = table.dropna()
+    if table.empty:
+        return "No Table III cell was planned under both protocols yet."
+    mean = table.mean()
+    shown = "; ".join(
+        f"{m} {mean[('paper', m)]:.2f} (paper) vs {mean[('strict', m)]:.2f} (strict)" for m in rates
+    )
+    return (
+        f"Over the {len(table)} Table III cells planned under both protocols: {shown}. The "
+        "`paper` protocol checks collisions at the frames only, so a robot and a pedestrian "
+        "that pass through each other between two frames (both move up to about 1 m a "
+        "frame) do not count: its CR is lower. It also replays the recording past the "
+        "40-frame window (up to `max_time_s`), so an episode that was still on its way when "
+        "the window ended can still succeed or collide: its TR is lower and part of those "
+        "timeouts become successes, part collisions. Both protocols use Table I's ±0.2 rad/s "
+        "turn-rate bound."
+    )
+
+
 def render_readme(
     cells: Mapping[str, pd.DataFrame],
     excluded: pd.DataFrame,
@@ -292,8 +322,10 @@ def render_readme(
     skipped: Mapping[str, str],
     out_dir: Path,
     summary: str,
+    c2: pd.DataFrame | None = None,
 ) -> str:
-    """The README's markdown (without its provenance header)."""
+    """The README's markdown (without its provenance header); ``c2``: the paired statistics
+    of :func:`calibration.reporting.paired.c2_statistics`."""
     out = [
         "# Reproduction of “Rethinking Gaussian Trajectory Predictors”",
         "",
@@ -323,6 +355,26 @@ def render_readme(
             f"   - ours: **{ours.word}** — {ours.evidence}",
             f"   - paper's numbers: {paper.word} — {paper.evidence}",
         ]
+    out += ["", "## Claim C2 episode by episode", ""]
+    if c2 is None or c2.empty:
+        out.append("No NLL / CDF twins with planned episodes.")
+    else:
+        out += [
+            "Each NLL model against its CDF twin on the same episodes (scenario and start–goal "
+            "pair), every dataset and seed of the architecture pooled: McNemar's exact test "
+            "on paired success, and the paired collision-rate difference (CDF − NLL) with a "
+            "bootstrap 95 % interval. Numbers: `tables/c2_paired.csv`.",
+            "",
+            *c2_sentences(c2),
+        ]
+    out += [
+        "",
+        "## Planning protocols",
+        "",
+        protocol_paragraph(cells["tp_result"], cells["tp_result_strict"])
+        if {"tp_result", "tp_result_strict"} <= set(cells)
+        else "Table III was not planned under both protocols.",
+    ]
     out += [
         "",
         "## Tables",

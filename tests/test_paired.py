@@ -1,0 +1,109 @@
+"""Claim C2 episode by episode: McNemar's exact test and the paired collision-rate interval."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from calibration.reporting.paired import (
+    bootstrap_interval,
+    c2_sentences,
+    c2_statistics,
+    paired_outcomes,
+)
+
+
+def _twin(tmp_path, loss: str, outcomes: list[str], dataset: str = "eth", seed: str = "0"):
+    """A usable run row whose paper-protocol planner folder holds ``outcomes``."""
+    folder = tmp_path / f"{loss}-{dataset}-{seed}"
+    folder.mkdir()
+    pd.DataFrame(
+        {
+            "dataset": dataset,
+            "scenario": [f"s/{i // 4:03d}" for i in range(len(outcomes))],
+            "pair": [f"p{i % 4}" for i in range(len(outcomes))],
+            "protocol": "paper",
+            "outcome": outcomes,
+            "steps": 10,
+        }
+    ).to_csv(folder / "episodes.csv", index=False)
+    return {
+        "run_id": f"{loss}-{dataset}-{seed}",
+        "arch": "vlstm",
+        "loss": loss,
+        "dataset": dataset,
+        "split": "in_distribution",
+        "seed": seed,
+        "plan_dir": str(folder),
+        "plan_strict_dir": None,
+    }
+
+
+def test_mcnemar_exact_and_paired_collision_difference(tmp_path):
+    # 12 pairs: 9 where only CDF succeeded (NLL collided), 1 where only NLL did (CDF timed
+    # out), 2 where both succeeded.
+    nll = ["collision"] * 9 + ["success"] * 3
+    cdf = ["success"] * 9 + ["timeout"] + ["success"] * 2
+    runs = pd.DataFrame([_twin(tmp_path, "nll", nll), _twin(tmp_path, "cdf", cdf)])
+    assert len(paired_outcomes(runs, "plan")) == 12
+    stats = c2_statistics(runs, n_boot=2000).set_index(["protocol", "architecture"])
+    row = stats.loc[("paper", "vlstm")]
+    assert (row["nll_only"], row["cdf_only"], row["pairs"]) == (1, 9, 12)
+    # exact two-sided binomial at ½ among the 10 discordant pairs: 2 · (1 + 10) / 2¹⁰
+    assert row["p_success"] == pytest.approx(2 * (1 + 10) / 2**10)
+    assert row["success_significant"]
+    assert row["cr_difference"] == pytest.approx(-9 / 12)
+    assert row["cr_low"] <= -9 / 12 <= row["cr_high"] < 0 and row["collision_significant"]
+    assert ("strict", "vlstm") not in stats.index  # no strict episodes were planned
+    (line,) = c2_sentences(stats.reset_index())
+    assert "VLSTM (`paper`, 12 episode pairs)" in line and "**significant** at 0.05" in line
+
+
+def test_identical_twins_are_not_significant(tmp_path):
+    outcomes = ["success", "collision", "timeout", "success"] * 3
+    runs = pd.DataFrame(
+        [_twin(tmp_path, "nll", outcomes), _twin(tmp_path, "cdf", outcomes)]
+        + [_twin(tmp_path, "mhd", ["collision"] * 12)]  # not a twin of the claim
+    )
+    row = c2_statistics(runs).iloc[0]
+    assert row["p_success"] == 1.0 and not row["success_significant"]
+    assert row["cr_difference"] == row["cr_low"] == row["cr_high"] == 0.0
+    assert not row["collision_significant"]
+
+
+def test_bootstrap_interval_matches_the_normal_approximation():
+    rng = np.random.default_rng(3)
+    x = rng.choice([-1.0, 0.0, 0.0, 1.0, 1.0], size=2000)
+    low, high = bootstrap_interval(x, n_boot=4000)
+    half = 1.96 * x.std(ddof=1) / math.sqrt(len(x))
+    assert low == pytest.approx(x.mean() - half, abs=0.01)
+    assert high == pytest.approx(x.mean() + half, abs=0.01)
+
+
+def test_protocol_paragraph_compares_the_cells_both_protocols_have():
+    from calibration.reporting.readme import protocol_paragraph
+
+    def cells(prefix, values):
+        return pd.DataFrame(
+            [
+                {
+                    "dataset": d,
+                    "architecture": "vlstm",
+                    "loss": "nll",
+                    "metric": prefix + m,
+                    "mean": v,
+                }
+                for d, row in values.items()
+                for m, v in zip(("SR", "CR", "TR"), row, strict=True)
+            ]
+        )
+
+    paper = cells("", {"eth": (0.8, 0.1, 0.1), "hotel": (0.6, 0.2, 0.2), "univ": (0.1, 0, 0.9)})
+    strict = cells("strict_", {"eth": (0.6, 0.3, 0.1), "hotel": (0.4, 0.4, 0.2)})
+    text = protocol_paragraph(paper, strict)
+    assert text.startswith("Over the 2 Table III cells planned under both protocols: SR 0.70")
+    assert "CR 0.15 (paper) vs 0.35 (strict)" in text
+    assert "No Table III cell" in protocol_paragraph(paper, strict.iloc[:0])
