@@ -1,11 +1,14 @@
 """MPC speed: per-control-step time with Parameters (DPP) vs a problem rebuilt every step,
-and whole-dataset planning wall time; optionally the turn-rate-bound study on real scenarios.
+and whole-dataset planning under each protocol (episodes per second per core); optionally the
+turn-rate-bound study and the protocol's choices one at a time, on real scenarios.
 
     python benchmarks/bench_mpc.py                 # solve times; dataset part if CALIBRATION_DATA
     python benchmarks/bench_mpc.py --omega-study   # ±0.2 vs ±2 rad/s on eth (CV predictor)
+    python benchmarks/bench_mpc.py --choices       # each protocol choice alone (CV predictor)
 
-Targets (design/spec.md): ≤ 15 ms median per control step at 10 pedestrians on one core,
-≥ 4× faster than rebuilding the problem each step. Timings never gate a test.
+Targets: ≤ 15 ms median per control step at 10 pedestrians on one core, ≥ 4× faster than
+rebuilding the problem each step; planning ≤ 30 % of a study's wall time (size the profile's
+``plan_max_scenarios`` from the episodes/s printed here). Timings never gate a test.
 """
 
 from __future__ import annotations
@@ -20,8 +23,11 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from calibration.planning import config as planning_config  # noqa: E402
+from calibration.planning.config import PlannerConfig, SimConfig  # noqa: E402
+from calibration.planning.geometry import rollout  # noqa: E402
 from calibration.planning.metrics import summarise  # noqa: E402
-from calibration.planning.mpc import MPC, PlannerConfig, rollout  # noqa: E402
+from calibration.planning.mpc import MPC  # noqa: E402
 from calibration.planning.predictors import ConstantVelocityPredictor, PredictorSpec  # noqa: E402
 from calibration.planning.runner import run_dataset  # noqa: E402
 
@@ -98,31 +104,50 @@ def bench_solves(sizes: list[int], steps: int, rebuild_steps: int) -> None:
     )
 
 
+CUT = 0.7  # the in-distribution split's temporal cut
+
+
+def _rates(s: dict) -> str:
+    return (
+        f"SR/CR/TR {s['plan/success_rate']:.2f}/{s['plan/collision_rate']:.2f}/"
+        f"{s['plan/timeout_rate']:.2f}"
+    )
+
+
 def bench_dataset(data_dir: str, dataset: str, workers: list[int]) -> None:
     print(f"\nwhole-dataset planning, {dataset}, constant-velocity predictor")
-    for w in workers:
-        started = time.perf_counter()
-        episodes = run_dataset(dataset, data_dir, PredictorSpec(), workers=w, progress=False)
-        wall = time.perf_counter() - started
-        s = summarise(episodes)
-        print(
-            f"  {w} worker(s): {wall:6.1f} s for {len(episodes)} episodes "
-            f"(median step {s['plan/median_solve_ms']:.1f} ms, "
-            f"SR/CR/TR {s['plan/success_rate']:.2f}/{s['plan/collision_rate']:.2f}/"
-            f"{s['plan/timeout_rate']:.2f})"
-        )
+    for protocol in planning_config.PROTOCOLS:
+        for w in workers:
+            started = time.perf_counter()
+            episodes = run_dataset(
+                dataset,
+                data_dir,
+                CUT,
+                PredictorSpec(),
+                sim_cfg=SimConfig(protocol),
+                workers=w,
+                progress=False,
+            )
+            wall = time.perf_counter() - started
+            s = summarise(episodes)
+            print(
+                f"  {protocol:>6} {w} worker(s): {wall:6.1f} s for {len(episodes)} episodes, "
+                f"{len(episodes) / wall:5.2f} episodes/s, {len(episodes) / wall / w:5.2f} per "
+                f"core ({episodes['steps'].sum() / wall / w:5.0f} steps/s per core; median step "
+                f"{s['plan/median_solve_ms']:.1f} ms; {_rates(s)})"
+            )
 
 
 def omega_study(data_dir: str, dataset: str, workers: int | None) -> None:
-    print(f"\nturn-rate bound on {dataset} (constant-velocity predictor)")
+    print(f"\nturn-rate bound on {dataset} (constant-velocity predictor, protocol paper)")
     print(
         f"{'omega':>9} {'SR':>5} {'CR':>5} {'TR':>5} {'short of goal (timeouts)':>25} "
-        f"{'path (succ.)':>13} {'steps (succ.)':>14}"
+        f"{'path (succ.)':>13} {'time (succ.)':>13}"
     )
     for bound in (0.2, 2.0):
         cfg = PlannerConfig(omega_min=-bound, omega_max=bound)
         episodes = run_dataset(
-            dataset, data_dir, PredictorSpec(), cfg, workers=workers, progress=False
+            dataset, data_dir, CUT, PredictorSpec(), cfg, workers=workers, progress=False
         )
         s = summarise(episodes)
         timeouts = episodes[episodes["outcome"] == "timeout"]["goal_distance_m"]
@@ -130,8 +155,38 @@ def omega_study(data_dir: str, dataset: str, workers: int | None) -> None:
         print(
             f"±{bound:<8} {s['plan/success_rate']:>5.2f} {s['plan/collision_rate']:>5.2f} "
             f"{s['plan/timeout_rate']:>5.2f} {short:>25} "
-            f"{s['plan/path_length_m_mean']:>11.1f} m {s['plan/nav_steps_mean']:>14.1f}"
+            f"{s['plan/path_length_m_mean']:>11.1f} m {s['plan/nav_time_s_mean']:>11.1f} s"
         )
+
+
+def choices_study(data_dir: str, datasets: list[str]) -> None:
+    """SR / CR / TR with each of the paper protocol's two choices alone (one process: the two
+    mixed protocols exist only here)."""
+    planning_config.PROTOCOLS.update(
+        {"frames+window": (False, False), "continuous+replay": (True, True)}
+    )
+    order = ("strict", "frames+window", "continuous+replay", "paper")
+    print("\nprotocol choices one at a time (constant-velocity predictor, 1 process)")
+    print(f"{'dataset':>8} " + " ".join(f"{name:>20}" for name in order))
+    for dataset in datasets:
+        shown = []
+        for protocol in order:
+            episodes = run_dataset(
+                dataset,
+                data_dir,
+                CUT,
+                PredictorSpec(),
+                sim_cfg=SimConfig(protocol),
+                workers=1,
+                progress=False,
+            )
+            s = summarise(episodes)
+            shown.append(
+                f"{s['plan/success_rate']:.2f}/{s['plan/collision_rate']:.2f}/"
+                f"{s['plan/timeout_rate']:.2f}"
+            )
+        print(f"{dataset:>8} " + " ".join(f"{x:>20}" for x in shown))
+    print("(SR/CR/TR; frames = frame-only collision checks, replay = past the window)")
 
 
 def main() -> None:
@@ -142,12 +197,16 @@ def main() -> None:
     parser.add_argument("--dataset", default="eth")
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--omega-study", action="store_true")
+    parser.add_argument("--choices", nargs="*", metavar="DATASET", help="default: eth hotel")
     args = parser.parse_args()
     data_dir = os.environ.get("CALIBRATION_DATA")
+    if (args.omega_study or args.choices is not None) and not data_dir:
+        raise SystemExit("--omega-study / --choices need CALIBRATION_DATA (the ETH/UCY folder).")
     if args.omega_study:
-        if not data_dir:
-            raise SystemExit("--omega-study needs CALIBRATION_DATA (the ETH/UCY folder).")
         omega_study(data_dir, args.dataset, max(args.workers))
+        return
+    if args.choices is not None:
+        choices_study(data_dir, args.choices or ["eth", "hotel"])
         return
     bench_solves(args.sizes, args.steps, args.rebuild_steps)
     if data_dir:
