@@ -196,3 +196,31 @@ def test_parallel_run_matches_serial():
     parallel = run_scenarios(scenarios, PredictorSpec(), workers=2, progress=False)
     columns = ["scenario", "pair", "outcome", "steps", "path_length_m"]
     pd.testing.assert_frame_equal(serial[columns], parallel[columns])
+
+
+def test_own_scene_writes_the_dataset_modes_columns(tmp_path, capsys):
+    from calibration.config import compose_config
+    from calibration.plan import plan
+
+    path = _write_tracks(tmp_path / "mine.txt", _crossing())
+    cfg = compose_config(
+        "plan",
+        [
+            f"scene_file={path}",
+            "start=[30.0,0.0]",
+            "goal=[5.0,10.0]",
+            f"out_dir={tmp_path / 'out'}",
+            f"paths.runs_dir={tmp_path}",
+            "planning.sim.max_time_s=2",
+        ],
+    )
+    row = plan(cfg)
+    written = pd.read_csv(tmp_path / "out" / "episodes.csv")
+    lone = scenario_of(_crossing(), "cross")
+    dataset_mode = run_scenarios(
+        [lone], PredictorSpec(), None, SimConfig(max_time_s=0.4), 1, ["bottom_top"], False
+    )
+    assert list(written.columns) == ["dataset", *dataset_mode.columns]
+    assert written.loc[0, "dataset"] == "mine" and written.loc[0, "steps"] == row["steps"] == 5
+    assert "outside the pedestrians' rectangle" in capsys.readouterr().out
+    assert (tmp_path / "out" / "episode.json").is_file()
