@@ -100,16 +100,17 @@ def write_episodes(episodes, out_dir: Path) -> Path:
 
 
 def record(summary: dict[str, float], out_dir: Path, tracking_uri: str, run_id: str) -> None:
-    """Log the summary to ``run_id``, the folder's files under the protocol's prefix, and the
-    tags ``<prefix>_protocol`` and ``<prefix>_dir``."""
+    """Log the summary to ``run_id``, the folder's files under the protocol's prefix, then the
+    tags ``<prefix>_dir`` and ``<prefix>_protocol`` (last: it marks the planning complete)."""
     import mlflow
 
     protocol = json.loads((out_dir / "planning.json").read_text())["sim"]["protocol"]
     prefix = metric_prefix(protocol)
-    tags = {f"{prefix}_protocol": protocol, f"{prefix}_dir": str(out_dir.resolve())}
-    log_to_run(tracking_uri, run_id, summary, tags=tags)
+    log_to_run(tracking_uri, run_id, summary)
     client = mlflow.MlflowClient(tracking_uri=prepare_tracking_uri(tracking_uri))
     client.log_artifacts(run_id, str(out_dir), artifact_path=prefix)
+    tags = {f"{prefix}_dir": str(out_dir.resolve()), f"{prefix}_protocol": protocol}
+    log_to_run(tracking_uri, run_id, {}, tags=tags)
 
 
 def plan_checkpoint(cfg: DictConfig, ckpt: str, dataset: str, protocol: str) -> dict[str, float]:

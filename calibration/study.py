@@ -110,14 +110,15 @@ def run_cell(cfg: DictConfig) -> str:
     cell = f"{cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/{cfg.split.name}/seed {cfg.seed}"
 
     protocols = cfg.study.protocols if cfg.study.plan else ()
-    plan_keys = {p: f"{metric_prefix(p)}/success_rate" for p in protocols}
+
+    def planned(r, protocol: str) -> bool:  # the tag is written last (older runs lack it)
+        return r.data.tags.get(f"{metric_prefix(protocol)}_protocol") == protocol
 
     def done(r) -> bool:
-        tags, metrics = r.data.tags, r.data.metrics
         return (
             r.info.status == "FINISHED"
-            and tags.get("cell_complete") == "true"
-            and all(key in metrics for key in plan_keys.values())
+            and r.data.tags.get("cell_complete") == "true"
+            and all(planned(r, p) for p in protocols)
         )
 
     if run is not None and done(run):
@@ -143,9 +144,9 @@ def run_cell(cfg: DictConfig) -> str:
     run_id, tags = run.info.run_id, run.data.tags
     if "test/mean_abs_desv" not in run.data.metrics:
         evaluate(evaluation_config(cfg, tags["ckpt_best"]))
-    planned = client.get_run(run_id).data.metrics
-    for protocol, key in plan_keys.items():
-        if key not in planned:
+    current = client.get_run(run_id)
+    for protocol in protocols:
+        if not planned(current, protocol):
             from calibration.plan import plan_checkpoint
 
             plan_checkpoint(cfg, tags["ckpt_best"], cfg.data.name, protocol)
