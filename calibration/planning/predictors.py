@@ -8,6 +8,7 @@ that torch stays out of the planning import path).
 from __future__ import annotations
 
 import dataclasses
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -82,3 +83,29 @@ class PredictorSpec:
         raise ValueError(
             f"unknown predictor kind {self.kind!r}; choose 'constant_velocity' or 'checkpoint'."
         )
+
+
+class MemoPredictor:
+    """``predictor`` with its last ``size`` answers remembered by their input.
+
+    The predictor sees the recorded pedestrians only, never the robot, so the four start–goal
+    pairs of a scenario ask it the same questions frame by frame. Meant for deterministic
+    predictors (a checkpoint in eval mode, constant velocity); answers are shared, not copied.
+    """
+
+    def __init__(self, predictor: Predictor, size: int = 512) -> None:
+        self.predictor, self.size = predictor, size
+        self._answers: OrderedDict[tuple, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+
+    def predict(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """As the wrapped predictor's ``predict``."""
+        obs = np.ascontiguousarray(obs, dtype=np.float64)
+        key = (obs.shape, obs.tobytes())
+        if key in self._answers:
+            self._answers.move_to_end(key)
+            return self._answers[key]
+        answer = self.predictor.predict(obs)
+        self._answers[key] = answer
+        if len(self._answers) > self.size:
+            self._answers.popitem(last=False)
+        return answer

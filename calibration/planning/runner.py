@@ -1,7 +1,8 @@
 """Run the planner over every scenario × start–goal pair of a dataset, in parallel.
 
 Each worker process builds its own predictor (from a picklable factory, e.g.
-:class:`~calibration.planning.predictors.PredictorSpec`) and its own MPCs. A predictor that
+:class:`~calibration.planning.predictors.PredictorSpec`; its answers are remembered, as the
+pairs of a scenario ask the same) and its own MPCs. A predictor that
 fails ends its episode as ``predictor_failure``; any other exception is recorded (outcome
 ``timeout``, the message in ``error``, counted in ``plan/errors``); neither stops the run.
 """
@@ -22,7 +23,7 @@ from rich.progress import Progress
 
 from calibration.data.tracks import read_tracks
 from calibration.planning.config import PlannerConfig, SimConfig
-from calibration.planning.predictors import Predictor
+from calibration.planning.predictors import MemoPredictor, Predictor
 from calibration.planning.scenarios import (
     PAIRS,
     Scenario,
@@ -41,7 +42,7 @@ def _init_worker(factory: PredictorFactory, planner_cfg: PlannerConfig, sim_cfg:
     fails is remembered, so that every episode reports its message (not a broken pool)."""
     _WORKER.update(planner_cfg=planner_cfg, sim_cfg=sim_cfg)
     try:
-        _WORKER["predictor"] = factory()
+        _WORKER["predictor"] = MemoPredictor(factory())
     except Exception as exc:  # noqa: BLE001 - reported per episode
         _WORKER["predictor"] = exc
 

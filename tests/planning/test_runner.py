@@ -224,3 +224,30 @@ def test_own_scene_writes_the_dataset_modes_columns(tmp_path, capsys):
     assert written.loc[0, "dataset"] == "mine" and written.loc[0, "steps"] == row["steps"] == 5
     assert "outside the pedestrians' rectangle" in capsys.readouterr().out
     assert (tmp_path / "out" / "episode.json").is_file()
+
+
+def test_pairs_of_a_scenario_share_the_predictors_answers():
+    from calibration.planning import runner
+    from calibration.planning.predictors import MemoPredictor
+
+    class Counting:
+        calls = 0
+
+        def predict(self, obs):
+            Counting.calls += 1
+            return ConstantVelocityPredictor().predict(obs)
+
+    scenario = scenario_of(_crossing(), "cross")
+    sim = SimConfig(max_time_s=2.0)  # 5 steps per episode
+    episodes = run_scenarios([scenario], Counting, None, sim, 1, progress=False)
+    assert (episodes["steps"] == 5).all() and Counting.calls == 5  # 4 pairs, 5 frames
+    memo = runner._WORKER["predictor"]
+    assert isinstance(memo, MemoPredictor)
+    small = MemoPredictor(ConstantVelocityPredictor(), size=2)
+    first = scenario.observation(0)[1]
+    mean, _ = small.predict(first)
+    np.testing.assert_array_equal(mean, ConstantVelocityPredictor().predict(first)[0])
+    assert small.predict(first.copy())[0] is mean  # remembered by value
+    for step in (1, 2):
+        small.predict(scenario.observation(step)[1])
+    assert len(small._answers) == 2 and small.predict(first)[0] is not mean  # evicted
