@@ -114,27 +114,31 @@ def _rates(s: dict) -> str:
     )
 
 
-def bench_dataset(data_dir: str, dataset: str, workers: list[int]) -> None:
-    print(f"\nwhole-dataset planning, {dataset}, constant-velocity predictor")
+def bench_dataset(
+    data_dir: str, dataset: str, workers: list[int], checkpoint: str | None = None
+) -> None:
+    spec = PredictorSpec("checkpoint", checkpoint) if checkpoint else PredictorSpec()
+    print(f"\nwhole-dataset planning, {dataset}, {checkpoint or 'constant-velocity predictor'}")
     for protocol in planning_config.PROTOCOLS:
         for w in workers:
-            started = time.perf_counter()
+            started, cpu = time.perf_counter(), time.process_time()
             episodes = run_dataset(
                 dataset,
                 data_dir,
                 CUT,
-                PredictorSpec(),
+                spec,
                 sim_cfg=SimConfig(protocol),
                 workers=w,
                 progress=False,
             )
-            wall = time.perf_counter() - started
+            wall, cpu = time.perf_counter() - started, time.process_time() - cpu
             s = summarise(episodes)
+            per_cpu = f", {len(episodes) / cpu:5.2f} per CPU-second" if w == 1 else ""
             print(
                 f"  {protocol:>6} {w} worker(s): {wall:6.1f} s for {len(episodes)} episodes, "
                 f"{len(episodes) / wall:5.2f} episodes/s, {len(episodes) / wall / w:5.2f} per "
-                f"core ({episodes['steps'].sum() / wall / w:5.0f} steps/s per core; median step "
-                f"{s['plan/median_solve_ms']:.1f} ms; {_rates(s)})"
+                f"core{per_cpu} ({episodes['steps'].sum() / wall / w:4.0f} steps/s per core; "
+                f"median step {s['plan/median_solve_ms']:.1f} ms; {_rates(s)})"
             )
 
 
@@ -196,6 +200,7 @@ def main() -> None:
     parser.add_argument("--rebuild-steps", type=int, default=10)
     parser.add_argument("--dataset", default="eth")
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--checkpoint", help="plan the dataset with this predictor instead")
     parser.add_argument("--omega-study", action="store_true")
     parser.add_argument("--choices", nargs="*", metavar="DATASET", help="default: eth hotel")
     args = parser.parse_args()
@@ -210,7 +215,7 @@ def main() -> None:
         return
     bench_solves(args.sizes, args.steps, args.rebuild_steps)
     if data_dir:
-        bench_dataset(data_dir, args.dataset, args.workers)
+        bench_dataset(data_dir, args.dataset, args.workers, args.checkpoint)
     else:
         print("\n(dataset part skipped: set CALIBRATION_DATA to the ETH/UCY folder)")
 
