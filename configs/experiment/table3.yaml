@@ -1,6 +1,7 @@
 # @package _global_
 # Table III (tp_result): the four architectures × NLL / CDF × four datasets, in-distribution,
-# each model then planned with the uncertainty-aware MPC on the dataset's scenarios.
+# each model then planned with the uncertainty-aware MPC on the dataset's scenarios, under the
+# paper and the strict protocol (study.protocols).
 study:
   plan: true
 hydra:
