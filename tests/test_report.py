@@ -453,8 +453,10 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
         "README.md",
         "report.log",
         "tables/tp_result.tex",
+        "tables/tp_result_strict.tex",
         "tables/tp_mhd.csv",
         "tables/paper_comparison.csv",
+        "tables/c2_paired.csv",
     } <= names
     for path in paths:
         if path.suffix in (".tex", ".csv", ".log"):
@@ -465,6 +467,8 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
     assert "status FAILED" in readme and "fig3_cdf: skipped" in readme
     assert "### Table II" in readme and "ours: **holds**" in readme
     assert "-- | --" in (out / "README.md").read_text()
+    assert "Over the 31 Table III cells planned under both protocols: SR" in readme
+    assert "No NLL / CDF twins with planned episodes." in readme  # no planner folders here
     log = (out / "report.log").read_text()
     assert f"left out run {failed}" in log and "figure fig5_trajectories skipped" in log
     table = pd.read_csv(out / "tables" / "paper_comparison.csv", comment="#")
