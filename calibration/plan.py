@@ -10,6 +10,7 @@ start=[x,y] goal=[x,y]`` plans one episode in a user's own scene.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -64,28 +65,33 @@ def plan_dataset(
     from calibration.planning.plots import plot_rollout
     from calibration.planning.runner import configured_scenarios, run_scenarios
     from calibration.planning.scenarios import start_goal
-    from calibration.planning.simulator import simulate
+    from calibration.planning.simulator import ARTEFACT_COLUMNS, Episode
 
     planner_cfg, sim_cfg = from_node(planning, protocol)
     scenarios = configured_scenarios(dataset, data_dir, cut, planner_cfg, sim_cfg)
+    scenarios = scenarios[:max_scenarios]
+    drawn = {
+        (scenarios[i].name, pair)
+        for i in planning.figures.scenarios
+        if i < len(scenarios)
+        for pair in planning.figures.pairs
+    }
     episodes = run_scenarios(
-        scenarios[:max_scenarios], spec, planner_cfg, sim_cfg, planning.workers
+        scenarios, spec, planner_cfg, sim_cfg, planning.workers, keep_artefacts=drawn
     )
-    episodes.insert(0, "dataset", dataset)
     out_dir.mkdir(parents=True, exist_ok=True)
+    by_name = {scenario.name: scenario for scenario in scenarios}
+    fields = [f.name for f in dataclasses.fields(Episode)]
+    for row in episodes.to_dict("records"):
+        if (row["scenario"], row["pair"]) in drawn:
+            scenario, episode = by_name[row["scenario"]], Episode(**{k: row[k] for k in fields})
+            start, goal = start_goal(scenario.rect, episode.pair)
+            stem = rollout_stem(scenario.name, episode.pair)
+            plot_rollout(scenario, episode, start, goal, out_dir / stem)
+    episodes = episodes.drop(columns=[c for c in ARTEFACT_COLUMNS if c in episodes])
+    episodes.insert(0, "dataset", dataset)
     write_episodes(episodes, out_dir)
     summary = summarise(episodes, metric_prefix(sim_cfg.protocol))
-    predictor = spec()
-    for index in planning.figures.scenarios:
-        if index >= len(scenarios):
-            continue
-        scenario = scenarios[index]
-        for pair in planning.figures.pairs:
-            start, goal = start_goal(scenario.rect, pair)
-            episode = simulate(scenario, start, goal, predictor, planner_cfg, sim_cfg, pair)
-            plot_rollout(
-                scenario, episode, start, goal, out_dir / rollout_stem(scenario.name, pair)
-            )
     resolved = OmegaConf.to_container(planning, resolve=True)
     resolved["sim"]["protocol"], resolved["scenario_cut"] = sim_cfg.protocol, cut
     (out_dir / "planning.json").write_text(json.dumps(resolved, indent=2) + "\n")

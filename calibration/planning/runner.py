@@ -13,7 +13,7 @@ import math
 import multiprocessing
 import os
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
@@ -90,18 +90,26 @@ def run_scenarios(
     workers: int | None = None,
     pairs: Sequence[str] = PAIRS,
     progress: bool = True,
-    keep_artefacts: bool = False,
+    keep_artefacts: bool | Collection[tuple[str, str]] = False,
 ) -> pd.DataFrame:
     """Episodes ``[len(scenarios) × len(pairs)]`` rows, in scenario then pair order.
 
     ``workers``: processes (default all cores); 1 runs in this process. ``keep_artefacts``
-    keeps the ``path`` and ``predictions`` columns (arrays, for plots). Episodes that raise
-    become rows with an ``error``; a run in which every episode failed raises RuntimeError.
+    keeps the ``path`` and ``predictions`` columns (arrays, for plots): of every episode
+    (``True``) or of the (scenario name, pair) episodes listed (NaN in the other rows).
+    Episodes that raise become rows with an ``error``; a run in which every episode failed
+    raises RuntimeError.
     With ``workers > 1`` the caller's main module must be import-safe (``if __name__ ==
     "__main__":``), since workers are spawned.
     """
     planner_cfg, sim_cfg = planner_cfg or PlannerConfig(), sim_cfg or SimConfig()
-    tasks = [(scenario, pair, keep_artefacts) for scenario in scenarios for pair in pairs]
+
+    def keep(scenario: Scenario, pair: str) -> bool:
+        if isinstance(keep_artefacts, bool):
+            return keep_artefacts
+        return (scenario.name, pair) in keep_artefacts
+
+    tasks = [(scenario, pair, keep(scenario, pair)) for scenario in scenarios for pair in pairs]
     workers = max(1, min(workers or os.cpu_count() or 1, len(tasks) or 1))
     rows: list[dict | None] = [None] * len(tasks)
     with Progress(disable=not progress, transient=True) as bar:
@@ -122,13 +130,14 @@ def run_scenarios(
                     try:
                         rows[i] = future.result()
                     except Exception as exc:  # noqa: BLE001 - e.g. a worker that died
-                        scenario, pair, _ = tasks[i]
+                        scenario, pair, kept = tasks[i]
                         episode = Episode(
                             scenario.name, pair, sim_cfg.protocol, error=_describe(exc)
                         )
-                        rows[i] = _row(episode, keep_artefacts)
+                        rows[i] = _row(episode, kept)
                     bar.advance(task_bar)
-    episodes = pd.DataFrame(rows, columns=list(_row(Episode("", ""), keep_artefacts)))
+    any_kept = any(kept for _, _, kept in tasks)
+    episodes = pd.DataFrame(rows, columns=list(_row(Episode("", ""), any_kept)))
     if len(episodes) and (episodes["error"] != "").all():
         raise RuntimeError(
             f"every one of the {len(episodes)} episodes failed, so there is nothing to score; "
