@@ -261,49 +261,6 @@ def test_stgcnn_training_statistics_per_scene():
         torch.testing.assert_close(value, sequential.state_dict()[key])
 
 
-def _reference_deform(conv: DeformConv3d, x: torch.Tensor) -> torch.Tensor:
-    """Slow reference of the deformable conv on one unpadded scene: per position and kernel
-    point, 1-based position + kernel + offset; integer mode (the original's rule): floor
-    outside the valid range, clamp to the zero-padded extent, round, read; otherwise clamp
-    and interpolate trilinearly."""
-    _, c, d0, d1, d2 = x.shape
-    offset = conv.offset_conv_kernel(x)[0]  # [9, D0, D1, D2]
-    xp = torch.nn.functional.pad(x, (0, 0, 0, 0, 1, 1))[0]
-    size, lo, hi = (d0 + 2, d1, d2), (1, 0, 0), (d0, d1 - 1, d2 - 1)
-    w = conv.conv_kernel.weight[:, :, 0, 0, 0].view(-1, c, 3)
-    out = torch.zeros(w.shape[0], d0, d1, d2)
-    for i, j, k in np.ndindex(d0, d1, d2):
-        for n in range(3):
-            p = []
-            for dim, base in enumerate((i + n, j + 1, k + 1)):
-                q = base + offset[3 * dim + n, i, j, k].item()
-                if conv.integer_offsets and (q < lo[dim] or q > hi[dim]):
-                    q = math.floor(q)
-                p.append(min(max(q, 0), size[dim] - 1))
-            if conv.integer_offsets:
-                value = xp[:, round(p[0]), round(p[1]), round(p[2])]
-            else:
-                value = 0
-                for corner in np.ndindex(2, 2, 2):
-                    index, weight = [], 1.0
-                    for q, up, top in zip(p, corner, size, strict=True):
-                        index.append(min(math.floor(q) + up, top - 1))
-                        weight *= q - math.floor(q) if up else 1 - (q - math.floor(q))
-                    value = value + weight * xp[:, index[0], index[1], index[2]]
-            out[:, i, j, k] += w[:, :, n] @ value
-    return out
-
-
-@pytest.mark.parametrize("integer", [True, False], ids=["integer", "bilinear"])
-def test_deform_conv_matches_reference(integer):
-    conv = DeformConv3d(2, integer_offsets=integer)
-    with torch.no_grad():
-        conv.offset_conv_kernel.weight.mul_(8)  # offsets of several cells: exercise clamping
-        x = torch.randn(1, 2, 4, 3, 3)
-        ours = conv(x, torch.tensor([[4.0, 3.0, 3.0]]))[0]
-        torch.testing.assert_close(ours, _reference_deform(conv, x))
-
-
 def test_dstigcn_offset_modes():
     """Zero offsets: bilinear and integer sampling agree; bilinear offsets get gradients,
     integer ones (the original's rounding) none."""

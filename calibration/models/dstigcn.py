@@ -42,21 +42,28 @@ from calibration.models.scenes import (
     restore_order,
 )
 
+#: The 27 sampling coordinates of one interaction layer, in the order (conv j, kernel point k,
+#: dim d); conv j runs its kernel along dim j, the one dim it zero-pads.
+_J, _K, _D = (g.flatten() for g in torch.meshgrid(*[torch.arange(3)] * 3, indexing="ij"))
+_OWN = (_J == _D).long()  # 1 where d is the conv's kernel (padded) dim
+_FRAME = ([0, 1, 2], [1, 0, 2], [2, 1, 0])  # conv j's dim of each dim (it swaps dims 0 and j)
+
 
 class DeformConv3d(nn.Module):
-    """The original's deformable 3-D conv (kernel (3, 1, 1), zero padding (1, 0, 0), no bias).
+    """The parameters of one of the original's deformable 3-D convs (kernel (3, 1, 1) along one
+    dim, zero padding 1 there, no bias); :class:`DeformableInteraction` runs all three.
 
-    ``x [B, C, D0, D1, D2]`` (zero beyond each scene's extent), ``sizes [B, 3]`` (each scene's
-    real extent per dim) → ``[B, C, D0, D1, D2]``. A conv predicts, at every position and for
-    each of the 3 kernel points, an offset in all three dims; the input is sampled there and
-    a 1×1×1 conv mixes the C × 3 samples.
+    On ``x [B, C, D0, D1, D2]``, with its kernel along dim j: ``offset_conv_kernel`` predicts,
+    at every position and for each of the 3 kernel points, an offset in all three dims; the
+    input is sampled there and ``conv_kernel`` (1×1×1) mixes the C × 3 samples.
 
-    Sampling grid (the original's): coordinates count in the input zero-padded along D0, and
-    start at 1 in *every* dim although only D0 is padded, so with zero offsets kernel point k
-    of position (d0, d1, d2) reads (d0 + k − 1, d1 + 1, d2 + 1), clamped to the scene.
+    Sampling grid (the original's, which transposes dim j to the front): coordinates count in
+    the input zero-padded along dim j, and start at 1 in *every* dim although only dim j is
+    padded, so with zero offsets kernel point k of position i reads i + k − 1 along dim j
+    (padded coordinates) and i + 1 along the others, clamped to the scene.
     ``integer_offsets``: as the original, a position outside the valid range is floored, all
     are clamped to the scene's padded extent and rounded. Otherwise positions are clamped to
-    the scene's padded extent and the input is interpolated trilinearly (``grid_sample``).
+    the scene's padded extent and the input is interpolated trilinearly.
     """
 
     def __init__(self, channels: int, integer_offsets: bool = False) -> None:
@@ -65,62 +72,96 @@ class DeformConv3d(nn.Module):
         self.conv_kernel = nn.Conv3d(3 * channels, channels, 1, bias=False)
         self.offset_conv_kernel = nn.Conv3d(channels, 9, (3, 1, 1), padding=(1, 0, 0), bias=False)
 
-    def forward(self, x: Tensor, sizes: Tensor) -> Tensor:
-        b, c, d0, d1, d2 = x.shape
-        offset = self.offset_conv_kernel(x).view(b, 3, 3, d0, d1, d2)  # [B, dim, k, D0, D1, D2]
-        padded = F.pad(x, (0, 0, 0, 0, 1, 1))  # [B, C, D0 + 2, D1, D2]
-        extents = padded.shape[2:]
-
-        def ramp(n: int, start: int) -> Tensor:
-            return torch.arange(start, start + n, device=x.device, dtype=x.dtype)
-
-        bases = (  # 1-based positions, plus the kernel points (−1, 0, 1) along D0
-            ramp(d0, 1).view(1, 1, d0, 1, 1) + ramp(3, -1).view(1, 3, 1, 1, 1),
-            ramp(d1, 1).view(1, 1, 1, d1, 1),
-            ramp(d2, 1).view(1, 1, 1, 1, d2),
-        )
-        coords = []  # per dim: positions [B, k, D0, D1, D2] in padded coordinates
-        for dim, base in enumerate(bases):
-            pad = 1 if dim == 0 else 0
-            size = sizes[:, dim].view(b, 1, 1, 1, 1)
-            p = base + offset[:, dim]
-            if self.integer_offsets:
-                p = torch.where((p < pad) | (p > size + pad - 1), p.floor(), p)
-            coords.append(torch.minimum(p.clamp_min(0), size + 2 * pad - 1))
-        if self.integer_offsets:
-            q = [p.round().long() for p in coords]
-            flat = (q[0] * (d1 * d2) + q[1] * d2 + q[2]).flatten(1)  # [B, k · D0 · D1 · D2]
-            sampled = padded.flatten(2).gather(2, flat[:, None].expand(-1, c, -1))
-        else:  # trilinear; grid_sample wants (x, y, z) = (D2, D1, D0) in [−1, 1]
-            grid = torch.stack(
-                [coords[d] / max(extents[d] - 1, 1) * 2 - 1 for d in (2, 1, 0)], -1
-            ).view(b, 3 * d0, d1, d2, 3)
-            sampled = F.grid_sample(
-                padded, grid, mode="bilinear", padding_mode="border", align_corners=True
-            )
-        return self.conv_kernel(sampled.reshape(b, 3 * c, d0, d1, d2))
-
 
 class DeformableInteraction(nn.Module):
     """One deformable spatial-temporal interaction layer (the original's
-    ``AsymmetricConvolution``): ``x [B, H, T, N, N]`` → same shape.
+    ``AsymmetricConvolution``): ``x [B, C, T, N, N]`` → same shape.
 
-    Sum of three deformable convs with their kernel along time, rows and columns, PReLU,
-    plus the identity; ``sizes [B, 3]`` = (T, n, n) per scene, ``keep [B, 1, 1, N, N]`` zeroes
-    padded rows and columns of the result.
+    Sum of three deformable convs with their kernel along time, rows and columns (see
+    :class:`DeformConv3d`), PReLU, plus the identity; ``sizes [B, 3]`` = (T, n, n) per scene,
+    ``keep [B, 1, 1, N, N]`` zeroes padded rows and columns of the result.
+
+    All three convs run at once, without transposes: their offset convs are one matmul over
+    the seven shifted copies of the zero-padded input, their 27 sampling positions are
+    computed in that input's coordinates, and their 1×1×1 convs are one matmul. Trilinear
+    sampling is two bilinear samples (``grid_sample`` 2-D, vectorised on CPU, unlike its 3-D
+    kernel) of the input with dims 0 and 1 stacked as rows, in the two slices along dim 0
+    around the position, blended by its fraction along dim 0.
     """
 
     def __init__(self, channels: int, integer_offsets: bool = False) -> None:
         super().__init__()
+        self.integer_offsets = integer_offsets
         self.convd3d1 = DeformConv3d(channels, integer_offsets)
         self.convd3d2 = DeformConv3d(channels, integer_offsets)
         self.convd3d3 = DeformConv3d(channels, integer_offsets)
         self.activation = nn.PReLU()
 
+    def convs(self) -> tuple[DeformConv3d, DeformConv3d, DeformConv3d]:
+        return self.convd3d1, self.convd3d2, self.convd3d3
+
+    def offset_weight(self) -> Tensor:
+        """``[27, 7 C]``: offsets (j, k, d) from the input's 7 shifted copies (see ``forward``)."""
+        blocks = []
+        for j, conv in enumerate(self.convs()):
+            w = conv.offset_conv_kernel.weight  # [3 (dim in j's frame), 3 (k), C, 3 (tap)]
+            w = w.view(3, 3, w.shape[1], 3)[_FRAME[j]]  # [3 (dim d), 3 (k), C, 3 (tap)]
+            w = w.permute(1, 0, 3, 2).reshape(9, 3, -1)  # [(k, d), tap, C]
+            zero = torch.zeros_like(w[:, 0])
+            taps = [w[:, 1]] + [zero] * 6  # the unshifted copy, then −1 / +1 along each dim
+            taps[1 + 2 * j], taps[2 + 2 * j] = w[:, 0], w[:, 2]
+            blocks.append(torch.cat(taps, 1))
+        return torch.cat(blocks, 0)
+
+    def mix_weight(self) -> Tensor:
+        """``[C, C · 9]``: the three 1×1×1 convs, over samples ordered (channel, j, k)."""
+        w = torch.stack([conv.conv_kernel.weight.flatten(1) for conv in self.convs()], 1)
+        return w.view(w.shape[0], 3, -1, 3).transpose(1, 2).flatten(1)  # [o, c, j, k]
+
     def forward(self, x: Tensor, sizes: Tensor, keep: Tensor) -> Tensor:
-        y = self.convd3d1(x, sizes)
-        y = y + self.convd3d2(x.transpose(2, 3), sizes[:, [1, 0, 2]]).transpose(2, 3)
-        y = y + self.convd3d3(x.transpose(2, 4), sizes[:, [2, 1, 0]]).transpose(2, 4)
+        b, c, *dims = x.shape
+        padded = F.pad(x, (1, 1, 1, 1, 1, 1))  # [B, C, D0 + 2, D1 + 2, D2 + 2]
+        extents = padded.shape[2:]
+        inner = [slice(1, n + 1) for n in dims]
+        copies = [x]
+        for d, n in enumerate(dims):
+            for start in (0, 2):
+                index = inner.copy()
+                index[d] = slice(start, start + n)
+                copies.append(padded[(..., *index)])
+        copies = torch.cat(copies, 1).view(b, 7 * c, -1)
+        offsets = torch.bmm(self.offset_weight().expand(b, -1, -1), copies)  # [B, 27, P]
+
+        ramps = torch.meshgrid(*[torch.arange(n, device=x.device) for n in dims], indexing="ij")
+        ramps = torch.stack(ramps).view(3, 1, -1).to(x.dtype)  # [3, 1, P]
+        own, dim = _OWN.to(x.device), _D.to(x.device)
+        base = ramps[dim, 0] + torch.where(own == 1, _K.to(x.device), 1)[:, None]  # [27, P]
+        p = base + offsets  # positions in conv j's coordinates (padded along dim j only)
+        if self.integer_offsets:
+            outside = (p < own[:, None]) | (p > (sizes[:, dim] + own - 1)[:, :, None])
+            p = torch.where(outside, p.floor(), p)
+        p = p.clamp(torch.zeros_like(offsets[:1, :, :1]), (sizes[:, dim] + 2 * own - 1)[:, :, None])
+        p = p.view(b, 9, 3, -1) + (1 - own).view(9, 3, 1)  # in the coordinates of `padded`
+        if self.integer_offsets:
+            q = p.round().long()
+            flat = (q[:, :, 0] * extents[1] + q[:, :, 1]) * extents[2] + q[:, :, 2]
+            sampled = padded.flatten(2).gather(2, flat.view(b, 1, -1).expand(-1, c, -1))
+        else:  # trilinear: grid_sample's (x, y) in [−1, 1] of the [D0 · D1, D2] image
+            sy, sx = 2 / (extents[0] * extents[1] - 1), 2 / (extents[2] - 1)
+            p0, p1, p2 = p.unbind(2)  # [B, 9, P] each
+            low = p0.detach().floor().clamp_max(extents[0] - 2)
+            xy = torch.stack((p2 * sx - 1, (p1 + low * extents[1]) * sy - 1), -1)
+            grid = torch.stack((xy, xy + xy.new_tensor([0, extents[1] * sy])), 1)
+            slices = F.grid_sample(
+                padded.view(b, c, extents[0] * extents[1], extents[2]),
+                grid.view(b, 18, -1, 2),
+                mode="bilinear",
+                padding_mode="border",
+                align_corners=True,
+            ).view(b, c, 2, 9, -1)
+            sampled = torch.lerp(*slices.unbind(2), (p0 - low)[:, None])
+        y = torch.bmm(self.mix_weight().expand(b, -1, -1), sampled.reshape(b, 9 * c, -1))
+        y = y.view_as(x)
         return (self.activation(y) + x) * keep
 
 
