@@ -1,8 +1,13 @@
-"""Training throughput per architecture and split-building time, beside the spec's anchors.
+"""Training throughput per architecture and split-building time, beside the spec's anchors,
+and the projected training time of the paper profile.
 
-``python benchmarks/bench_training.py [--seconds 8] [--dataset zara]``; reads CALIBRATION_DATA
-(or data/eth_ucy). Throughput = pedestrian-sequences (and scenes) per second of
-forward + NLL (position space) + backward + Adam step, on batches of whole training scenes.
+``python benchmarks/bench_training.py [--seconds 8] [--dataset zara] [--project-batches 6]``;
+reads CALIBRATION_DATA (or data/eth_ucy). Throughput = pedestrian-sequences (and scenes) per
+second of forward + NLL (position space) + backward + Adam step, on batches of whole training
+scenes. DSTIGCN is also timed as it trains: 128 scenes per optimiser step, in micro-batches of
+32 with gradient accumulation (configs/model/dstigcn.yaml). The projection times micro-batches
+at each model's configured batch size on every training set of the paper's cells, spread over
+a size-bucketed epoch, and scales them with :func:`calibration.reproduce.cell_training_seconds`.
 """
 
 from __future__ import annotations
@@ -13,15 +18,109 @@ import time
 
 import torch
 
+from calibration.config import compose_config
 from calibration.data.datamodule import scene_loader
 from calibration.data.splits import build_split
 from calibration.gaussian import Gaussian2D
 from calibration.losses import NLLLoss
 from calibration.models import ARCHITECTURES, build_model
+from calibration.reproduce import cell_training_seconds, paper_cells
 
 ANCHORS = {
     "social_stgcnn": "original loop 6,100–6,500 seq/s (600 graphs/s); target ≥ 65,000 seq/s",
 }
+#: DSTIGCN as trained (issue 8): before the fused interaction layers, on ZARA, 1 thread.
+DSTIGCN_ANCHOR = (
+    "before: 1,139 seq/s at 128 scenes per forward (issue 8); target ≥ 5× per optimiser step"
+)
+PAPER_TARGET_H = 12.0  # job-hours per seed of the paper profile (issue 8)
+
+
+def nll_step(model, batch, nll: NLLLoss) -> torch.Tensor:
+    """NLL (position space) of one batch, the loss the throughput figures train with."""
+    disp = Gaussian2D.from_raw(model(batch.obs, batch.mask))
+    pos = disp.cumulate(batch.obs[:, :, -1], dim=2)
+    return nll(pos.mean, pos.cov, batch.fut, batch.step_mask)
+
+
+def trained(name: str) -> tuple[torch.nn.Module, torch.optim.Optimizer]:
+    """A fresh model in training mode and its Adam optimiser."""
+    torch.manual_seed(0)
+    model = build_model(name).train()
+    return model, torch.optim.Adam(model.parameters(), lr=1e-3)
+
+
+def run_micro_batches(model, optimizer, batches: list, accumulate: int) -> float:
+    """Seconds of forward + NLL + backward over ``batches``, an Adam step every
+    ``accumulate`` micro-batches and after the last."""
+    nll = NLLLoss()
+    start = time.perf_counter()
+    for i, batch in enumerate(batches, 1):
+        nll_step(model, batch, nll).backward()
+        if i % accumulate == 0 or i == len(batches):
+            optimizer.step()
+            optimizer.zero_grad()
+    return time.perf_counter() - start
+
+
+def micro_batch_seconds(name: str, batches: list, accumulate: int) -> float:
+    """Mean seconds per micro-batch (after one warm-up micro-batch)."""
+    model, optimizer = trained(name)
+    run_micro_batches(model, optimizer, batches[:1], 1)
+    return run_micro_batches(model, optimizer, batches, accumulate) / len(batches)
+
+
+def train_loader(name: str, scenes) -> tuple[list, int]:
+    """The model's shuffled training micro-batches (its NLL regime's batch size and size
+    buckets) and micro-batches per optimiser step."""
+    optim = compose_config("train", [f"model={name}"]).model.train.nll
+    pool = optim.get("bucket_pool", 20)
+    batches = list(scene_loader(scenes, optim.batch_size, shuffle=True, seed=0, pool=pool))
+    return batches, int(optim.get("accumulate", 1))
+
+
+def dstigcn_as_trained(scenes, seconds: float, repeats: int = 3) -> tuple[float, float]:
+    """Best of ``repeats`` windows (the machine may be shared): (pedestrian-sequences / s,
+    seconds per optimiser step) at the configured micro-batches."""
+    batches, accumulate = train_loader("dstigcn", scenes)
+    steps = [batches[i : i + accumulate] for i in range(0, len(batches), accumulate)]
+    model, optimizer = trained("dstigcn")
+    run_micro_batches(model, optimizer, steps[0], accumulate)
+    best, i = (0.0, float("inf")), 0
+    for _ in range(repeats):
+        elapsed = n_seq = n_steps = 0
+        while elapsed < seconds / repeats:
+            step = steps[i % len(steps)]
+            elapsed += run_micro_batches(model, optimizer, step, accumulate)
+            n_seq += sum(int(b.mask.sum()) for b in step)
+            n_steps, i = n_steps + 1, i + 1
+        if n_seq / elapsed > best[0]:
+            best = (n_seq / elapsed, elapsed / n_steps)
+    return best
+
+
+def projection(parts: dict, per_set: int) -> None:
+    """Print the paper profile's projected training job-hours per seed, per architecture."""
+    times = {}  # (model, data, split) -> (s per micro-batch, micro-batches per epoch)
+    hours: dict[str, float] = {}
+    for name, loss, data, split in paper_cells():
+        key = (name, data, split)
+        if key not in times:
+            batches, accumulate = train_loader(name, parts[data, split]["train"])
+            sample = batches[:: max(1, len(batches) // per_set)][:per_set]
+            times[key] = (micro_batch_seconds(name, sample, accumulate), len(batches))
+        batch_s, epoch_batches = times[key]
+        hours[name] = (
+            hours.get(name, 0.0) + cell_training_seconds(name, loss, batch_s, epoch_batches) / 3600
+        )
+    print(
+        f"\nprojected paper profile, training only ({len(paper_cells())} cells, one seed, "
+        f"1 thread per job, {per_set} micro-batches timed per training set)"
+    )
+    for name, h in hours.items():
+        print(f"  {name:14s} {h:8.1f} job-hours")
+    total = sum(hours.values())
+    print(f"  {'total':14s} {total:8.1f} job-hours per seed   target ≤ {PAPER_TARGET_H:.0f}")
 
 
 def throughput(name: str, batches: list, seconds: float) -> tuple[float, float]:
@@ -53,6 +152,9 @@ def main() -> None:
     parser.add_argument("--dataset", default="zara")
     parser.add_argument("--batch-size", type=int, default=128, help="scenes per step")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument(
+        "--project-batches", type=int, default=6, help="micro-batches timed per training set"
+    )
     args = parser.parse_args()
     data_dir = os.environ.get("CALIBRATION_DATA", "data/eth_ucy")
     torch.set_num_threads(args.threads)
@@ -61,10 +163,11 @@ def main() -> None:
         "split building (all windows of train/val/test; anchor: original 183–201 s for eth "
         "train windows + graphs; target ≤ 5 s)"
     )
+    all_parts = {}
     for dataset in ("eth", "hotel", "univ", "zara"):
         for split in ("in_distribution", "leave_one_out"):
             t0 = time.perf_counter()
-            parts = build_split(data_dir, dataset, split)
+            parts = all_parts[dataset, split] = build_split(data_dir, dataset, split)
             dt = time.perf_counter() - t0
             sizes = " ".join(f"{k}={v.num_sequences}" for k, v in parts.items())
             print(f"  {dataset:6s} {split:16s} {dt:6.2f} s   {sizes}")
@@ -81,6 +184,12 @@ def main() -> None:
     for name in ARCHITECTURES:
         seq_s, scene_s = throughput(name, batches, args.seconds)
         print(f"  {name:14s} {seq_s:10,.0f} {scene_s:10,.0f}   {ANCHORS.get(name, '')}")
+    seq_s, step_s = dstigcn_as_trained(scenes, args.seconds)
+    print(
+        f"\nDSTIGCN as trained on {args.dataset} (128 scenes per optimiser step in micro-batches "
+        f"of 32): {seq_s:,.0f} seq/s, {step_s:.3f} s per step   {DSTIGCN_ANCHOR}"
+    )
+    projection(all_parts, args.project_batches)
 
 
 if __name__ == "__main__":

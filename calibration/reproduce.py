@@ -34,11 +34,41 @@ def parse(argv: list[str]) -> tuple[str, str, list[str]]:
     return profile, seeds or ("0" if profile == "quick" else PAPER_SEEDS), rest
 
 
+def paper_cells() -> list[tuple[str, str, str, str]]:
+    """The distinct (model, loss, data, split) training cells of the paper's sweeps, from
+    ``configs/experiment`` (one seed)."""
+    from itertools import product
+
+    from omegaconf import OmegaConf
+
+    from calibration.config import CONFIG_DIR
+
+    cells = {}
+    for experiment in EXPERIMENTS:
+        params = OmegaConf.load(CONFIG_DIR / "experiment" / f"{experiment}.yaml").hydra
+        grid = {k: str(v).split(",") for k, v in params.sweeper.params.items()}
+        for values in product(*(grid.get(k, [d]) for k, d in CELL_DEFAULTS.items())):
+            cells[values] = None
+    return list(cells)
+
+
+#: The sweep keys that make a training cell, with their value when a sweep leaves them out.
+CELL_DEFAULTS = {"model": "", "loss": "", "data": "", "split": "in_distribution"}
+
+
+def cell_training_seconds(arch: str, loss: str, batch_s: float, epoch_batches: int) -> float:
+    """Training time of one cell at the paper's epochs: seconds per batch × batches per epoch
+    × the model's epochs for the loss's regime."""
+    from calibration.config import compose_config
+
+    model = compose_config("train", [f"model={arch}"]).model
+    regime = "cdf" if loss == "cdf" else "nll"
+    return batch_s * epoch_batches * model.train[regime].epochs
+
+
 def projected_paper_hours(tracking_uri: str, experiment: str, profile: str) -> str:
     """Project the ``paper`` profile's training time from this profile's measured batch times."""
     import mlflow
-
-    from calibration.config import compose_config
 
     client = mlflow.MlflowClient(tracking_uri=tracking_uri)
     exp = client.get_experiment_by_name(experiment)
@@ -50,10 +80,9 @@ def projected_paper_hours(tracking_uri: str, experiment: str, profile: str) -> s
         m, tags = run.data.metrics, run.data.tags
         if "time/batch_s" not in m or "cell_key" not in tags:
             continue
-        model = compose_config("train", [f"model={tags['arch']}"]).model
-        regime = "cdf" if tags["loss"] == "cdf" else "nll"
-        epochs = model.train[regime].epochs
-        total_s += m["time/batch_s"] * m["time/full_epoch_batches"] * epochs
+        total_s += cell_training_seconds(
+            tags["arch"], tags["loss"], m["time/batch_s"], m["time/full_epoch_batches"]
+        )
         counted += 1
     if not counted:
         return "no timed runs to project from"

@@ -115,6 +115,7 @@ def train(cfg: DictConfig, extra_tags: dict[str, str] | None = None) -> dict[str
         data_dir=str(cfg.paths.data_dir),
         **data_options(cfg),
         batch_size=optim["batch_size"],
+        bucket_pool=optim.get("bucket_pool", 20),
         num_workers=cfg.trainer.num_workers,
         seed=cfg.seed,
     )

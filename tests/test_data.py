@@ -148,3 +148,24 @@ def test_size_buckets_cover_every_scene_once_and_cut_padding(data_dir):
         len(rng[i : i + 16]) * sizes[rng[i : i + 16]].max() for i in range(0, len(rng), 16)
     )
     assert padded < 0.8 * random_padded
+
+
+def test_whole_epoch_buckets_pad_least(data_dir):
+    """``pool=None`` sorts the whole epoch: every scene once, less padding of N² than pools
+    of 20 batches, still reshuffled per epoch; a pool < 1 is refused."""
+    from calibration.data.datamodule import SizeBucketSampler
+
+    sizes = np.diff(build_split(data_dir, "hotel", "leave_one_out")["train"].ptr)
+
+    def cost(pool, epoch=0):
+        sampler = SizeBucketSampler(sizes, 32, shuffle=True, seed=0, pool=pool)
+        sampler.set_epoch(epoch)
+        batches = list(sampler)
+        assert sorted(i for b in batches for i in b) == list(range(len(sizes)))
+        return sum(len(b) * sizes[b].max() ** 2 for b in batches), batches
+
+    whole, batches = cost(None)
+    assert whole < 0.9 * cost(20)[0] and whole < 1.1 * (sizes**2).sum()
+    assert cost(None, epoch=1)[1] != batches
+    with pytest.raises(ValueError, match="bucket_pool must be"):
+        SizeBucketSampler(sizes, 32, shuffle=True, pool=0)

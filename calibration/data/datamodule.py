@@ -79,14 +79,26 @@ class SizeBucketSampler(Sampler[list[int]]):
     """Batches of scenes with similar pedestrian counts, so little compute goes to padding.
 
     Shuffling: a permutation seeded by (seed, epoch) — Lightning calls :meth:`set_epoch`, so a
-    resumed run sees the same batches — cut into pools of ``pool`` batches, each pool
-    sorted by scene size and split into batches, the batches then shuffled. Without shuffling:
-    scenes sorted by size.
+    resumed run sees the same batches — cut into pools of ``pool`` batches (``None``: one
+    pool, the whole epoch), each pool sorted by scene size (ties in random order) and split
+    into batches, the batches then shuffled. Larger pools pad less: what matters for models
+    whose cost grows with N² per scene (DSTIGCN's interaction maps). Without shuffling: scenes
+    sorted by size.
     """
 
     def __init__(
-        self, sizes: np.ndarray, batch_size: int, shuffle: bool, seed: int = 0, pool: int = 20
+        self,
+        sizes: np.ndarray,
+        batch_size: int,
+        shuffle: bool,
+        seed: int = 0,
+        pool: int | None = 20,
     ) -> None:
+        if pool is not None and pool < 1:
+            raise ValueError(
+                f"model.train.<regime>.bucket_pool must be a number of batches ≥ 1 or null "
+                f"(the whole epoch), got {pool}."
+            )
         self.sizes = np.asarray(sizes)
         self.batch_size = batch_size
         self.shuffle = shuffle
@@ -110,7 +122,7 @@ class SizeBucketSampler(Sampler[list[int]]):
             return
         rng = np.random.default_rng((self.seed, self.epoch))
         perm = rng.permutation(len(self.sizes))
-        step = self.batch_size * self.pool
+        step = len(perm) if self.pool is None else self.batch_size * self.pool
         batches = []
         for i in range(0, len(perm), step):
             chunk = perm[i : i + step]
@@ -123,10 +135,15 @@ class SizeBucketSampler(Sampler[list[int]]):
 
 
 def scene_loader(
-    scenes: SceneSet, batch_size: int, shuffle: bool, seed: int = 0, num_workers: int = 0
+    scenes: SceneSet,
+    batch_size: int,
+    shuffle: bool,
+    seed: int = 0,
+    num_workers: int = 0,
+    pool: int | None = 20,
 ) -> DataLoader:
     """Batches of whole scenes, bucketed by size (see :class:`SizeBucketSampler`)."""
-    sampler = SizeBucketSampler(np.diff(scenes.ptr), batch_size, shuffle, seed)
+    sampler = SizeBucketSampler(np.diff(scenes.ptr), batch_size, shuffle, seed, pool)
     return DataLoader(
         SceneDataset(scenes),
         batch_sampler=sampler,
@@ -151,6 +168,7 @@ class TrajectoryDataModule(L.LightningDataModule):
         eval_batch_size: int = 64,
         num_workers: int = 0,
         seed: int = 0,
+        bucket_pool: int | None = 20,
     ) -> None:
         super().__init__()
         self.options = dict(
@@ -166,6 +184,7 @@ class TrajectoryDataModule(L.LightningDataModule):
         self.eval_batch_size = eval_batch_size
         self.num_workers = num_workers
         self.seed = seed
+        self.bucket_pool = bucket_pool
         self.parts: dict[str, SceneSet] = {}
 
     def setup(self, stage: str | None = None) -> None:
@@ -183,7 +202,9 @@ class TrajectoryDataModule(L.LightningDataModule):
     def _loader(self, part: str, shuffle: bool) -> DataLoader:
         self.setup()
         size = self.batch_size if shuffle else self.eval_batch_size
-        return scene_loader(self.parts[part], size, shuffle, self.seed, self.num_workers)
+        return scene_loader(
+            self.parts[part], size, shuffle, self.seed, self.num_workers, self.bucket_pool
+        )
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", shuffle=True)

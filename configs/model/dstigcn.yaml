@@ -14,6 +14,7 @@ train:
     epochs: 100
     batch_size: 32     # scenes per forward; × accumulate = 128 scene graphs per step
     accumulate: 4      # (attention maps grow with N², so 128 padded scenes at once cost GBs)
+    bucket_pool: null  # size buckets over the whole epoch: the least padding (cost ∝ N²)
     gradient_clip: 10.0
   cdf:
     optimizer: adam
@@ -23,4 +24,5 @@ train:
     epochs: 600
     batch_size: 32
     accumulate: 4
+    bucket_pool: null
     gradient_clip: null
