@@ -251,8 +251,14 @@ class GateTCN(nn.Module):
         )
 
     def forward(self, x: Tensor) -> Tensor:
-        pooled = x.mean((2, 3), keepdim=True) + x.amax((2, 3), keepdim=True)
-        return self.activation1(self.tcn(x)) * self.linear(pooled)
+        flat = x.flatten(2)
+        gate = flat.mean(2) + flat.amax(2)  # [M, C_in]; the 1×1 convs as linear maps
+        for layer in self.linear:
+            if isinstance(layer, nn.Conv2d):
+                gate = F.linear(gate, layer.weight.flatten(1), layer.bias)
+            else:
+                gate = layer(gate)
+        return self.activation1(self.tcn(x)) * gate[:, :, None, None]
 
 
 class DSTIGCN(nn.Module):
@@ -292,7 +298,9 @@ class DSTIGCN(nn.Module):
         adj = self.sparse_weighted_adjacency_matrices(v, mask)
         f = self.stsgcn(v, adj)  # [B, T, H, N, E]
         b, t, h, n, e = f.shape
-        f = self.tcns[0](f.permute(0, 3, 1, 2, 4).reshape(b * n, t, h, e))
+        f = f.permute(0, 3, 1, 2, 4).reshape(b * n, t, h, e)
+        f = f.contiguous(memory_format=torch.channels_last)  # mkldnn's faster conv backward
+        f = self.tcns[0](f)
         active = self.training or self.always_dropout
         for tcn in self.tcns[1:]:
             f = F.dropout(tcn(f), self.dropout, training=active) + f
