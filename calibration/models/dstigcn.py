@@ -122,13 +122,10 @@ class DeformableInteraction(nn.Module):
         b, c, *dims = x.shape
         padded = F.pad(x, (1, 1, 1, 1, 1, 1))  # [B, C, D0 + 2, D1 + 2, D2 + 2]
         extents = padded.shape[2:]
-        inner = [slice(1, n + 1) for n in dims]
-        copies = [x]
+        copies = [x]  # and x shifted by −1 / +1 along each dim, zero-filled
         for d, n in enumerate(dims):
-            for start in (0, 2):
-                index = inner.copy()
-                index[d] = slice(start, start + n)
-                copies.append(padded[(..., *index)])
+            along = F.pad(x, (0, 0) * (2 - d) + (1, 1))
+            copies += [along.narrow(2 + d, 0, n), along.narrow(2 + d, 2, n)]
         copies = torch.cat(copies, 1).view(b, 7 * c, -1)
         offsets = torch.bmm(self.offset_weight().expand(b, -1, -1), copies)  # [B, 27, P]
 
@@ -150,8 +147,9 @@ class DeformableInteraction(nn.Module):
             sy, sx = 2 / (extents[0] * extents[1] - 1), 2 / (extents[2] - 1)
             p0, p1, p2 = p.unbind(2)  # [B, 9, P] each
             low = p0.detach().floor().clamp_max(extents[0] - 2)
-            xy = torch.stack((p2 * sx - 1, (p1 + low * extents[1]) * sy - 1), -1)
-            grid = torch.stack((xy, xy + xy.new_tensor([0, extents[1] * sy])), 1)
+            rows = (p1 + low * extents[1]) * sy - 1  # in slice `low`; the next one a block lower
+            rows = rows[:, None] + rows.new_tensor([0, extents[1] * sy]).view(2, 1, 1)
+            grid = torch.stack(((p2 * sx - 1)[:, None].expand_as(rows), rows), -1)
             slices = F.grid_sample(
                 padded.view(b, c, extents[0] * extents[1], extents[2]),
                 grid.view(b, 18, -1, 2),
