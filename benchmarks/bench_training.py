@@ -29,10 +29,9 @@ from calibration.reproduce import cell_training_seconds, paper_cells
 ANCHORS = {
     "social_stgcnn": "original loop 6,100–6,500 seq/s (600 graphs/s); target ≥ 65,000 seq/s",
 }
-#: DSTIGCN as trained (issue 8): before the fused interaction layers, on ZARA, 1 thread.
-DSTIGCN_ANCHOR = (
-    "before: 1,139 seq/s at 128 scenes per forward (issue 8); target ≥ 5× per optimiser step"
-)
+#: DSTIGCN as trained on ZARA before the fused interaction layers (commit 349c58d), 1 thread,
+#: CPU seconds, measured interleaved with the new code: (seq/s, s per optimiser step).
+DSTIGCN_BEFORE = (1123.0, 0.501)
 PAPER_TARGET_H = 12.0  # job-hours per seed of the paper profile (issue 8)
 
 
@@ -51,16 +50,17 @@ def trained(name: str) -> tuple[torch.nn.Module, torch.optim.Optimizer]:
 
 
 def run_micro_batches(model, optimizer, batches: list, accumulate: int) -> float:
-    """Seconds of forward + NLL + backward over ``batches``, an Adam step every
-    ``accumulate`` micro-batches and after the last."""
+    """CPU seconds of this process (robust to a shared machine, with one thread) of forward +
+    NLL + backward over ``batches``, an Adam step every ``accumulate`` micro-batches and after
+    the last."""
     nll = NLLLoss()
-    start = time.perf_counter()
+    start = time.process_time()
     for i, batch in enumerate(batches, 1):
         nll_step(model, batch, nll).backward()
         if i % accumulate == 0 or i == len(batches):
             optimizer.step()
             optimizer.zero_grad()
-    return time.perf_counter() - start
+    return time.process_time() - start
 
 
 def micro_batch_seconds(name: str, batches: list, accumulate: int) -> float:
@@ -115,7 +115,7 @@ def projection(parts: dict, per_set: int) -> None:
         )
     print(
         f"\nprojected paper profile, training only ({len(paper_cells())} cells, one seed, "
-        f"1 thread per job, {per_set} micro-batches timed per training set)"
+        f"1 thread per job, CPU time of {per_set} micro-batches per training set)"
     )
     for name, h in hours.items():
         print(f"  {name:14s} {h:8.1f} job-hours")
@@ -187,8 +187,14 @@ def main() -> None:
     seq_s, step_s = dstigcn_as_trained(scenes, args.seconds)
     print(
         f"\nDSTIGCN as trained on {args.dataset} (128 scenes per optimiser step in micro-batches "
-        f"of 32): {seq_s:,.0f} seq/s, {step_s:.3f} s per step   {DSTIGCN_ANCHOR}"
+        f"of 32, CPU time): {seq_s:,.0f} seq/s, {step_s:.3f} s per step"
     )
+    if args.dataset == "zara":
+        before_seq, before_step = DSTIGCN_BEFORE
+        print(
+            f"  before (349c58d): {before_seq:,.0f} seq/s, {before_step:.3f} s per step → "
+            f"{before_step / step_s:.2f}× per step (target ≥ 5×)"
+        )
     projection(all_parts, args.project_batches)
 
 
