@@ -1,4 +1,5 @@
-"""Parser validation, window counts on the real files, split disjointness, batching."""
+"""Parser validation, window counts on the real files, split disjointness, batching (on the
+synthetic tree unless a test says real data)."""
 
 from __future__ import annotations
 
@@ -63,8 +64,8 @@ def test_windows_need_all_twenty_frames_and_two_pedestrians():
         ("zara2", 921, 5833),
     ],
 )
-def test_leave_one_out_test_windows_match_reference_counts(data_dir, dataset, windows, sequences):
-    test = build_split(data_dir, dataset, "leave_one_out")["test"]
+def test_leave_one_out_test_windows_match_reference_counts(real_data, dataset, windows, sequences):
+    test = build_split(real_data, dataset, "leave_one_out")["test"]
     assert (len(test), test.num_sequences) == (windows, sequences)
 
 
@@ -120,8 +121,8 @@ def test_batches_pad_whole_scenes(data_dir):
     assert (batch.ped_ids[~batch.mask] == -1).all()
 
 
-def test_download_from_a_folder_verifies_every_file(data_dir, tmp_path):
-    download(str(data_dir), tmp_path)
+def test_download_from_a_folder_verifies_every_file(real_data, tmp_path):
+    download(str(real_data), tmp_path)  # the sums are pinned to the real files
     assert all((tmp_path / name).is_file() for name in pinned_sums())
     (tmp_path / "all_data" / "biwi_eth.txt").write_text("tampered\n")
     bad_source = tmp_path / "bad"

@@ -1,4 +1,5 @@
-"""Tiny train → checkpoint → resume → evaluate on real data, and CLI errors for bad input."""
+"""Tiny train → checkpoint → resume → evaluate on the synthetic tree, published weights on the
+real data, and CLI errors for bad input."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import pytest
 import torch
 
 from calibration.config import compose_config
+from calibration.data.splits import build_split
 from calibration.evaluate import evaluate
 from calibration.forecaster import CheckpointError, load_forecaster, load_predictor
 from calibration.train import train
@@ -70,7 +72,8 @@ def test_train_resume_evaluate(tmp_path, tracking_uri, data_dir, loss, space):
     assert set(metrics) == METRIC_KEYS and all(np.isfinite(list(metrics.values())))
     assert json.loads((out / "metrics.json").read_text()) == metrics
     pred = np.load(out / "predictions.npz")
-    assert pred["pos_cov"].shape == (110, 12, 2, 2) and str(pred["space"]) == space
+    n_test = build_split(data_dir, "eth", "in_distribution")["test"].num_sequences
+    assert pred["pos_cov"].shape == (n_test, 12, 2, 2) and str(pred["space"]) == space
     np.testing.assert_allclose(
         pred["pos_mean"][:, 0], pred["obs"][:, -1] + pred["disp_mean"][:, 0], atol=1e-5
     )
@@ -105,7 +108,7 @@ def test_same_seed_same_numbers(tmp_path, tracking_uri, data_dir):
 
 
 def test_published_social_stgcnn_eth_weights_score_like_the_original(
-    tmp_path, tracking_uri, data_dir, reference
+    tmp_path, tracking_uri, real_data, reference
 ):
     """The original code gives best-of-20 0.725–0.737 / 1.205–1.231 with these weights."""
     metrics = evaluate(
@@ -117,7 +120,7 @@ def test_published_social_stgcnn_eth_weights_score_like_the_original(
                 "data=eth",
                 "split=leave_one_out",
                 f"out_dir={tmp_path}",
-                f"paths.data_dir={data_dir}",
+                f"paths.data_dir={real_data}",
                 f"paths.tracking_uri={tracking_uri}",
             ],
         )
@@ -141,10 +144,6 @@ def test_foreign_checkpoints_are_refused(tmp_path):
     garbage.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="not a readable checkpoint"):
         load_forecaster(garbage)
-
-
-def run_cli(*args, env_data=None):
-    return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True)
 
 
 @pytest.mark.parametrize(
@@ -172,7 +171,7 @@ def test_cli_bad_input_is_one_clear_error(tmp_path, args, phrase, monkeypatch):
 
 @pytest.mark.parametrize("arch", ["vlstm", "slstm", "social_stgcnn", "dstigcn"])
 @pytest.mark.parametrize("loss", ["nll", "mhd", "cdf"])
-def test_every_architecture_and_loss_takes_an_optimiser_step_on_real_data(data_dir, arch, loss):
+def test_every_architecture_and_loss_takes_an_optimiser_step(data_dir, arch, loss):
     from calibration.data.datamodule import SceneDataset, collate_scenes
     from calibration.data.splits import build_split
     from calibration.forecaster import Forecaster

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -177,12 +176,9 @@ def test_rollout_figure(tmp_path):
     assert all(p.stat().st_size > 1000 for p in paths)
 
 
-def test_constant_velocity_on_a_real_scenario():
-    root = os.environ.get("CALIBRATION_DATA")
-    if not root:
-        pytest.skip("set CALIBRATION_DATA to the ETH/UCY folder to plan on a real scenario")
+def test_constant_velocity_on_a_dataset_scenario(data_dir):
     episodes = run_dataset(
-        "eth", root, 0.7, PredictorSpec(), workers=1, max_scenarios=1, progress=False
+        "eth", data_dir, 0.7, PredictorSpec(), workers=1, max_scenarios=1, progress=False
     )
     assert len(episodes) == 4 and (episodes["dataset"] == "eth").all()
     assert (episodes["error"] == "").all() and (episodes["steps"] > 0).all()

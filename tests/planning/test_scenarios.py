@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 import pytest
 from planning_helpers import tracks_from
@@ -19,13 +16,6 @@ from calibration.planning.scenarios import (
     scene_scenarios,
     start_goal,
 )
-
-
-def _data_dir() -> Path:
-    root = os.environ.get("CALIBRATION_DATA")
-    if not root:
-        pytest.skip("set CALIBRATION_DATA to the ETH/UCY folder to run the real-data checks")
-    return Path(root)
 
 
 def test_start_goal_pairs_on_the_rectangle():
@@ -92,8 +82,8 @@ def test_constant_velocity_predictor():
         PredictorSpec(params={"sigma": 1.0})()
 
 
-def test_scenario_counts_on_the_data():
-    data = _data_dir()
+def test_scenario_counts_on_the_data(real_data):
+    data = real_data
     counts = {ds: len(dataset_scenarios(ds, data)) for ds in ("eth", "hotel", "univ", "zara")}
     assert counts == {"eth": 12, "hotel": 16, "univ": 12, "zara": 26}
     scenario = dataset_scenarios("eth", data)[0]
