@@ -15,6 +15,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from calibration.config import user_errors_exit
+from calibration.console import route_logging
 
 
 def _from_checkpoint(cfg: DictConfig):
@@ -118,6 +119,7 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
 
 @hydra.main(config_path="../configs", config_name="evaluate", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    route_logging(cfg)
     with user_errors_exit():
         evaluate(cfg)
 

@@ -18,6 +18,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from calibration.config import user_errors_exit
+from calibration.console import route_logging
 from calibration.planning.config import from_node, metric_prefix
 from calibration.tracking import git_commit, log_to_run, prepare_tracking_uri
 
@@ -226,6 +227,7 @@ def plan_own_scene(cfg: DictConfig) -> dict:
 
 @hydra.main(config_path="../configs", config_name="plan", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    route_logging(cfg)
     with user_errors_exit():
         plan(cfg)
 

@@ -22,6 +22,7 @@ import hydra
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from calibration.console import route_logging, say, study_cell
 from calibration.planning.config import metric_prefix
 from calibration.tracking import prepare_tracking_uri
 from calibration.train import module_options
@@ -122,11 +123,11 @@ def run_cell(cfg: DictConfig) -> str:
         )
 
     if run is not None and done(run):
-        print(f"skip {cell}: finished in run {run.info.run_id}")
+        say(f"skip {cell}: finished in run {run.info.run_id}")
         return run.info.run_id
     best = run.data.tags.get("ckpt_best") if run is not None else None
     if best and not readable(best):
-        print(
+        say(
             f"cell {cell}: checkpoint {best} of run {run.info.run_id} is missing or corrupted; "
             "that run is marked FAILED and the cell is trained again in a new run"
         )
@@ -138,9 +139,11 @@ def run_cell(cfg: DictConfig) -> str:
         resume = resumable_checkpoint(run) if run is not None else None
         train_cfg = cfg.copy()
         OmegaConf.update(train_cfg, "ckpt_path", resume)
-        print(f"{'resume' if resume else 'train'} {cell}")
+        say(f"{'resume' if resume else 'train'} {cell}")
         run_id = train(train_cfg, extra_tags={"cell_key": key})["run_id"]
         run = client.get_run(run_id)
+    else:
+        say(f"finish {cell}: evaluate / plan run {run.info.run_id}")
     run_id, tags = run.info.run_id, run.data.tags
     if "test/mean_abs_desv" not in run.data.metrics:
         evaluate(evaluation_config(cfg, tags["ckpt_best"]))
@@ -159,16 +162,15 @@ def run_cell(cfg: DictConfig) -> str:
 def main(cfg: DictConfig) -> None:
     """One cell; a failure is reported and leaves the cell incomplete, so the rest of a sweep
     goes on and a re-run picks the cell up again."""
-    try:
-        run_cell(cfg)
-    except Exception as err:  # noqa: BLE001 - any failure of one cell must not stop the sweep
-        print(
-            f"error in cell {cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/"
-            f"{cfg.split.name}/seed {cfg.seed}: {type(err).__name__}: {err}",
-            file=sys.stderr,
-        )
-        if not cfg.study.keep_going:
-            sys.exit(1)
+    route_logging(cfg)
+    name = f"{cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/{cfg.split.name}/seed {cfg.seed}"
+    with study_cell(cfg, name) as cell:
+        try:
+            cell.done(run_cell(cfg))
+        except Exception as err:  # noqa: BLE001 - any failure of one cell must not stop the sweep
+            cell.failed(err)
+            if not cfg.study.keep_going:
+                sys.exit(1)
 
 
 if __name__ == "__main__":

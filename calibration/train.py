@@ -13,6 +13,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from calibration.config import user_errors_exit
+from calibration.console import model_summary, route_logging
 from calibration.tracking import git_commit, prepare_tracking_uri
 
 
@@ -157,7 +158,7 @@ def train(cfg: DictConfig, extra_tags: dict[str, str] | None = None) -> dict[str
         devices=cfg.trainer.devices,
         precision=cfg.trainer.precision,
         logger=logger,
-        callbacks=[checkpoint, epoch_timer()],
+        callbacks=[checkpoint, epoch_timer(), model_summary()],
         default_root_dir=cfg.paths.runs_dir,
         deterministic=True,
         log_every_n_steps=10,
@@ -177,6 +178,7 @@ def train(cfg: DictConfig, extra_tags: dict[str, str] | None = None) -> dict[str
 
 @hydra.main(config_path="../configs", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    route_logging(cfg)
     with user_errors_exit():
         train(cfg)
 

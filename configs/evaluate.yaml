@@ -14,6 +14,7 @@ space: null         # default: the space the checkpoint was trained in (weights:
 batch_size: 64      # scenes per forward pass
 samples: 20         # best-of-N
 seed: 0
+verbose: false      # true: library notices on the console too (else only in the log file)
 
 # Published weights (plain state_dicts) instead of a checkpoint; the architecture options are
 # model.net.*, e.g. model.net.integer_offsets=true for DSTIGCN's original behaviour.

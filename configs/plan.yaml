@@ -20,6 +20,7 @@ max_scenarios: null       # plan only the first few scenarios
 scene_file: null          # a user's four-column tracks file: one episode from start to goal
 start: null
 goal: null
+verbose: false            # true: library notices on the console too (else only in the log file)
 
 hydra:
   run:

@@ -19,7 +19,12 @@ study:
   keep_going: true            # a failed cell is reported, the sweep goes on
 
 hydra:
+  hydra_logging:
+    root:
+      level: ${log_level:${verbose}}   # the launcher's job list only with verbose=true
   callbacks:
+    progress:                 # cells-done / cells-total and the time left in each end line
+      _target_: calibration.console.SweepProgress
     tracking_store:
       _target_: calibration.study.PrepareTrackingStore
   sweep:

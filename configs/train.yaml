@@ -15,6 +15,7 @@ ckpt_path: null          # .../last.ckpt resumes that training (same MLflow run)
 windows:
   min_peds: 2            # a window needs this many pedestrians present in all 20 frames
 monitor: val/loss        # checkpoint selection metric (lower is better)
+verbose: false           # true: library notices and the model summary on the console too
 
 hydra:
   run:

@@ -89,6 +89,15 @@ def test_two_job_sweep_then_report(tmp_path, tracking_uri, data_dir):
     ]
     proc = subprocess.run(args, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
+    # the console: per cell a start line and an end line with metrics and progress
+    ends = [line for line in proc.stdout.splitlines() if " done vlstm/" in line]
+    assert sorted(line[:5] for line in ends) == ["[1/2,", "[2/2,"]
+    assert all(" left] " in line and " ade " in line for line in ends)
+    assert proc.stdout.count("train vlstm/") == 2
+    for noise in ("Total params", "litlogger", "GPU available"):  # in the cells' logs only
+        assert noise not in proc.stdout + proc.stderr
+    logs = list((tmp_path / "runs" / "hydra" / "study").rglob("study.log"))
+    assert len(logs) == 2 and all("Total params" in log.read_text() for log in logs)
     client = mlflow.MlflowClient(tracking_uri)
     exp = client.get_experiment_by_name("calibration")
     runs = client.search_runs([exp.experiment_id], "tags.cell_complete = 'true'")

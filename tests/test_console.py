@@ -1,0 +1,48 @@
+"""The console: a study cell prints only its own lines, the rest lands in its log file."""
+
+from __future__ import annotations
+
+import logging
+import sys
+
+import pytest
+from omegaconf import OmegaConf
+
+from calibration.console import count_jobs, say, study_cell
+
+
+def test_sweep_size_counts_the_experiment_and_the_command_line():
+    def config(params, task):
+        return OmegaConf.create(
+            {"hydra": {"sweeper": {"params": params}, "overrides": {"task": task}}}
+        )
+
+    grid = {"model": "vlstm,slstm", "loss": "nll,mhd,cdf"}
+    assert count_jobs(config(grid, ["seed=0,1", "data=eth"])) == 12
+    assert count_jobs(config(grid, ["loss=nll"])) == 2  # the command line wins, as in Hydra
+    assert count_jobs(config(None, ["loss=nll"])) == 1
+
+
+@pytest.mark.parametrize("verbose", [False, True])
+def test_a_cell_prints_its_own_lines_and_logs_the_rest(tmp_path, capsys, caplog, verbose):
+    caplog.set_level(logging.INFO)
+    cfg = OmegaConf.create({"paths": {"runs_dir": str(tmp_path)}, "verbose": verbose})
+    with study_cell(cfg, "vlstm/nll/eth/in_distribution/seed 0") as cell:
+        say("train vlstm/nll/eth")
+        print("model summary")
+        logging.getLogger("some.library").info("a tip")
+        print("a library notice", file=sys.stderr)
+        try:
+            raise RuntimeError("diverged")
+        except RuntimeError as err:
+            cell.failed(err)
+    out, err = capsys.readouterr()
+    log = tmp_path / "logs" / "vlstm_nll_eth_in_distribution_seed0.log"
+    assert "FAILED vlstm/nll/eth/in_distribution/seed 0 after 0 s: RuntimeError: diverged" in err
+    if verbose:
+        assert "model summary" in out and "a library notice" in err
+        assert not log.exists()
+    else:
+        assert out == "train vlstm/nll/eth\n" and "notice" not in err
+        text = log.read_text()
+        assert all(s in text for s in ("model summary", "a tip", "a library notice", "Traceback"))
