@@ -34,7 +34,7 @@ data: $(VENV)/.installed ## fetch ETH/UCY into data/eth_ucy from DATA_SOURCE (UR
 $(DATA_DIR)/SHA256SUMS:
 	@$(MAKE) --no-print-directory data
 
-test: $(VENV)/.installed ## fast test tier (reads CALIBRATION_DATA when set)
+test: $(VENV)/.installed ## fast test tier on synthetic data (+ real-data checks when CALIBRATION_DATA is there)
 	$(BIN)/python -m pytest -q
 
 test-slow: $(VENV)/.installed ## slow end-to-end tier
@@ -46,7 +46,7 @@ train: $(VENV)/.installed $(DATA_DIR)/SHA256SUMS ## train one model: make train 
 evaluate: $(VENV)/.installed ## score a checkpoint: make evaluate ARGS='ckpt=runs/checkpoints/<run>/best.ckpt'
 	$(BIN)/python -m calibration.evaluate $(ARGS)
 
-reproduce: $(VENV)/.installed $(DATA_DIR)/SHA256SUMS ## quick profile: train + evaluate VLSTM (CDF loss) on ZARA
+reproduce: $(VENV)/.installed $(DATA_DIR)/SHA256SUMS ## the paper's study (tables II–IV, appendix) + report; ARGS='profile=paper -v'
 	$(BIN)/python -m calibration.reproduce $(ARGS)
 
 ui: $(VENV)/.installed ## MLflow UI on the same store (http://127.0.0.1:5000)

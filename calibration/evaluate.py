@@ -37,6 +37,7 @@ def _from_weights(cfg: DictConfig):
     from calibration.models import build_model
     from calibration.models.weights import load_published_weights
     from calibration.tracking import git_commit, prepare_tracking_uri
+    from calibration.train import data_options
 
     if "model" not in cfg or "data" not in cfg:
         raise ValueError("weights= needs model=<architecture> and data=<dataset> as well.")
@@ -45,14 +46,7 @@ def _from_weights(cfg: DictConfig):
         build_model(arch, **OmegaConf.to_container(cfg.model.net, resolve=True)), cfg.weights
     ).eval()
     space = check_space(cfg.space or "position")
-    data = dict(
-        dataset=dataset,
-        split=split,
-        cut=cfg.split.cut,
-        val_share=cfg.split.val_share,
-        use_extras=cfg.split.use_extras,
-        min_peds=cfg.windows.min_peds,
-    )
+    data = data_options(cfg)
     uri = prepare_tracking_uri(cfg.paths.tracking_uri)
     client = mlflow.MlflowClient(tracking_uri=uri)
     experiment = client.get_experiment_by_name(cfg.paths.mlflow_experiment)

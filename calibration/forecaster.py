@@ -12,6 +12,7 @@ import lightning as L
 import numpy as np
 import torch
 from torch import Tensor
+from torchmetrics import MeanMetric
 
 from calibration import PRED_LEN
 from calibration.data.datamodule import SceneBatch
@@ -57,6 +58,7 @@ class Forecaster(L.LightningModule):
         self.criterion = build_loss(options.pop("name"), **options)
         self.nll = NLLLoss()
         self.val_esv = DeltaESV()
+        self.val_nll = MeanMetric()
         self.val_ade = ADE()
         self.val_fde = FDE()
 
@@ -102,11 +104,8 @@ class Forecaster(L.LightningModule):
         n_scenes = batch.obs.shape[0]
         self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=n_scenes)
         if stage != "train":
-            self.log(
-                f"{stage}/nll",
-                self.nll(gauss.mean, gauss.cov, target, step_mask),
-                batch_size=n_scenes,
-            )
+            nll = self.nll(gauss.mean, gauss.cov, target, step_mask)
+            self.val_nll.update(nll, weight=step_mask.sum())  # per (pedestrian, step), as test/
             self.val_esv.update(gauss.mean, gauss.cov, target, step_mask)
             self.val_ade.update(pos.mean, batch.fut, batch.mask)
             self.val_fde.update(pos.mean, batch.fut, batch.mask)
@@ -123,7 +122,8 @@ class Forecaster(L.LightningModule):
         self.log_dict({f"val/{k}": v for k, v in esv.items()})
         self.log("val/ade", self.val_ade.compute(), prog_bar=True)
         self.log("val/fde", self.val_fde.compute())
-        for metric in (self.val_esv, self.val_ade, self.val_fde):
+        self.log("val/nll", self.val_nll.compute())
+        for metric in (self.val_esv, self.val_ade, self.val_fde, self.val_nll):
             metric.reset()
 
     def configure_optimizers(self):

@@ -1,11 +1,13 @@
 """``make reproduce``: the paper's whole study, then the report, from tracked runs.
 
-``python -m calibration.reproduce [profile=quick|paper] [seeds=0|0,1,2] [<override> ...]``
+``python -m calibration.reproduce [profile=quick|paper] [seeds=0|0,1,2] [-v] [<override> ...]``
 runs the experiment sweeps in order (Table III first: it plans; the later tables reuse its
 cells), then ``python -m calibration.report``, and prints the projected wall time of the
 ``paper`` profile on this machine from the measured per-batch training times. Re-running
-skips finished cells and resumes interrupted ones. Other arguments go to every sweep (e.g.
-``hydra/launcher=submitit_slurm``, ``trainer=gpu``).
+skips finished cells and resumes interrupted ones. Each cell prints a start and an end line
+(its metrics, the sweep's progress and time left); ``-v`` (= ``verbose=true``) prints
+everything else too. Other arguments go to every sweep (e.g. ``hydra/launcher=slurm``,
+``trainer=gpu``).
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ def parse(argv: list[str]) -> tuple[str, str, list[str]]:
             profile = value
         elif key == "seeds":
             seeds = value
+        elif arg in ("-v", "--verbose"):
+            rest.append("verbose=true")
         else:
             rest.append(arg)
     if profile not in ("quick", "paper"):

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import Tensor
+from torchmetrics import MeanMetric
 
 from calibration.data.datamodule import scene_loader
 from calibration.data.windows import SceneSet
@@ -37,7 +38,7 @@ def score(
     loader = scene_loader(scenes, batch_size, shuffle=False)
     esv, ade, fde = DeltaESV(), ADE(), FDE()
     bon = BestOfN(n=n_samples, generator=seed)
-    nll, nll_sum, nll_count = NLLLoss(), 0.0, 0
+    nll, nll_mean = NLLLoss(), MeanMetric()
     rows: dict[str, list[np.ndarray]] = {
         k: []
         for k in ("obs", "gt", "pos_mean", "pos_cov", "disp_mean", "disp_cov", "scene", "ped_id")
@@ -52,9 +53,7 @@ def score(
         ade.update(pos.mean, batch.fut, batch.mask)
         fde.update(pos.mean, batch.fut, batch.mask)
         bon.update(disp.mean, disp.cov, batch.obs[:, :, -1], batch.fut, batch.mask)
-        n_valid = int(step_mask.sum())
-        nll_sum += float(nll(gauss.mean, gauss.cov, target, step_mask)) * n_valid
-        nll_count += n_valid
+        nll_mean.update(nll(gauss.mean, gauss.cov, target, step_mask), weight=step_mask.sum())
         m = batch.mask
         for key, value in (
             ("obs", batch.obs),
@@ -72,7 +71,7 @@ def score(
     metrics |= {
         "test/ade": float(ade.compute()),
         "test/fde": float(fde.compute()),
-        "test/nll": nll_sum / nll_count,
+        "test/nll": float(nll_mean.compute()),  # per (pedestrian, step), as val/nll
     }
     predictions = {k: np.concatenate(v) for k, v in rows.items()}
     predictions["scene_source"] = scenes.sources[predictions["scene"]]

@@ -46,11 +46,12 @@ def module_options(cfg: DictConfig) -> dict:
 
 
 def data_options(cfg: DictConfig) -> dict:
+    """``build_split`` arguments; the temporal cut only where the split has one."""
+    cut = {k: cfg.split[k] for k in ("cut", "val_share") if k in cfg.split}
     return dict(
         dataset=cfg.data.name,
         split=cfg.split.name,
-        cut=cfg.split.cut,
-        val_share=cfg.split.val_share,
+        **cut,
         use_extras=cfg.split.use_extras,
         min_peds=cfg.windows.min_peds,
     )

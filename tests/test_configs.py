@@ -36,3 +36,18 @@ def test_every_experiment_composes(experiment):
 @pytest.mark.parametrize("name", sorted(p.stem for p in Path(CONFIG_DIR).glob("*.yaml")))
 def test_every_entry_config_composes(name):
     assert "paths" in compose_config(name)
+
+
+@pytest.mark.parametrize("model", options("model"))
+def test_every_model_trains_the_cdf_loss_with_the_papers_shared_settings(model):
+    from calibration.train import training_settings
+
+    cfg = compose_config("train", [f"model={model}", "loss=cdf"])
+    cdf, nll = training_settings(cfg), cfg.model.train.nll
+    assert {k: cdf[k] for k in ("optimizer", "lr", "epochs", "scheduler")} == {
+        "optimizer": "adam",
+        "lr": 1e-3,
+        "epochs": 600,
+        "scheduler": None,
+    }
+    assert cdf["batch_size"] == nll.batch_size and cdf.get("accumulate") == nll.get("accumulate")

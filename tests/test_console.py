@@ -46,3 +46,13 @@ def test_a_cell_prints_its_own_lines_and_logs_the_rest(tmp_path, capsys, caplog,
         assert out == "train vlstm/nll/eth\n" and "notice" not in err
         text = log.read_text()
         assert all(s in text for s in ("model summary", "a tip", "a library notice", "Traceback"))
+
+
+def test_reproduce_passes_verbose_to_every_sweep():
+    from calibration.reproduce import parse
+
+    assert parse(["-v", "profile=paper", "trainer=gpu"]) == (
+        "paper",
+        "0,1,2",
+        ["verbose=true", "trainer=gpu"],
+    )

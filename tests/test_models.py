@@ -150,10 +150,16 @@ def test_parameter_counts(name):
         assert sum(t.numel() for t in model.state_dict().values()) == ORIGINAL_SIZES[name]
 
 
-def test_summary_prints_every_architecture(capsys):
+def test_summary_prints_each_models_own_counts(capsys):
     main(["--summary"])
-    out = capsys.readouterr().out
-    assert all(name in out for name in ARCHS) and "7,596" in out and "17,667" in out
+    rows = {line.split()[0]: line.split()[1:] for line in capsys.readouterr().out.splitlines()[1:]}
+    assert set(rows) == set(ARCHS)
+    for name, (params, state, _, ratio) in rows.items():
+        model = build_model(name)
+        count = parameter_count(model)
+        assert int(params.replace(",", "")) == count
+        assert int(state.replace(",", "")) == sum(t.numel() for t in model.state_dict().values())
+        assert float(ratio) == pytest.approx(count / ORIGINAL_SIZES[name], abs=1e-3)
 
 
 @pytest.mark.parametrize("split", SPLITS)

@@ -218,3 +218,24 @@ def test_lstms_can_also_score_the_observed_transitions(data_dir, arch):
         losses.append(module.training_step(batch, 0))
     torch.testing.assert_close(horizons[0], horizons[1])  # the horizon is unchanged
     assert not torch.isclose(losses[0], losses[1])  # the observed steps enter the loss
+
+
+def test_val_nll_and_test_nll_average_the_same_entries(data_dir):
+    """Both are means over (pedestrian, step): batching the scenes differently changes neither."""
+    import lightning as L
+
+    from calibration.data.datamodule import scene_loader
+    from calibration.forecaster import Forecaster
+    from calibration.scoring import score
+    from calibration.train import module_options
+
+    cfg = compose_config("train", ["model.net.hidden_size=16", "model.net.embedding_size=8"])
+    torch.manual_seed(0)
+    module = Forecaster(**module_options(cfg)).eval()
+    scenes = build_split(data_dir, "eth", "in_distribution")["test"]
+    trainer = L.Trainer(
+        logger=False, enable_progress_bar=False, enable_model_summary=False, accelerator="cpu"
+    )
+    (val,) = trainer.validate(module, scene_loader(scenes, 7, shuffle=False), verbose=False)
+    metrics, _ = score(module, scenes, "position", batch_size=64)
+    assert val["val/nll"] == pytest.approx(metrics["test/nll"], rel=1e-5)

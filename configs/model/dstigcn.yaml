@@ -1,4 +1,7 @@
 # DSTIGCN (Chen et al., 2025): deformable spatio-temporal interaction graph, ~17,667 parameters.
+defaults:
+  - /training@train.cdf: cdf   # the CDF loss's settings, shared
+  - _self_
 name: dstigcn
 net:
   integer_offsets: false   # true: the original's integer-rounded offsets (no offset gradient)
@@ -16,13 +19,6 @@ train:
     accumulate: 4      # (attention maps grow with N², so 128 padded scenes at once cost GBs)
     bucket_pool: null  # size buckets over the whole epoch: the least padding (cost ∝ N²)
     gradient_clip: 10.0
-  cdf:
-    optimizer: adam
-    lr: 0.001
-    weight_decay: 0.0
-    scheduler: null
-    epochs: 600
-    batch_size: 32
-    accumulate: 4
-    bucket_pool: null
-    gradient_clip: null
+  cdf:               # the paper's (configs/training/cdf.yaml)
+    accumulate: ${..nll.accumulate}
+    bucket_pool: ${..nll.bucket_pool}

@@ -1,4 +1,7 @@
 # Social-LSTM (Alahi et al.; Golchoubian et al.'s version): 4×4 social grid over 8 m.
+defaults:
+  - /training@train.cdf: cdf   # the CDF loss's settings, shared
+  - _self_
 name: slstm
 net:
   embedding_size: 64
@@ -18,11 +21,4 @@ train:
     epochs: 200
     batch_size: 10
     gradient_clip: null
-  cdf:               # the paper's settings for its loss: Adam 1e-3, 600 epochs
-    optimizer: adam
-    lr: 0.001
-    weight_decay: 0.0
-    scheduler: null
-    epochs: 600
-    batch_size: 10
-    gradient_clip: null
+  # cdf: the paper's settings for its loss, shared (configs/training/cdf.yaml)

@@ -1,4 +1,7 @@
 # Social-STGCNN (Mohamed et al., CVPR 2020): one ST-GCN block + TXP-CNN, 7,596 parameters.
+defaults:
+  - /training@train.cdf: cdf   # the CDF loss's settings, shared
+  - _self_
 name: social_stgcnn
 net:
   kernel_size: 3
@@ -14,11 +17,4 @@ train:
     epochs: 250
     batch_size: 128
     gradient_clip: null
-  cdf:
-    optimizer: adam
-    lr: 0.001
-    weight_decay: 0.0
-    scheduler: null
-    epochs: 600
-    batch_size: 128
-    gradient_clip: null
+  # cdf: the paper's settings for its loss, shared (configs/training/cdf.yaml)

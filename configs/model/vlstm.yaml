@@ -1,4 +1,7 @@
 # Vanilla LSTM (Golchoubian et al., PolarCollisionGrid / quancore social-lstm settings).
+defaults:
+  - /training@train.cdf: cdf   # the CDF loss's settings, shared
+  - _self_
 name: vlstm
 net:
   embedding_size: 64
@@ -16,11 +19,4 @@ train:
     epochs: 200
     batch_size: 10
     gradient_clip: null
-  cdf:               # the paper's settings for its loss: Adam 1e-3, 600 epochs
-    optimizer: adam
-    lr: 0.001
-    weight_decay: 0.0
-    scheduler: null
-    epochs: 600
-    batch_size: 10
-    gradient_clip: null
+  # cdf: the paper's settings for its loss, shared (configs/training/cdf.yaml)
