@@ -7,8 +7,9 @@ import argparse
 from calibration.models import ARCHITECTURES, build_model, parameter_count
 
 #: Size of each original: VLSTM / SLSTM counted from the layers of the original code
-#: (Golchoubian et al.'s, listed beside each count); Social-STGCNN and DSTIGCN as the numbers in
-#: their published state_dicts (Social-STGCNN's 7,596 include 33 BatchNorm buffer numbers: 7,563 parameters).
+#: (Golchoubian et al.'s, listed beside each count); Social-STGCNN and DSTIGCN as the numbers
+#: in their published state_dicts (Social-STGCNN's 7,596 include 33 BatchNorm buffer numbers:
+#: 7,563 parameters).
 ORIGINAL_SIZES: dict[str, int] = {
     "vlstm": 192 + 99_328 + 645,  # Linear 2→64, LSTMCell(64, 128), Linear 128→5
     "slstm": 192 + 131_136 + 132_096 + 645,  # + Linear 2048→64, LSTMCell(128, 128)
