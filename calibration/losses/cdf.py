@@ -1,5 +1,7 @@
 """The paper's calibration loss: KDE estimate of the CDF of squared Mahalanobis distances vs χ²₂.
 
+Why we read the paper this way, in prose: ``docs/cdf_loss.md``.
+
 Per predicted step t, the squared Mahalanobis distances D_t^i of all valid pedestrians of the
 batch (all scenes pooled) are binned on centres c_j = j · bin_step, j = 0 … k_t − 1, with
 k_t = ⌊max_i D_t^i / bin_step⌋ + 1 (the grid is a constant: the maximum is detached).
