@@ -27,15 +27,17 @@ from typing import TextIO
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from calibration.registry import label
+
 LIBRARY_LOGGERS = ("lightning", "lightning.pytorch", "lightning.fabric", "mlflow")
-#: Metrics shown in a cell's end line: (label, MLflow key, format).
-KEY_METRICS = (
-    ("ade", "test/ade", ".3f"),
-    ("|ΔESV|", "test/mean_abs_desv", ".3f"),
-    ("nll", "test/nll", ".2f"),
-    ("SR", "plan/success_rate", ".2f"),
-    ("CR", "plan/collision_rate", ".2f"),
-)
+#: Metrics shown in a cell's end line, with their digits.
+KEY_METRICS = {
+    "test/ade": ".3f",
+    "test/mean_abs_desv": ".3f",
+    "test/nll": ".2f",
+    "plan/success_rate": ".2f",
+    "plan/collision_rate": ".2f",
+}
 PROGRESS_FILE = "progress.jsonl"
 
 # Hydra's own log level (``hydra.hydra_logging`` in configs/study.yaml): its launcher lists
@@ -102,7 +104,7 @@ def _metrics_text(cfg: DictConfig, run_id: str) -> str:
 
     metrics = mlflow.MlflowClient(tracking_uri=cfg.paths.tracking_uri).get_run(run_id).data.metrics
     return "  ".join(
-        f"{label} {metrics[key]:{fmt}}" for label, key, fmt in KEY_METRICS if key in metrics
+        f"{label(key)} {metrics[key]:{fmt}}" for key, fmt in KEY_METRICS.items() if key in metrics
     )
 
 

@@ -1,8 +1,8 @@
 """Score a predictor on a split's scenes and collect its predictions for export.
 
-Metrics (flat keys): ``test/ade``, ``test/fde`` (mean trajectory), ``test/bon_ade``,
-``test/bon_fde`` (best of ``n_samples``), ``test/desv_{1,2,3}``, ``test/mean_abs_desv`` and
-``test/nll`` (in the configured space).
+Metrics (flat keys, the ``test`` group of :mod:`calibration.registry`): ``test/ade``,
+``test/fde`` (mean trajectory), ``test/bon_ade``, ``test/bon_fde`` (best of ``n_samples``),
+``test/desv_{1,2,3}``, ``test/mean_abs_desv`` and ``test/nll`` (in the configured space).
 """
 
 from __future__ import annotations

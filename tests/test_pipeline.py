@@ -12,23 +12,14 @@ import numpy as np
 import pytest
 import torch
 
+from calibration import registry
 from calibration.config import compose_config
 from calibration.data.splits import build_split
 from calibration.evaluate import evaluate
 from calibration.forecaster import CheckpointError, load_forecaster, load_predictor
 from calibration.train import train
 
-METRIC_KEYS = {
-    "test/ade",
-    "test/fde",
-    "test/bon_ade",
-    "test/bon_fde",
-    "test/desv_1",
-    "test/desv_2",
-    "test/desv_3",
-    "test/mean_abs_desv",
-    "test/nll",
-}
+METRIC_KEYS = set(registry.keys("test"))
 
 
 def overrides(tmp_path, tracking_uri, data_dir, *extra):

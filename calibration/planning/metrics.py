@@ -5,7 +5,8 @@ One outcome per episode (success / collision / timeout / predictor failure, rate
 standard error of the mean); intrusion ratio (%) averaged over all episodes; minimum
 intrusion distance averaged over the episodes that had an intrusion. Keys follow
 ``<prefix>/<name>``: ``plan/`` under the paper protocol, ``plan_strict/`` under the strict one
-(:func:`calibration.planning.config.metric_prefix`).
+(:func:`calibration.planning.config.metric_prefix`); each metric is described (unit,
+direction, paper column) in :mod:`calibration.registry`.
 """
 
 from __future__ import annotations

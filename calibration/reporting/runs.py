@@ -17,31 +17,12 @@ from pathlib import Path
 
 import pandas as pd
 
+from calibration import registry
 from calibration.reporting.provenance import Provenance
 from calibration.tracking import RUN_TAGS, git_commit
 
-TEST_METRICS = (
-    "ade",
-    "fde",
-    "bon_ade",
-    "bon_fde",
-    "desv_1",
-    "desv_2",
-    "desv_3",
-    "mean_abs_desv",
-    "nll",
-)
-PLAN_METRICS = ("success_rate", "collision_rate", "timeout_rate", "predictor_failure_rate") + tuple(
-    f"{name}_{stat}"
-    for name in (
-        "nav_steps",
-        "nav_time_s",
-        "path_length_m",
-        "intrusion_ratio_pct",
-        "min_intrusion_m",
-    )
-    for stat in ("mean", "se")
-)
+TEST_METRICS = registry.names("test")
+PLAN_METRICS = registry.names("plan", reported_only=True)
 #: planning metrics per protocol: ``plan/`` (paper, Table III) and ``plan_strict/``
 PLAN_PREFIXES = ("plan", "plan_strict")
 METRIC_KEYS = tuple(f"test/{m}" for m in TEST_METRICS) + tuple(
@@ -79,10 +60,10 @@ def cell_name(row) -> str:
 
 #: Planning statistics that are NaN by definition when no episode qualifies.
 MAY_BE_UNDEFINED = frozenset(
-    f"{prefix}/{name}_{stat}"
+    f"{prefix}/{m.name}"
     for prefix in PLAN_PREFIXES
-    for name in ("nav_steps", "nav_time_s", "path_length_m", "min_intrusion_m")
-    for stat in ("mean", "se")
+    for m in registry.METRICS
+    if m.group == "plan" and m.may_be_undefined
 )
 
 

@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from calibration import registry
+
 PAPER_DIR = Path(__file__).resolve().parent / "paper"
 IN_DIST, LOO = "in_distribution", "leave_one_out"
 DATASETS = ("eth", "hotel", "zara", "univ")
@@ -37,29 +39,8 @@ DATASET_LABEL = {"eth": "ETH", "hotel": "HOTEL", "zara": "ZARA", "univ": "UNIV",
 SETTING_LABEL = {IN_DIST: "In-distribution", LOO: "Leave-one-out"}
 MISSING = "--"
 
-METRICS = {  # the paper's metric name → the MLflow key it is read from
-    "ADE": "test/ade",
-    "FDE": "test/fde",
-    "bon_ADE": "test/bon_ade",
-    "bon_FDE": "test/bon_fde",
-    "dESV1": "test/desv_1",
-    "dESV2": "test/desv_2",
-    "dESV3": "test/desv_3",
-    "mean_abs_dESV": "test/mean_abs_desv",
-    "SR": "plan/success_rate",
-    "CR": "plan/collision_rate",
-    "TR": "plan/timeout_rate",
-    "nav_time_mean": "plan/nav_time_s_mean",  # seconds, as the paper's column
-    "nav_time_pm": "plan/nav_time_s_se",
-    "nav_steps_mean": "plan/nav_steps_mean",  # 0.4 s steps: in the CSV, not printed
-    "nav_steps_pm": "plan/nav_steps_se",
-    "path_len_mean": "plan/path_length_m_mean",
-    "path_len_pm": "plan/path_length_m_se",
-    "intr_ratio_mean": "plan/intrusion_ratio_pct_mean",
-    "intr_ratio_pm": "plan/intrusion_ratio_pct_se",
-    "min_intr_dist_mean": "plan/min_intrusion_m_mean",
-    "min_intr_dist_pm": "plan/min_intrusion_m_se",
-}
+#: the paper's metric name → the MLflow key it is read from (``calibration.registry``)
+METRICS = {name: metric.key for name, metric in registry.BY_PAPER.items()}
 #: The planning metrics under the strict protocol: ``strict_<name>`` from ``plan_strict/…``.
 PLANNING_METRICS = [m for m, key in METRICS.items() if key.startswith("plan/")]
 METRICS |= {
@@ -307,9 +288,10 @@ def _lookup(cells: pd.DataFrame) -> dict[tuple, tuple[float, float]]:
 #: Planning statistics undefined by construction (no successful / no intruding episode):
 #: printed as gaps, never a reason to refuse a table whose run exists.
 UNDEFINED_OK = frozenset(
-    f"{protocol}{m}"
+    f"{protocol}{name}"
     for protocol in ("", "strict_")
-    for m in ("nav_time_mean", "path_len_mean", "min_intr_dist_mean")
+    for name, metric in registry.BY_PAPER.items()
+    if metric.may_be_undefined
 )
 
 
