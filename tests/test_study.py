@@ -92,7 +92,7 @@ def test_two_job_sweep_then_report(tmp_path, tracking_uri, data_dir):
     # the console: per cell a start line and an end line with metrics and progress
     ends = [line for line in proc.stdout.splitlines() if " done vlstm/" in line]
     assert sorted(line[:5] for line in ends) == ["[1/2,", "[2/2,"]
-    assert all(" left] " in line and " ade " in line for line in ends)
+    assert all(" left] " in line and " ADE " in line for line in ends)
     assert proc.stdout.count("train vlstm/") == 2
     for noise in ("Total params", "litlogger", "GPU available"):  # in the cells' logs only
         assert noise not in proc.stdout + proc.stderr
