@@ -4,7 +4,7 @@ Same layout and file names as the real copy (``all_data/<scene>.txt`` whole,
 ``train/<scene>_train.txt`` / ``val/<scene>_val.txt`` a temporal cut at 80 % of the frames),
 every scene of :data:`calibration.data.datasets.DATASETS` and the extras. Each scene has
 ``FRAMES`` annotated frames 10 apart; pedestrians enter at a rate that swells and ebbs (so
-windows hold from 2 to about 15 of them) and each walks 25–60 frames along a gently curving
+windows hold from 2 to about 10 of them) and each walks 25–60 frames along a gently curving
 line across a 12 m × 8 m area: enough for the in-distribution parts (train / val / test,
 20-frame windows), leave-one-out, size-bucketed batches and the planner's 40-frame scenarios.
 """
@@ -32,7 +32,7 @@ def scene_tracks(index: int) -> np.ndarray:
     first, ped = -30, 0
     while first < FRAMES:
         ped += 1
-        first += int(rng.integers(1, 4) if np.sin(first / 25.0) > 0 else rng.integers(5, 12))
+        first += int(rng.integers(2, 6) if np.sin(first / 25.0) > 0 else rng.integers(8, 16))
         lifetime = int(rng.integers(25, 61))
         start = rng.uniform([0.0, 0.0], [2.0, 8.0])
         if ped % 2:  # every other pedestrian walks right to left
