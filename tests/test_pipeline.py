@@ -177,9 +177,7 @@ def test_every_architecture_and_loss_takes_an_optimiser_step(data_dir, arch, los
     optimizer = optimizer["optimizer"] if isinstance(optimizer, dict) else optimizer
     before = [p.detach().clone() for p in module.parameters()]
     module.train()
-    disp, pos, _ = module.distributions(batch)
-    gauss, target = module.in_space(batch, disp, pos)
-    loss_value = module.criterion(gauss.mean, gauss.cov, target, batch.step_mask)
+    loss_value = module.training_step(batch, 0)
     optimizer.zero_grad()
     loss_value.backward()
     assert torch.isfinite(loss_value)
