@@ -151,12 +151,12 @@ def test_size_buckets_cover_every_scene_once_and_cut_padding(data_dir):
     assert padded < 0.8 * random_padded
 
 
-def test_whole_epoch_buckets_pad_least(data_dir):
+def test_whole_epoch_buckets_pad_least(real_data):
     """``pool=None`` sorts the whole epoch: every scene once, less padding of N² than pools
     of 20 batches, still reshuffled per epoch; a pool < 1 is refused."""
     from calibration.data.datamodule import SizeBucketSampler
 
-    sizes = np.diff(build_split(data_dir, "hotel", "leave_one_out")["train"].ptr)
+    sizes = np.diff(build_split(real_data, "hotel", "leave_one_out")["train"].ptr)
 
     def cost(pool, epoch=0):
         sampler = SizeBucketSampler(sizes, 32, shuffle=True, seed=0, pool=pool)
