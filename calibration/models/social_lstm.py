@@ -11,33 +11,36 @@ predicted mean displacements, which are also fed back as inputs: no teacher forc
 
 from __future__ import annotations
 
+from functools import partial
+
 import torch
 from torch import Tensor, nn
 
 from calibration import PRED_LEN
+from calibration.models.recurrent import Social, dropout_mask, recur
 from calibration.models.scenes import check_scenes
 
 
-def social_tensor(
-    pos: Tensor, hidden: Tensor, mask: Tensor, grid_size: int = 4, neighborhood: float = 8.0
-) -> Tensor:
-    """Grid-pooled hidden states ``[B, N, grid_size² · H]`` (cell-major).
+def occupancy(pos: Tensor, mask: Tensor, grid_size: int = 4, neighborhood: float = 8.0) -> Tensor:
+    """Social grids ``[..., N, N · grid_size²]``: 1 where pedestrian j lies in cell c of
+    pedestrian i's grid (row i, column j · grid_size² + c), else 0.
 
-    ``pos [B, N, 2]`` current positions, ``hidden [B, N, H]``, ``mask [B, N]``. Neighbour j
-    falls in cell (cx, cy) = ⌊(pos_j − pos_i + L/2) / L · grid_size⌋ of pedestrian i's square
-    of side L when pos_j − pos_i ∈ [−L/2, L/2) in both axes; cell index cx + cy · grid_size.
-    A pedestrian is not its own neighbour; padded slots are nobody's neighbour.
+    ``pos [..., N, 2]`` current positions, ``mask [..., N]``. Neighbour j falls in cell
+    (cx, cy) = ⌊(pos_j − pos_i + L/2) / L · grid_size⌋ of pedestrian i's square of side L when
+    pos_j − pos_i ∈ [−L/2, L/2) in both axes; cell index cx + cy · grid_size. A pedestrian is
+    not its own neighbour; padded slots are nobody's neighbour. The social tensor of the
+    original, each cell summing its neighbours' hidden states ``hidden [..., N, H]``, is
+    ``(onehot.view(..., N, N, G²).transpose(-1, -2) ... )``: ``einsum("ijc,jh->ich")``.
     """
-    n = pos.shape[1]
-    rel = pos[:, None, :, :] - pos[:, :, None, :] + neighborhood / 2  # [B, i, j, 2]
+    n = pos.shape[-2]
+    rel = pos[..., None, :, :] - pos[..., :, None, :] + neighborhood / 2  # [..., i, j, 2]
     cell = torch.floor(rel / neighborhood * grid_size)
     inside = ((rel >= 0) & (rel < neighborhood) & (cell >= 0) & (cell < grid_size)).all(-1)
     others = ~torch.eye(n, dtype=torch.bool, device=pos.device)
-    inside = inside & others & mask[:, :, None] & mask[:, None, :]
-    index = (cell[..., 0] + cell[..., 1] * grid_size).long()  # [B, i, j]
+    inside = inside & others & mask[..., :, None] & mask[..., None, :]
+    index = (cell[..., 0] + cell[..., 1] * grid_size).long()  # [..., i, j]
     cells = torch.arange(grid_size * grid_size, device=pos.device)
-    onehot = ((index[..., None] == cells) & inside[..., None]).to(hidden.dtype)  # [B, i, j, G²]
-    return torch.einsum("bijc,bjh->bich", onehot, hidden).flatten(2)
+    return ((index[..., None] == cells) & inside[..., None]).flatten(-2).to(pos.dtype)
 
 
 class SocialLSTM(nn.Module):
@@ -75,37 +78,40 @@ class SocialLSTM(nn.Module):
         self.cell = nn.LSTMCell(2 * embedding_size, hidden_size)
         self.output = nn.Linear(hidden_size, 5)
 
-    def _step(
-        self, disp: Tensor, pos: Tensor, state: tuple[Tensor, Tensor], mask: Tensor
-    ) -> tuple[Tensor, Tensor]:
-        """One LSTM step on ``disp, pos [B, N, 2]``; ``state`` = (h, c) ``[B, N, H]`` each."""
-        h, c = state
-        b, n, _ = h.shape
-        pooled = social_tensor(pos, h, mask, self.grid_size, self.neighborhood_size)
-        x = torch.cat((self.input_embedding(disp), self.tensor_embedding(pooled)), -1)
-        h, c = self.cell(x.flatten(0, 1), (h.flatten(0, 1), c.flatten(0, 1)))
-        return h.view(b, n, -1), c.view(b, n, -1)
-
     def forward(self, obs: Tensor, mask: Tensor) -> Tensor:
         """``obs [B, N, T_obs, 2]`` positions, ``mask [B, N]`` → raw ``[B, N, pred_len, 5]``;
         with ``score_observed`` the one-step predictions of the observed transitions come first
         (``[B, N, T_obs - 2 + pred_len, 5]``), as for :class:`VanillaLSTM`."""
         check_scenes(obs, mask)
         mask = mask.bool()
+        b, n = mask.shape
         obs = torch.where(mask[:, :, None, None], obs, 0.0)
-        disp = obs.diff(dim=2)
-        h = obs.new_zeros(*obs.shape[:2], self.hidden_size)
-        state = (h, torch.zeros_like(h))
-        outputs = []
-        for t in range(disp.shape[2]):
-            state = self._step(disp[:, :, t], obs[:, :, t + 1], state, mask)
-            if self.score_observed and t + 1 < disp.shape[2]:
-                outputs.append(self.output(state[0]))  # predicts observed displacement t + 2
-        pos = obs[:, :, -1]
-        for k in range(self.pred_len):
-            raw = self.output(state[0])
-            outputs.append(raw)
-            if k + 1 < self.pred_len:
-                pos = pos + raw[..., :2]
-                state = self._step(raw[..., :2], pos, state, mask)
-        return torch.stack(outputs, 2)
+        disp = obs.diff(dim=2).permute(2, 0, 1, 3).flatten(1, 2)  # [T_e, B · N, 2]
+        cell, linear, out, social = self.cell, self.input_embedding[0], self.output, self.tensor_embedding[0]
+        n_obs, rows, emb, fed = disp.shape[0], b * n, linear.out_features, self.pred_len - 1
+        m_in = dropout_mask(self.input_embedding[2].p, self.training, n_obs + fed, rows, emb, like=disp)
+        m_s = dropout_mask(self.tensor_embedding[2].p, self.training, n_obs + fed, rows, emb, like=disp)
+        e = torch.relu(linear(disp))
+        gx = (e if m_in is None else e * m_in[:n_obs]) @ cell.weight_ih[:, :emb].t()
+        cells = self.grid_size**2
+        grid = partial(occupancy, mask=mask, grid_size=self.grid_size, neighborhood=self.neighborhood_size)
+        with torch.no_grad():
+            observed = grid(obs[:, :, 1:].transpose(1, 2), mask=mask[:, None]).transpose(0, 1)
+        states = recur(
+            gx,
+            torch.cat((cell.weight_hh, out.weight[:2])),
+            torch.cat((cell.bias_ih + cell.bias_hh, out.bias[:2])),
+            linear.weight,
+            linear.bias,
+            cell.weight_ih[:, :emb],
+            social.weight.view(emb, cells, -1).transpose(0, 1).reshape(cells * emb, -1),
+            social.bias,
+            cell.weight_ih[:, emb:],
+            None if m_in is None else m_in[n_obs:],
+            m_s,
+            fed,
+            Social(grid, observed, obs[:, :, -1]),
+        )  # [T_e + pred_len - 1, B · N, H]
+        if not self.score_observed:
+            states = states[n_obs - 1 :]
+        return out(states).view(-1, b, n, 5).permute(1, 2, 0, 3)

@@ -4,6 +4,7 @@ LSTMCell(64, 128) → Linear 128→5. Observed displacements are fed during the 
 over the horizon the predicted mean displacements are fed back (no teacher forcing).
 ``score_observed=True`` also returns the one-step predictions of the observed transitions
 (as the original scores them too): raw ``[B, N, T_obs - 2 + pred_len, 5]``, horizon last.
+The recurrence runs as one node with a hand-written backward (:mod:`.recurrent`).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from calibration import PRED_LEN
+from calibration.models.recurrent import dropout_mask, recur
 from calibration.models.scenes import check_scenes
 
 
@@ -42,18 +44,36 @@ class VanillaLSTM(nn.Module):
         module docstring for ``score_observed``)."""
         check_scenes(obs, mask)
         mask = mask.bool()
-        disp = obs[mask].diff(dim=1)  # [P, T_obs - 1, 2], real pedestrians only
-        h = disp.new_zeros(len(disp), self.hidden_size)
-        c = torch.zeros_like(h)
-        outputs = []
-        for t in range(disp.shape[1]):
-            h, c = self.cell(self.input_embedding(disp[:, t]), (h, c))
-            if self.score_observed and t + 1 < disp.shape[1]:
-                outputs.append(self.output(h))  # predicts observed displacement t + 2
-        outputs.append(self.output(h))
-        for _ in range(self.pred_len - 1):
-            h, c = self.cell(self.input_embedding(outputs[-1][:, :2]), (h, c))
-            outputs.append(self.output(h))
-        raw = obs.new_zeros(*mask.shape, len(outputs), 5)
-        raw[mask] = torch.stack(outputs, 1)
+        disp = obs[mask].diff(dim=1).transpose(0, 1)  # [T_e, P, 2], real pedestrians only
+        cell, linear, out = self.cell, self.input_embedding[0], self.output
+        n_obs, rows = disp.shape[:2]
+        m_in = dropout_mask(
+            self.input_embedding[2].p,
+            self.training,
+            n_obs + self.pred_len - 1,
+            rows,
+            linear.out_features,
+            like=disp,
+        )
+        emb = torch.relu(linear(disp))
+        gx = (emb if m_in is None else emb * m_in[:n_obs]) @ cell.weight_ih.t()
+        states = recur(
+            gx,
+            torch.cat((cell.weight_hh, out.weight[:2])),
+            torch.cat((cell.bias_ih + cell.bias_hh, out.bias[:2])),
+            linear.weight,
+            linear.bias,
+            cell.weight_ih,
+            None,
+            None,
+            None,
+            None if m_in is None else m_in[n_obs:],
+            None,
+            self.pred_len - 1,
+            None,
+        )  # [T_e + pred_len - 1, P, H]
+        if not self.score_observed:
+            states = states[n_obs - 1 :]
+        raw = obs.new_zeros(*mask.shape, len(states), 5)
+        raw[mask] = out(states.transpose(0, 1))
         return raw
