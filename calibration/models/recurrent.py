@@ -55,39 +55,50 @@ def _run(ctx, gx, w_h, b_h, w_e, b_e, w_in, w_s, b_s, w_sin, m_in, m_s, n_fed, s
     hs, cs = gx.new_zeros(steps + 1, rows, hid), gx.new_zeros(steps + 1, rows, hid)
     act = gx.new_empty(steps, rows, four)
     pre_in, es = gx.new_empty(n_fed, rows, emb), gx.new_empty(n_fed, rows, emb)
-    pre_s, ss, onehots = gx.new_empty(steps, rows, emb), gx.new_empty(steps, rows, emb), []
+    pre_s, ss = gx.new_zeros(steps, rows, emb), gx.new_zeros(steps, rows, emb)
+    # Per-step views, taken once (indexing a tensor every step costs as much as an op).
+    h_t, c_t, act_t, gx_t = hs.unbind(), cs.unbind(), act.unbind(), gx.unbind()
+    pre_t, e_t, m_t = pre_in.unbind(), es.unbind(), (None,) * n_fed if m_in is None else m_in.unbind()
+    pre_st, s_t = pre_s.unbind(), ss.unbind()
+    ms_t = (None,) * steps if m_s is None else m_s.unbind()
+    onehots = list(social.observed.unbind()) if social is not None else []
     pos = None if social is None else social.pos
     w_ht, w_et, w_int = w_h.t(), w_e.t(), w_in.t()
+    w_st = None if w_s is None else w_s.t()
+    w_sint = None if w_sin is None else w_sin.t()
     for t in range(steps):
-        h = hs[t]
+        h = h_t[t]
         z = torch.addmm(b_h, h, w_ht) if t else b_h.expand(rows, -1)
         if t < n_obs:
-            gates = z[:, :four] + gx[t]
+            gates = z[:, :four] + gx_t[t]
         else:
             k = t - n_obs
             y = z[:, four:]
-            e = torch.clamp_min(torch.addmm(b_e, y, w_et, out=pre_in[k]), 0, out=es[k])
-            if m_in is not None:
-                e.mul_(m_in[k])
+            e = torch.clamp_min(torch.addmm(b_e, y, w_et, out=pre_t[k]), 0, out=e_t[k])
+            if m_t[k] is not None:
+                e.mul_(m_t[k])
             gates = torch.addmm(z[:, :four], e, w_int)
             if social is not None:
                 pos = pos + y.view_as(pos)
+                onehots.append(social.grid(pos))
         if social is not None:
-            onehot = social.observed[t] if t < n_obs else social.grid(pos)
-            onehots.append(onehot)
-            b = onehot.shape[0]
-            pooled = (h @ w_s.t()).view(b, -1, emb)  # [B, N · G², E]
-            s_pre = torch.baddbmm(b_s, onehot, pooled, out=pre_s[t].view(b, -1, emb))
-            s = torch.clamp_min(s_pre.view(rows, emb), 0, out=ss[t])
-            if m_s is not None:
-                s.mul_(m_s[t])
-            gates = torch.addmm(gates, s, w_sin.t())
-        a_t = act[t]
-        torch.sigmoid(gates, out=a_t)
-        i, f, g, o = a_t.chunk(4, 1)
+            if t:
+                onehot = onehots[t]
+                b = onehot.shape[0]
+                pooled = (h @ w_st).view(b, -1, emb)  # [B, N · G², E]
+                torch.baddbmm(b_s, onehot, pooled, out=pre_st[t].view(b, -1, emb))
+            else:  # h = 0: nothing to pool
+                pre_st[t].copy_(b_s.expand(rows, -1))
+            s = torch.clamp_min(pre_st[t], 0, out=s_t[t])
+            if ms_t[t] is not None:
+                s.mul_(ms_t[t])
+            gates = torch.addmm(gates, s, w_sint)
+        a = act_t[t]
+        torch.sigmoid(gates, out=a)
+        i, f, g, o = a.chunk(4, 1)
         torch.tanh(gates[:, 2 * hid : 3 * hid], out=g)
-        c = torch.addcmul(f * cs[t], i, g, out=cs[t + 1])
-        torch.mul(o, torch.tanh(c), out=hs[t + 1])
+        c = torch.addcmul(f * c_t[t], i, g, out=c_t[t + 1])
+        torch.mul(o, torch.tanh(c), out=h_t[t + 1])
     if ctx is not None:
         ctx.save_for_backward(w_h, b_h, w_e, w_in, w_s, w_sin, m_in, m_s)
         ctx.keep = (hs, cs, act, pre_in, es, pre_s, ss, onehots)
@@ -125,62 +136,62 @@ class Recurrence(torch.autograd.Function):
         n_obs, social = ctx.n_obs, ctx.social
         steps, rows, hid = grad.shape
         four, emb = 4 * hid, w_in.shape[1]
-        # Gate derivatives of all steps at once: dgate = coef · (dc, dc, dc, dh).
+        # Gate derivatives of all steps at once: dgates = coef · (dc, dc, dc, dh).
         i, f, g, o = act.chunk(4, 2)
         tc = torch.tanh(cs[1:])
-        kc = o * (1 - tc * tc)  # ∂h/∂c
+        kc = (o * (1 - tc * tc)).unbind()  # ∂h/∂c
         coef = torch.stack(
             (g * i * (1 - i), cs[:-1] * f * (1 - f), i * (1 - g * g), tc * o * (1 - o)), 2
-        )  # [T, R, 4, H]
-        mult_in = _relu_mult(pre_in, m_in)
+        ).unbind()  # [R, 4, H] per step
+        f = f.unbind()
+        mult_in = _relu_mult(pre_in, m_in).unbind()
         w_hh = w_h[:four]
-        w_fb = w_e @ w_h[four:]  # da ↦ its share of dh, through y
-        # One product per step for every input-side gradient of the gates: [e | s | h].
+        w_fb = w_e @ w_h[four:]  # da ↦ its share of dh, through the fed-back displacement
+        # One product per step for the gates' input-side gradients: [e | s | h].
         w_cat = torch.cat((w_in, w_sin, w_hh), 1) if social else torch.cat((w_in, w_hh), 1)
-        if social:
-            mult_s = _relu_mult(pre_s, m_s)
-            ds, dp = grad.new_empty(steps, rows, emb), grad.new_empty(steps, rows, w_s.shape[0])
-        dgates = grad.new_empty(steps, rows, 4, hid)
+        w_obs = w_cat[:, emb:] if social else w_hh  # observed steps: no fed-back input
+        dz = grad.new_zeros(steps, rows, w_h.shape[0])  # ∂/∂ (gates, fed-back displacement)
         da = grad.new_empty(steps - n_obs, rows, emb)
-        dh, dc = grad[-1], None
+        dz_t, da_t, grad_t = dz.unbind(), da.unbind(), grad.unbind()
+        if social:
+            mult_s = _relu_mult(pre_s, m_s).unbind()
+            ds, dp = grad.new_empty(steps, rows, emb), grad.new_zeros(steps, rows, w_s.shape[0])
+            ds_t, dp_t = ds.unbind(), dp.unbind()
+        dh, dc = grad_t[-1], None
         for t in range(steps - 1, -1, -1):
             dc = dh * kc[t] if dc is None else torch.addcmul(dc, dh, kc[t])
-            dgate = dgates[t]
-            torch.mul(coef[t, :, :3], dc[:, None], out=dgate[:, :3])
-            torch.mul(coef[t, :, 3], dh, out=dgate[:, 3])
-            if t == 0:
-                break
-            dc = dc * f[t]
-            flat = dgate.view(rows, four)
+            flat = dz_t[t][:, :four]
+            dgate = flat.view(rows, 4, hid)
+            torch.mul(coef[t][:, :3], dc[:, None], out=dgate[:, :3])
+            torch.mul(coef[t][:, 3], dh, out=dgate[:, 3])
             if t >= n_obs:
                 d = flat @ w_cat
                 k = t - n_obs
-                torch.mul(d[:, :emb], mult_in[k], out=da[k])
-                dh = torch.addmm(d[:, -hid:], da[k], w_fb)
-            else:
-                d = flat @ w_cat[:, emb:] if social else None
-                dh = flat @ w_hh if d is None else d[:, -hid:]
+                torch.mul(d[:, :emb], mult_in[k], out=da_t[k])
+                dh = torch.addmm(d[:, -hid:], da_t[k], w_fb)
+            elif t or social:
+                d = flat @ w_obs
+                dh = d[:, -hid:]
             if social:
-                torch.mul(d[:, -hid - emb : -hid], mult_s[t], out=ds[t])
-                b = onehots[t].shape[0]
-                torch.bmm(
-                    onehots[t].transpose(1, 2), ds[t].view(b, -1, emb), out=dp[t].view(b, -1, emb)
-                )
-                dh = torch.addmm(dh, dp[t], w_s)
-            dh = dh + grad[t - 1]
-        if social:  # step 0's pooled input is 0 (h = 0), but its bias and weight still count
-            torch.mul(dgates[0].view(rows, four) @ w_sin, mult_s[0], out=ds[0])
-            dp[0] = 0
-        dgates = dgates.view(steps, rows, four)
-        dy = da @ w_e  # [T_d, R, 2]
-        h_prev = hs[:-1].flatten(0, 1)
-        dz = torch.cat((dgates, torch.cat((dy.new_zeros(n_obs, rows, 2), dy))), 2).flatten(0, 1)
-        fed = dgates[n_obs:].flatten(0, 1)
+                torch.mul(d[:, -hid - emb : -hid], mult_s[t], out=ds_t[t])
+                if t:
+                    b = onehots[t].shape[0]
+                    out = dp_t[t].view(b, -1, emb)
+                    torch.bmm(onehots[t].transpose(1, 2), ds_t[t].view(b, -1, emb), out=out)
+                    dh = torch.addmm(dh, dp_t[t], w_s)
+            if t == 0:
+                break
+            dc = dc * f[t]
+            dh = dh + grad_t[t - 1]
+        y = torch.addmm(b_h[four:], hs[n_obs:-1].flatten(0, 1), w_h[four:].t())
+        dz[n_obs:, :, four:] = da @ w_e
+        flat, h_prev = dz.flatten(0, 1), hs[:-1].flatten(0, 1)
+        fed = dz[n_obs:, :, :four].flatten(0, 1)
         grads = [
-            dgates[:n_obs],
-            dz.t() @ h_prev,
-            dz.sum(0),
-            da.flatten(0, 1).t() @ torch.addmm(b_h[four:], hs[n_obs:-1].flatten(0, 1), w_h[four:].t()),
+            dz[:n_obs, :, :four],
+            flat.t() @ h_prev,
+            flat.sum(0),
+            da.flatten(0, 1).t() @ y,
             da.sum((0, 1)),
             fed.t() @ es.flatten(0, 1),
         ]
@@ -188,7 +199,7 @@ class Recurrence(torch.autograd.Function):
             grads += [
                 dp.flatten(0, 1).t() @ h_prev,
                 ds.sum((0, 1)),
-                dgates.flatten(0, 1).t() @ ss.flatten(0, 1),
+                dz[:, :, :four].flatten(0, 1).t() @ ss.flatten(0, 1),
             ]
         else:
             grads += [None] * 3

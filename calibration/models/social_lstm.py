@@ -21,26 +21,29 @@ from calibration.models.recurrent import Social, dropout_mask, recur
 from calibration.models.scenes import check_scenes
 
 
-def occupancy(pos: Tensor, mask: Tensor, grid_size: int = 4, neighborhood: float = 8.0) -> Tensor:
+def neighbours(mask: Tensor) -> Tensor:
+    """Which slot pairs ``[..., i, j]`` may pool: both real, i ≠ j (``mask [..., N]``)."""
+    n = mask.shape[-1]
+    others = ~torch.eye(n, dtype=torch.bool, device=mask.device)
+    return others & mask[..., :, None] & mask[..., None, :]
+
+
+def occupancy(pos: Tensor, pairs: Tensor, grid_size: int = 4, neighborhood: float = 8.0) -> Tensor:
     """Social grids ``[..., N, N · grid_size²]``: 1 where pedestrian j lies in cell c of
     pedestrian i's grid (row i, column j · grid_size² + c), else 0.
 
-    ``pos [..., N, 2]`` current positions, ``mask [..., N]``. Neighbour j falls in cell
-    (cx, cy) = ⌊(pos_j − pos_i + L/2) / L · grid_size⌋ of pedestrian i's square of side L when
-    pos_j − pos_i ∈ [−L/2, L/2) in both axes; cell index cx + cy · grid_size. A pedestrian is
-    not its own neighbour; padded slots are nobody's neighbour. The social tensor of the
-    original, each cell summing its neighbours' hidden states ``hidden [..., N, H]``, is
-    ``(onehot.view(..., N, N, G²).transpose(-1, -2) ... )``: ``einsum("ijc,jh->ich")``.
+    ``pos [..., N, 2]`` current positions, ``pairs [..., N, N]`` from :func:`neighbours`.
+    Neighbour j falls in cell (cx, cy) = ⌊(pos_j − pos_i + L/2) / L · grid_size⌋ of pedestrian
+    i's square of side L when pos_j − pos_i ∈ [−L/2, L/2) in both axes (exactly when
+    0 ≤ cx, cy < grid_size); cell index cx + cy · grid_size. The original's social tensor of
+    hidden states ``h [..., N, H]`` is ``einsum("ijc,jh->ich", onehot.unflatten(-1, (N, G²)), h)``.
     """
-    n = pos.shape[-2]
     rel = pos[..., None, :, :] - pos[..., :, None, :] + neighborhood / 2  # [..., i, j, 2]
     cell = torch.floor(rel / neighborhood * grid_size)
-    inside = ((rel >= 0) & (rel < neighborhood) & (cell >= 0) & (cell < grid_size)).all(-1)
-    others = ~torch.eye(n, dtype=torch.bool, device=pos.device)
-    inside = inside & others & mask[..., :, None] & mask[..., None, :]
-    index = (cell[..., 0] + cell[..., 1] * grid_size).long()  # [..., i, j]
-    cells = torch.arange(grid_size * grid_size, device=pos.device)
-    return ((index[..., None] == cells) & inside[..., None]).flatten(-2).to(pos.dtype)
+    inside = ((cell >= 0) & (cell < grid_size)).all(-1) & pairs
+    index = torch.where(inside, cell[..., 0] + cell[..., 1] * grid_size, -1.0)
+    cells = torch.arange(grid_size * grid_size, device=pos.device, dtype=pos.dtype)
+    return (index[..., None] == cells).flatten(-2).to(pos.dtype)
 
 
 class SocialLSTM(nn.Module):
@@ -94,9 +97,12 @@ class SocialLSTM(nn.Module):
         e = torch.relu(linear(disp))
         gx = (e if m_in is None else e * m_in[:n_obs]) @ cell.weight_ih[:, :emb].t()
         cells = self.grid_size**2
-        grid = partial(occupancy, mask=mask, grid_size=self.grid_size, neighborhood=self.neighborhood_size)
+        pairs = neighbours(mask)
+        grid = partial(
+            occupancy, pairs=pairs, grid_size=self.grid_size, neighborhood=self.neighborhood_size
+        )
         with torch.no_grad():
-            observed = grid(obs[:, :, 1:].transpose(1, 2), mask=mask[:, None]).transpose(0, 1)
+            observed = grid(obs[:, :, 1:].transpose(1, 2), pairs=pairs[:, None]).transpose(0, 1)
         states = recur(
             gx,
             torch.cat((cell.weight_hh, out.weight[:2])),
