@@ -13,7 +13,7 @@ from torch import nn
 from calibration.models import build_model, parameter_count
 from calibration.models.__main__ import ORIGINAL_SIZES, main
 from calibration.models.dstigcn import DSTIGCN, DeformConv3d
-from calibration.models.social_lstm import social_tensor
+from calibration.models.social_lstm import neighbours, occupancy
 from calibration.models.social_stgcnn import (
     MaskedBatchNorm2d,
     SocialSTGCNN,
@@ -132,14 +132,13 @@ def test_slstm_pools_neighbours():
     torch.testing.assert_close(far_out[:2], pair)
 
 
-def test_social_tensor_cells():
+def test_social_grid_cells():
     """Cells follow the original grid: x-major index cx + 4·cy over [−4, 4) m, self excluded."""
     pos = torch.tensor([[[0.0, 0.0], [1.0, 1.0], [-4.0, -0.5], [4.0, 0.0], [0.0, 3.99]]])
-    hidden = torch.eye(5)[None] + 1  # distinct per pedestrian
-    pooled = social_tensor(pos, hidden, torch.ones(1, 5, dtype=torch.bool)).view(1, 5, 16, 5)
-    cells = {c: pooled[0, 0, c].tolist() for c in range(16) if pooled[0, 0, c].abs().sum() > 0}
+    onehot = occupancy(pos, neighbours(torch.ones(1, 5, dtype=torch.bool))).view(1, 5, 5, 16)
+    cells = {(j, c) for j, c in onehot[0, 0].nonzero().tolist()}
     # (1, 1) → cell (2, 2) = 10; (−4, −0.5) → (0, 1) = 4; (0, 3.99) → (2, 3) = 14; (4, 0) outside.
-    assert cells == {10: hidden[0, 1].tolist(), 4: hidden[0, 2].tolist(), 14: hidden[0, 4].tolist()}
+    assert cells == {(1, 10), (2, 4), (4, 14)}
 
 
 @pytest.mark.parametrize("name", ARCHS)

@@ -53,13 +53,19 @@ def _run(ctx, gx, w_h, b_h, w_e, b_e, w_in, w_s, b_s, w_sin, m_in, m_s, n_fed, s
     n_obs, rows, four = gx.shape
     hid, emb, steps = four // 4, w_in.shape[1], n_obs + n_fed
     hs, cs = gx.new_zeros(steps + 1, rows, hid), gx.new_zeros(steps + 1, rows, hid)
-    act = gx.new_empty(steps, rows, four)
+    act, tcs = gx.new_empty(steps, rows, four), gx.new_empty(steps, rows, hid)
     pre_in, es = gx.new_empty(n_fed, rows, emb), gx.new_empty(n_fed, rows, emb)
     pre_s, ss = gx.new_zeros(steps, rows, emb), gx.new_zeros(steps, rows, emb)
     # Per-step views, taken once (indexing a tensor every step costs as much as an op).
-    h_t, c_t, act_t, gx_t = hs.unbind(), cs.unbind(), act.unbind(), gx.unbind()
-    pre_t, e_t, m_t = pre_in.unbind(), es.unbind(), (None,) * n_fed if m_in is None else m_in.unbind()
-    pre_st, s_t = pre_s.unbind(), ss.unbind()
+    h_t, c_t, act_t, tc_t = hs.unbind(), cs.unbind(), act.unbind(), tcs.unbind()
+    gx_t, pre_t, e_t, pre_st, s_t = (
+        gx.unbind(),
+        pre_in.unbind(),
+        es.unbind(),
+        pre_s.unbind(),
+        ss.unbind(),
+    )
+    m_t = (None,) * n_fed if m_in is None else m_in.unbind()
     ms_t = (None,) * steps if m_s is None else m_s.unbind()
     onehots = list(social.observed.unbind()) if social is not None else []
     pos = None if social is None else social.pos
@@ -98,10 +104,10 @@ def _run(ctx, gx, w_h, b_h, w_e, b_e, w_in, w_s, b_s, w_sin, m_in, m_s, n_fed, s
         i, f, g, o = a.chunk(4, 1)
         torch.tanh(gates[:, 2 * hid : 3 * hid], out=g)
         c = torch.addcmul(f * c_t[t], i, g, out=c_t[t + 1])
-        torch.mul(o, torch.tanh(c), out=h_t[t + 1])
+        torch.mul(o, torch.tanh(c, out=tc_t[t]), out=h_t[t + 1])
     if ctx is not None:
         ctx.save_for_backward(w_h, b_h, w_e, w_in, w_s, w_sin, m_in, m_s)
-        ctx.keep = (hs, cs, act, pre_in, es, pre_s, ss, onehots)
+        ctx.keep = (hs, cs, act, tcs, pre_in, es, pre_s, ss, onehots)
         ctx.n_obs, ctx.social = n_obs, social is not None
     return hs[1:]
 
@@ -132,18 +138,11 @@ class Recurrence(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad):
         w_h, b_h, w_e, w_in, w_s, w_sin, m_in, m_s = ctx.saved_tensors
-        hs, cs, act, pre_in, es, pre_s, ss, onehots = ctx.keep
+        hs, cs, act, tcs, pre_in, es, pre_s, ss, onehots = ctx.keep
         n_obs, social = ctx.n_obs, ctx.social
         steps, rows, hid = grad.shape
         four, emb = 4 * hid, w_in.shape[1]
-        # Gate derivatives of all steps at once: dgates = coef · (dc, dc, dc, dh).
-        i, f, g, o = act.chunk(4, 2)
-        tc = torch.tanh(cs[1:])
-        kc = (o * (1 - tc * tc)).unbind()  # ∂h/∂c
-        coef = torch.stack(
-            (g * i * (1 - i), cs[:-1] * f * (1 - f), i * (1 - g * g), tc * o * (1 - o)), 2
-        ).unbind()  # [R, 4, H] per step
-        f = f.unbind()
+        act_t, tc_t, c_t = act.unbind(), tcs.unbind(), cs.unbind()
         mult_in = _relu_mult(pre_in, m_in).unbind()
         w_hh = w_h[:four]
         w_fb = w_e @ w_h[four:]  # da ↦ its share of dh, through the fed-back displacement
@@ -158,12 +157,21 @@ class Recurrence(torch.autograd.Function):
             ds, dp = grad.new_empty(steps, rows, emb), grad.new_zeros(steps, rows, w_s.shape[0])
             ds_t, dp_t = ds.unbind(), dp.unbind()
         dh, dc = grad_t[-1], None
-        for t in range(steps - 1, -1, -1):
-            dc = dh * kc[t] if dc is None else torch.addcmul(dc, dh, kc[t])
+        for t in range(steps - 1, -1, -1):  # step by step: the small tensors stay in cache
+            i, f, g, o = act_t[t].chunk(4, 1)
             flat = dz_t[t][:, :four]
-            dgate = flat.view(rows, 4, hid)
-            torch.mul(coef[t][:, :3], dc[:, None], out=dgate[:, :3])
-            torch.mul(coef[t][:, 3], dh, out=dgate[:, 3])
+            dgi, dgf, dgg, dgo = flat.chunk(4, 1)
+            dho = dh * o
+            q = dho * tc_t[t]
+            torch.addcmul(q, q, o, value=-1, out=dgo)  # dh · tanh c · o (1 − o)
+            dc = dho if dc is None else dc + dho
+            dc = torch.addcmul(dc, q, tc_t[t], value=-1)  # + dh · o (1 − tanh² c)
+            u = dc * i
+            v = u * g
+            torch.addcmul(u, v, g, value=-1, out=dgg)  # dc · i (1 − g²)
+            torch.addcmul(v, v, i, value=-1, out=dgi)  # dc · g · i (1 − i)
+            w = dc * c_t[t] * f
+            torch.addcmul(w, w, f, value=-1, out=dgf)  # dc · c_prev · f (1 − f)
             if t >= n_obs:
                 d = flat @ w_cat
                 k = t - n_obs
@@ -181,7 +189,7 @@ class Recurrence(torch.autograd.Function):
                     dh = torch.addmm(dh, dp_t[t], w_s)
             if t == 0:
                 break
-            dc = dc * f[t]
+            dc = dc * f
             dh = dh + grad_t[t - 1]
         y = torch.addmm(b_h[four:], hs[n_obs:-1].flatten(0, 1), w_h[four:].t())
         dz[n_obs:, :, four:] = da @ w_e

@@ -90,10 +90,12 @@ class SocialLSTM(nn.Module):
         b, n = mask.shape
         obs = torch.where(mask[:, :, None, None], obs, 0.0)
         disp = obs.diff(dim=2).permute(2, 0, 1, 3).flatten(1, 2)  # [T_e, B · N, 2]
-        cell, linear, out, social = self.cell, self.input_embedding[0], self.output, self.tensor_embedding[0]
+        cell, out = self.cell, self.output
+        linear, social = self.input_embedding[0], self.tensor_embedding[0]
         n_obs, rows, emb, fed = disp.shape[0], b * n, linear.out_features, self.pred_len - 1
-        m_in = dropout_mask(self.input_embedding[2].p, self.training, n_obs + fed, rows, emb, like=disp)
-        m_s = dropout_mask(self.tensor_embedding[2].p, self.training, n_obs + fed, rows, emb, like=disp)
+        shape = (n_obs + fed, rows, emb)
+        m_in = dropout_mask(self.input_embedding[2].p, self.training, *shape, like=disp)
+        m_s = dropout_mask(self.tensor_embedding[2].p, self.training, *shape, like=disp)
         e = torch.relu(linear(disp))
         gx = (e if m_in is None else e * m_in[:n_obs]) @ cell.weight_ih[:, :emb].t()
         cells = self.grid_size**2
