@@ -67,7 +67,8 @@ def _run(ctx, gx, w_h, b_h, w_e, b_e, w_in, w_s, b_s, w_sin, m_in, m_s, n_fed, s
     )
     m_t = (None,) * n_fed if m_in is None else m_in.unbind()
     ms_t = (None,) * steps if m_s is None else m_s.unbind()
-    onehots = list(social.observed.unbind()) if social is not None else []
+    observed = () if social is None else social.observed.unbind()
+    onehots = []  # the grids of every step, kept for backward
     pos = None if social is None else social.pos
     w_ht, w_et, w_int = w_h.t(), w_e.t(), w_in.t()
     w_st = None if w_s is None else w_s.t()
@@ -86,10 +87,11 @@ def _run(ctx, gx, w_h, b_h, w_e, b_e, w_in, w_s, b_s, w_sin, m_in, m_s, n_fed, s
             gates = torch.addmm(z[:, :four], e, w_int)
             if social is not None:
                 pos = pos + y.view_as(pos)
-                onehots.append(social.grid(pos))
         if social is not None:
+            onehot = observed[t] if t < n_obs else social.grid(pos)
+            if ctx is not None:
+                onehots.append(onehot)
             if t:
-                onehot = onehots[t]
                 b = onehot.shape[0]
                 pooled = (h @ w_st).view(b, -1, emb)  # [B, N · G², E]
                 torch.baddbmm(b_s, onehot, pooled, out=pre_st[t].view(b, -1, emb))
