@@ -33,6 +33,14 @@ ANCHORS = {
 #: CPU seconds, measured interleaved with the new code: (seq/s, s per optimiser step).
 DSTIGCN_BEFORE = (1123.0, 0.501)
 PAPER_TARGET_H = 12.0  # job-hours per seed of the paper profile (issue 8)
+#: VLSTM / SLSTM / Social-STGCNN as trained (the paper's scenes per step), before the LSTMs'
+#: fused recurrence (commit 349c58d), two interleaved runs of this table on ZARA, 1 thread,
+#: CPU seconds, shared 2-core machine: (seq/s range, ms per optimiser step range, goal).
+AS_TRAINED_BEFORE = {
+    "vlstm": ("3,400–3,790", "12.8–14.2", "≥ 2×"),
+    "slstm": ("1,070–1,100", "46–48", "≥ 3×"),
+    "social_stgcnn": ("26,000–32,800", "17–22", "≥ 65,000 seq/s"),
+}
 
 
 def nll_step(model, batch, nll: NLLLoss) -> torch.Tensor:
@@ -79,12 +87,14 @@ def train_loader(name: str, scenes) -> tuple[list, int]:
     return batches, int(optim.get("accumulate", 1))
 
 
-def dstigcn_as_trained(scenes, seconds: float, repeats: int = 3) -> tuple[float, float]:
+def as_trained(
+    scenes, seconds: float, repeats: int = 3, name: str = "dstigcn"
+) -> tuple[float, float]:
     """Best of ``repeats`` windows (the machine may be shared): (pedestrian-sequences / s,
-    seconds per optimiser step) at the configured micro-batches."""
-    batches, accumulate = train_loader("dstigcn", scenes)
+    seconds per optimiser step) of model ``name`` at its configured micro-batches."""
+    batches, accumulate = train_loader(name, scenes)
     steps = [batches[i : i + accumulate] for i in range(0, len(batches), accumulate)]
-    model, optimizer = trained("dstigcn")
+    model, optimizer = trained(name)
     run_micro_batches(model, optimizer, steps[0], accumulate)
     best, i = (0.0, float("inf")), 0
     for _ in range(repeats):
@@ -184,7 +194,7 @@ def main() -> None:
     for name in ARCHITECTURES:
         seq_s, scene_s = throughput(name, batches, args.seconds)
         print(f"  {name:14s} {seq_s:10,.0f} {scene_s:10,.0f}   {ANCHORS.get(name, '')}")
-    seq_s, step_s = dstigcn_as_trained(scenes, args.seconds)
+    seq_s, step_s = as_trained(scenes, args.seconds)
     print(
         f"\nDSTIGCN as trained on {args.dataset} (128 scenes per optimiser step in micro-batches "
         f"of 32, CPU time): {seq_s:,.0f} seq/s, {step_s:.3f} s per step"
@@ -195,6 +205,17 @@ def main() -> None:
             f"  before (349c58d): {before_seq:,.0f} seq/s, {before_step:.3f} s per step → "
             f"{before_step / step_s:.2f}× per step (target ≥ 5×)"
         )
+    print(
+        f"\nas trained on {args.dataset} (the paper's scenes per optimiser step, CPU time, "
+        "best of 3 windows)"
+    )
+    print(
+        f"  {'model':14s} {'seq/s':>10s} {'ms/step':>9s}   before (349c58d): seq/s, ms/step; goal"
+    )
+    for name, (seq_before, step_before, goal) in AS_TRAINED_BEFORE.items():
+        seq_s, step_s = as_trained(scenes, args.seconds, name=name)
+        before = f"{seq_before}, {step_before}; {goal}" if args.dataset == "zara" else ""
+        print(f"  {name:14s} {seq_s:10,.0f} {step_s * 1e3:9.1f}   {before}")
     projection(all_parts, args.project_batches)
 
 
