@@ -457,6 +457,8 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
         "tables/tp_mhd.csv",
         "tables/paper_comparison.csv",
         "tables/c2_paired.csv",
+        "tables/claims_per_dataset.csv",
+        "tables/claims_sign_test.csv",
     } <= names
     for path in paths:
         if path.suffix in (".tex", ".csv", ".log"):
@@ -469,6 +471,10 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
     assert "-- | --" in (out / "README.md").read_text()
     assert "Over the 31 Table III cells planned under both protocols: SR" in readme
     assert "No NLL / CDF twins with planned episodes." in readme  # no planner folders here
+    assert "Our verdicts resting on one seed: 2, 3, 4, 9, 10." in readme  # the others: --
+    assert "Every comparison rests on one seed" in readme
+    signs = pd.read_csv(out / "tables" / "claims_sign_test.csv", comment="#")
+    assert signs.set_index("comparison").loc["ΔESV1 of SLSTM+MHD", "units"] == 4
     log = (out / "report.log").read_text()
     assert f"left out run {failed}" in log and "figure fig5_trajectories skipped" in log
     table = pd.read_csv(out / "tables" / "paper_comparison.csv", comment="#")

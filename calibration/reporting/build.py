@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from calibration.reporting.claim_stats import claim_statistics
 from calibration.reporting.figures import write_figures
 from calibration.reporting.paired import c2_sentences, c2_statistics
 from calibration.reporting.provenance import write_text
@@ -43,7 +44,8 @@ def write_report(cfg: Mapping) -> list[Path]:
     """Write the report of the runs ``cfg`` selects (``configs/report.yaml``); return the paths.
 
     Under ``<out_dir>``: ``tables/<table>.tex|csv``, ``tables/paper_comparison.csv``,
-    ``tables/c2_paired.csv`` (claim C2 episode by episode),
+    ``tables/c2_paired.csv`` (claim C2 episode by episode), ``tables/claims_per_dataset.csv``
+    and ``tables/claims_sign_test.csv`` (claims C1 and C3 by dataset and seed),
     ``figures/fig{3..6}_*.pdf|png``, ``README.md`` and ``report.log``. Raises
     :class:`~calibration.reporting.runs.NoRunsError` when the query matches no run and
     :class:`~calibration.reporting.tables.MissingCellsError` (before writing anything) when
@@ -105,12 +107,15 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
         f"{prov.matched} runs matched by `{prov.query}` in experiment "
         f"`{prov.experiment}` ({prov.tracking_uri}); report code at {prov.git_commit}."
     )
+    per_dataset = claim_statistics(values)
+    for name, frame in zip(("claims_per_dataset", "claims_sign_test"), per_dataset, strict=True):
+        paths.append(write_text(out / "tables" / f"{name}.csv", frame.to_csv(index=False), prov))
     c2 = c2_statistics(runset.runs)
     paths.append(write_text(out / "tables" / "c2_paired.csv", c2.to_csv(index=False), prov))
     for line in c2_sentences(c2):
         log.info("claim C2 paired: %s", line.removeprefix("- ").replace("**", ""))
     readme = render_readme(
-        cells, runset.excluded, comparison, claims, figures, skipped, out, summary, c2
+        cells, runset.excluded, comparison, claims, figures, skipped, out, summary, c2, per_dataset
     )
     paths.append(write_text(out / "README.md", readme, prov))
     log.info("wrote %d files under %s", len(paths) + 1, out)

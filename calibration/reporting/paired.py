@@ -83,6 +83,12 @@ def bootstrap_interval(
     return float(low), float(high)
 
 
+def exact_sign_p(wins: int, trials: int) -> float:
+    """Two-sided exact binomial p-value of ``wins`` of ``trials`` at ½ (1 when no trial):
+    McNemar's exact test on discordant pairs, the sign test on non-zero differences."""
+    return float(binomtest(wins, trials, 0.5).pvalue) if trials else 1.0
+
+
 def paired_test(pairs: pd.DataFrame, alpha: float = 0.05, n_boot: int = 4000) -> dict:
     """The statistics of ``COLUMNS`` (but protocol and architecture) for episode ``pairs``."""
     success = {loss: (pairs[f"outcome_{loss}"] == "success").to_numpy() for loss in ("nll", "cdf")}
@@ -91,8 +97,7 @@ def paired_test(pairs: pd.DataFrame, alpha: float = 0.05, n_boot: int = 4000) ->
     }
     nll_only = int((success["nll"] & ~success["cdf"]).sum())
     cdf_only = int((success["cdf"] & ~success["nll"]).sum())
-    discordant = nll_only + cdf_only
-    p = binomtest(cdf_only, discordant, 0.5).pvalue if discordant else 1.0
+    p = exact_sign_p(cdf_only, nll_only + cdf_only)
     difference = collision["cdf"] - collision["nll"]
     low, high = bootstrap_interval(difference, n_boot) if len(difference) else (np.nan, np.nan)
     return {
@@ -101,7 +106,7 @@ def paired_test(pairs: pd.DataFrame, alpha: float = 0.05, n_boot: int = 4000) ->
         "sr_cdf": float(success["cdf"].mean()),
         "nll_only": nll_only,
         "cdf_only": cdf_only,
-        "p_success": float(p),
+        "p_success": p,
         "success_significant": bool(p < alpha),
         "cr_nll": float(collision["nll"].mean()),
         "cr_cdf": float(collision["cdf"].mean()),

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from calibration.reporting.claim_stats import claim_markdown
 from calibration.reporting.paired import c2_sentences
 from calibration.reporting.tables import (
     ARCH_LABEL,
@@ -33,23 +34,36 @@ class _Missing(Exception):
 
 
 class Values:
-    """``values(table, dataset, arch, loss, metric, setting)`` → the number (raises if absent)."""
+    """``values(table, dataset, arch, loss, metric, setting)`` → the number (raises if absent).
+
+    ``read`` collects the keys looked up; with an ``n_seeds`` column, :meth:`fewest_seeds`
+    says how many seeds the least-seeded of them has."""
 
     def __init__(self, frame: pd.DataFrame, column: str):
-        keys = frame[KEYS].itertuples(index=False, name=None)
+        keys = list(frame[KEYS].itertuples(index=False, name=None))
         self._values = {k: v for k, v in zip(keys, frame[column], strict=True) if np.isfinite(v)}
+        seeds = frame["n_seeds"] if "n_seeds" in frame else [None] * len(keys)
+        self._seeds = dict(zip(keys, seeds, strict=True))
+        self.read: set[tuple] = set()
 
     def __call__(self, table, dataset, arch, loss, metric, setting=IN_DIST) -> float:
         key = (table, setting, dataset, arch, loss, metric)
         if key not in self._values:
             raise _Missing(f"{table} {dataset}/{arch}/{loss}/{setting} {metric}")
+        self.read.add(key)
         return self._values[key]
+
+    def fewest_seeds(self) -> int | None:
+        """The fewest seeds of a cell read so far (None: no cell read, or no seed counts)."""
+        seeds = [self._seeds[k] for k in self.read if self._seeds[k] is not None]
+        return int(min(seeds)) if seeds else None
 
 
 @dataclass(frozen=True)
 class Verdict:
     holds: bool | None  # None: not evaluated (a number is missing)
     evidence: str
+    seeds: int | None = None  # the fewest seeds of the cells it read (None: unknown)
 
     @property
     def word(self) -> str:
@@ -63,9 +77,10 @@ class Claim:
     test: Callable[[Values, Mapping], tuple[bool, str]]
 
     def check(self, values: Values, opts: Mapping) -> Verdict:
+        values.read.clear()
         try:
             holds, evidence = self.test(values, opts)
-            return Verdict(bool(holds), evidence)
+            return Verdict(bool(holds), evidence, values.fewest_seeds())
         except _Missing as missing:
             return Verdict(None, f"no value for {missing}")
 
@@ -256,6 +271,10 @@ def check_claims(
     return [(c, c.check(on_ours, opts), c.check(on_paper, opts)) for c in CLAIMS]
 
 
+def _seeds(n: int) -> str:
+    return "rests on one seed" if n == 1 else f"{n} seeds"
+
+
 def _cell(text: str) -> str:
     return str(text).replace("|", r"\|")
 
@@ -323,9 +342,11 @@ def render_readme(
     out_dir: Path,
     summary: str,
     c2: pd.DataFrame | None = None,
+    per_dataset: tuple[pd.DataFrame, pd.DataFrame] | None = None,
 ) -> str:
     """The README's markdown (without its provenance header); ``c2``: the paired statistics
-    of :func:`calibration.reporting.paired.c2_statistics`."""
+    of :func:`calibration.reporting.paired.c2_statistics`; ``per_dataset``: claims C1 and
+    C3 by dataset, :func:`calibration.reporting.claim_stats.claim_statistics`."""
     out = [
         "# Reproduction of “Rethinking Gaussian Trajectory Predictors”",
         "",
@@ -349,12 +370,30 @@ def render_readme(
         "Each claim is tested on our numbers and, as a check of the test, on the paper's.",
         "",
     ]
+    one_seed = []
     for i, (claim, ours, paper) in enumerate(claims, 1):
+        seeds = f" ({_seeds(ours.seeds)})" if ours.seeds else ""
         out += [
             f"{i}. {claim.text} ({claim.source})",
-            f"   - ours: **{ours.word}** — {ours.evidence}",
+            f"   - ours: **{ours.word}**{seeds} — {ours.evidence}",
             f"   - paper's numbers: {paper.word} — {paper.evidence}",
         ]
+        one_seed += [str(i)] * (ours.seeds == 1)
+    out += [
+        "",
+        f"Our verdicts resting on one seed: {', '.join(one_seed)}."
+        if one_seed
+        else "None of our verdicts rests on one seed.",
+        "",
+        "## Claims C1 and C3 dataset by dataset",
+        "",
+        "C1 (the CDF loss lowers mean |ΔESV|) and C3 (SLSTM+MHD is under-confident) per "
+        "in-distribution dataset: the difference of each seed's twins, mean ± std over seeds "
+        "(seeds in brackets), and the exact sign test over datasets × seeds. Numbers: "
+        "`tables/claims_per_dataset.csv`, `tables/claims_sign_test.csv`.",
+        "",
+        *(claim_markdown(*per_dataset) if per_dataset else ["Not computed."]),
+    ]
     out += ["", "## Claim C2 episode by episode", ""]
     if c2 is None or c2.empty:
         out.append("No NLL / CDF twins with planned episodes.")
