@@ -330,7 +330,9 @@ def test_figures_from_synthetic_predictions(tmp_path, caplog):
     caplog.set_level(logging.INFO, logger="calibration.reporting")
     paths, skipped = write_figures(runs, cells, opts, out, prov)
     assert "Fig. 6 shows rollout_zara01_1_bottom_top (cdf won, nll did not)" in caplog.text
-    assert skipped == {}
+    assert skipped == {  # drawn from a store in test_val_history_figure_from_a_store
+        "val_desv_per_epoch": "no in-distribution NLL or CDF run has a val/mean_abs_desv history"
+    }
     for name in ("fig3_cdf", "fig4_differences", "fig5_trajectories", "fig6_rollouts"):
         assert (out / f"{name}.png").stat().st_size > 1000 and (out / f"{name}.pdf").exists()
     assert len(paths) == 8
@@ -501,3 +503,68 @@ def test_cli_error_without_store(tmp_path):
     assert proc.returncode == 1
     assert proc.stderr.startswith(f"error: no MLflow store at {tmp_path}/x.db;")
     assert "make reproduce" in proc.stderr and not (tmp_path / "x.db").exists()
+
+
+def _history(client, run_id, values, epochs=True, start=0, steps=15, time=1000):
+    """Log ``values`` as ``val/mean_abs_desv`` per epoch (at steps 15, 30, …), with Lightning's
+    ``epoch`` metric at those steps and at a training step of each epoch."""
+    from mlflow.entities import Metric
+
+    metrics = []
+    for i, v in enumerate(values):
+        epoch, step = start + i, steps * (start + i + 1)
+        metrics.append(Metric("val/mean_abs_desv", v, time + step, step))
+        if epochs:
+            metrics += [Metric("epoch", epoch, time + s, s) for s in (step - 5, step)]
+    client.log_batch(run_id, metrics=metrics)
+
+
+def test_val_history_figure_from_a_store(tracking_uri, tmp_path):
+    import mlflow
+    from PIL import Image
+
+    from calibration.reporting.history import val_history
+
+    client = mlflow.MlflowClient(tracking_uri)
+    exp = client.create_experiment("calibration")
+    ok = {"test/ade": 0.5, "test/mean_abs_desv": 0.1}
+    ids = {
+        (arch, loss, seed): _log(client, exp, _tags(arch, loss, "zara", seed=seed), ok, start=i)
+        for i, (arch, loss, seed) in enumerate(
+            [("vlstm", "nll", "0"), ("vlstm", "cdf", "0"), ("vlstm", "cdf", "1")]
+            + [("slstm", "mhd", "0"), ("dstigcn", "nll", "0")]
+        )
+    }
+    _history(client, ids["vlstm", "nll", "0"], [0.30, 0.25, 0.20])
+    _history(client, ids["vlstm", "cdf", "0"], [0.28, 0.15, 0.10])
+    _history(
+        client, ids["vlstm", "cdf", "0"], [0.12], start=1, time=9000
+    )  # resumed: epoch 1 again, later
+    _history(client, ids["vlstm", "cdf", "1"], [0.26, 0.11], epochs=False)  # no epoch metric
+    _history(client, ids["slstm", "mhd", "0"], [0.5, 0.4])  # not NLL / CDF: not drawn
+    loo = _log(client, exp, _tags("vlstm", "nll", "zara", "leave_one_out"), ok, start=9)
+    _history(client, loo, [0.9, 0.8])  # leave-one-out: not drawn
+
+    runs = load_runs(tracking_uri, "calibration", "quick", "position").runs
+    history = val_history(tracking_uri, runs).sort_values(["loss", "seed", "epoch"])
+    got = list(history[["loss", "seed", "epoch", "value"]].itertuples(index=False, name=None))
+    assert got == [
+        ("cdf", "0", 0, 0.28),
+        ("cdf", "0", 1, 0.12),  # the resumed run's later entry
+        ("cdf", "0", 2, 0.10),
+        ("cdf", "1", 0, 0.26),
+        ("cdf", "1", 1, 0.11),
+        ("nll", "0", 0, 0.30),
+        ("nll", "0", 1, 0.25),
+        ("nll", "0", 2, 0.20),
+    ]
+    assert set(history["arch"]) == {"vlstm"}  # DSTIGCN NLL has no history
+
+    out = tmp_path / "reports"
+    cfg = [f"paths.tracking_uri={tracking_uri}", f"out_dir={out}", "allow_missing=true"]
+    write_report(compose_config("report", cfg))
+    png = out / "figures" / "val_desv_per_epoch.png"
+    assert png.stat().st_size > 1000 and png.with_suffix(".pdf").is_file()
+    assert "MLflow query" in Image.open(png).info["Description"]
+    readme = (out / "README.md").read_text()
+    assert "![val_desv_per_epoch](figures/val_desv_per_epoch.png)" in readme

@@ -10,6 +10,7 @@ import pandas as pd
 
 from calibration.reporting.claim_stats import claim_statistics
 from calibration.reporting.figures import write_figures
+from calibration.reporting.history import val_history
 from calibration.reporting.paired import c2_sentences, c2_statistics
 from calibration.reporting.provenance import write_text
 from calibration.reporting.readme import check_claims, render_readme
@@ -46,7 +47,8 @@ def write_report(cfg: Mapping) -> list[Path]:
     Under ``<out_dir>``: ``tables/<table>.tex|csv``, ``tables/paper_comparison.csv``,
     ``tables/c2_paired.csv`` (claim C2 episode by episode), ``tables/claims_per_dataset.csv``
     and ``tables/claims_sign_test.csv`` (claims C1 and C3 by dataset and seed),
-    ``figures/fig{3..6}_*.pdf|png``, ``README.md`` and ``report.log``. Raises
+    ``figures/fig{3..6}_*.pdf|png``, ``figures/val_desv_per_epoch.pdf|png`` (validation
+    mean |ΔESV| per epoch), ``README.md`` and ``report.log``. Raises
     :class:`~calibration.reporting.runs.NoRunsError` when the query matches no run and
     :class:`~calibration.reporting.tables.MissingCellsError` (before writing anything) when
     a table lacks cells and ``allow_missing`` is false.
@@ -95,8 +97,9 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     paths.append(
         write_text(out / "tables" / "paper_comparison.csv", comparison.to_csv(index=False), prov)
     )
+    history = val_history(str(cfg["paths"]["tracking_uri"]), runset.runs)
     figures, skipped = write_figures(
-        runset.runs, cells["tp_result"], cfg["figures"], out / "figures", prov
+        runset.runs, cells["tp_result"], cfg["figures"], out / "figures", prov, history
     )
     paths += figures
     claims = check_claims(every_cell, paper, cfg["claims"])

@@ -1,4 +1,5 @@
-"""The paper's Figs. 3–6 from the usable runs' predictions and planner outputs (matplotlib Agg).
+"""The paper's Figs. 3–6 from the usable runs' predictions and planner outputs, and the
+validation mean |ΔESV| per epoch from their MLflow histories (matplotlib Agg).
 
 Each figure draws what its inputs allow and logs the inputs it lacks; a figure with nothing
 to draw is skipped (:class:`Skipped`, with the reason). Where a cell has several seeds, the
@@ -22,10 +23,12 @@ from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
 from calibration.planning import rollout_stem
+from calibration.reporting.history import VAL_KEY  # noqa: E402
 from calibration.reporting.provenance import Provenance, save_figure  # noqa: E402
 from calibration.reporting.runs import cell_name  # noqa: E402
 from calibration.reporting.tables import (  # noqa: E402
     ARCH_LABEL,
+    ARCHS,
     DATASET_LABEL,
     DATASETS,
     IN_DIST,
@@ -305,6 +308,47 @@ def rollout_figure(runs: pd.DataFrame, opts: Mapping, stem: Path, prov: Provenan
     return _save(fig, stem, prov)
 
 
+def history_figure(history: pd.DataFrame, stem: Path, prov: Provenance) -> list[Path]:
+    """Validation mean |ΔESV| per epoch, NLL beside CDF: one panel per architecture (rows) and
+    dataset (columns) with a history (``history.HISTORY_COLUMNS`` rows); the mean over seeds,
+    shaded from the lowest to the highest seed where there are several."""
+    if history.empty:
+        raise Skipped(f"no in-distribution NLL or CDF run has a {VAL_KEY} history")
+    archs = [a for a in ARCHS if a in set(history["arch"])]
+    datasets = [d for d in DATASETS if d in set(history["dataset"])]
+    fig, axes = plt.subplots(
+        len(archs),
+        len(datasets),
+        figsize=(3 * len(datasets), 2.3 * len(archs)),
+        squeeze=False,
+        sharey=True,
+    )
+    for (arch, dataset), cell in history.groupby(["arch", "dataset"]):
+        ax = axes[archs.index(arch), datasets.index(dataset)]
+        for loss in ("nll", "cdf"):
+            runs = cell[cell["loss"] == loss]
+            if runs.empty:
+                continue
+            per = runs.groupby("epoch")["value"].agg(["mean", "min", "max"])
+            epoch = per.index.to_numpy() + 1
+            seeds = runs["seed"].nunique()
+            label = f"{loss.upper()} ({seeds})"
+            ax.plot(epoch, per["mean"], color=LOSS_COLOUR[loss], lw=1, label=label)
+            if seeds > 1:
+                ax.fill_between(epoch, per["min"], per["max"], color=LOSS_COLOUR[loss], alpha=0.2)
+        ax.set_title(f"{ARCH_LABEL[arch]}, {DATASET_LABEL[dataset]}", fontsize=8)
+        ax.legend(fontsize=6, title="loss (seeds)", title_fontsize=6)
+    for column in axes.T:
+        drawn = [ax for ax in column if ax.has_data()]
+        drawn[-1].set_xlabel("epoch")
+        for ax in column:
+            if not ax.has_data():
+                ax.set_axis_off()
+    for ax in axes[:, 0]:
+        ax.set_ylabel(r"val. $\overline{|\Delta ESV|}$")
+    return _save(fig, stem, prov)
+
+
 def _save(fig, stem: Path, prov: Provenance) -> list[Path]:
     fig.tight_layout()
     try:
@@ -314,14 +358,23 @@ def _save(fig, stem: Path, prov: Provenance) -> list[Path]:
 
 
 def write_figures(
-    runs: pd.DataFrame, table3: pd.DataFrame, opts: Mapping, out_dir: Path, prov: Provenance
+    runs: pd.DataFrame,
+    table3: pd.DataFrame,
+    opts: Mapping,
+    out_dir: Path,
+    prov: Provenance,
+    history: pd.DataFrame | None = None,
 ) -> tuple[list[Path], dict[str, str]]:
-    """Figs. 3–6 into ``out_dir`` (PDF + PNG); returns the paths and ``{figure: why skipped}``."""
+    """Figs. 3–6 and, from ``history`` (:func:`calibration.reporting.history.val_history`),
+    the validation mean |ΔESV| per epoch into ``out_dir`` (PDF + PNG); returns the paths and
+    ``{figure: why skipped}``."""
+    history = pd.DataFrame(columns=["arch", "dataset"]) if history is None else history
     makers = {
         "fig3_cdf": lambda stem: cdf_figure(runs, opts["cdf"], stem, prov),
         "fig4_differences": lambda stem: difference_figure(table3, stem, prov),
         "fig5_trajectories": lambda stem: trajectory_figure(runs, opts["trajectories"], stem, prov),
         "fig6_rollouts": lambda stem: rollout_figure(runs, opts["rollouts"], stem, prov),
+        "val_desv_per_epoch": lambda stem: history_figure(history, stem, prov),
     }
     paths, skipped = [], {}
     for name, make in makers.items():
