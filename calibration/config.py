@@ -1,14 +1,19 @@
 """The project's Hydra configs (``configs/``): composing them outside ``@hydra.main`` (tests,
-drivers) and the entry points' handling of user errors."""
+drivers), checking their values before anything starts, and the entry points' handling of
+user errors and signals."""
 
 from __future__ import annotations
 
+import math
+import signal
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
 from omegaconf import DictConfig
+
+from calibration.tracking import Interrupted
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
@@ -20,16 +25,123 @@ def compose_config(name: str, overrides: list[str] = ()) -> DictConfig:
 
     import calibration.planning.config  # noqa: F401 - registers the config group ``planning``
 
-    GlobalHydra.instance().clear()
+    if GlobalHydra.instance().is_initialized():  # inside one of our @hydra.main entry points
+        return compose(name, overrides=list(overrides))
     with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
         return compose(name, overrides=list(overrides))
 
 
+def _number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check(errors: list[str], key: str, value, ok: bool, want: str) -> None:
+    if not ok:
+        errors.append(f"{key}={value} must be {want}.")
+
+
+def positive_int(errors: list[str], key: str, value, allow_none: bool = False) -> None:
+    ok = (allow_none and value is None) or (
+        isinstance(value, int) and not isinstance(value, bool) and value >= 1
+    )
+    _check(errors, key, value, ok, "an integer >= 1" + (" (or null)" * allow_none))
+
+
+def positive(errors: list[str], key: str, value, zero_ok: bool = False) -> None:
+    ok = _number(value) and (value >= 0 if zero_ok else value > 0)
+    _check(errors, key, value, ok, "a finite number " + (">= 0" if zero_ok else "> 0"))
+
+
+def _batches(errors: list[str], key: str, value) -> None:
+    """A Lightning ``limit_*_batches``: a share in (0, 1] or a whole count >= 1."""
+    ok = _number(value) and (0 < value <= 1 or (float(value).is_integer() and value >= 1))
+    _check(errors, key, value, ok, "a share in (0, 1] or a batch count >= 1")
+
+
+def training_errors(cfg: DictConfig) -> list[str]:
+    """One line per invalid training value of a composed train / study config."""
+    errors: list[str] = []
+    regime = cfg.loss.regime
+    if regime not in cfg.model.train:
+        return [f"model {cfg.model.name!r} has no training settings for {regime!r} (loss.regime)."]
+    optim = cfg.model.train[regime]
+    prefix = f"model.train.{regime}"
+    positive_int(errors, "profile.max_epochs", cfg.profile.max_epochs, allow_none=True)
+    positive_int(errors, f"{prefix}.epochs", optim.epochs)
+    positive_int(errors, f"{prefix}.batch_size", optim.batch_size)
+    positive_int(errors, f"{prefix}.accumulate", optim.get("accumulate", 1))
+    positive(errors, f"{prefix}.lr", optim.lr)
+    positive(errors, f"{prefix}.weight_decay", optim.get("weight_decay", 0.0), zero_ok=True)
+    if optim.get("gradient_clip") is not None:
+        positive(errors, f"{prefix}.gradient_clip", optim.gradient_clip)
+    _batches(errors, "profile.limit_train_batches", cfg.profile.limit_train_batches)
+    _batches(errors, "profile.limit_val_batches", cfg.profile.limit_val_batches)
+    for key in ("beta", "weight"):
+        if key in cfg.loss:
+            positive(errors, f"loss.{key}", cfg.loss[key], zero_ok=True)
+    for key in ("bin_step", "temperature"):
+        if key in cfg.loss:
+            positive(errors, f"loss.{key}", cfg.loss[key])
+    positive_int(errors, "windows.min_peds", cfg.windows.min_peds)
+    positive(errors, "divergence.max_ade_ratio", cfg.divergence.max_ade_ratio)
+    return errors
+
+
+def evaluation_errors(cfg: DictConfig) -> list[str]:
+    """One line per invalid value of a composed evaluate config."""
+    errors: list[str] = []
+    positive_int(errors, "batch_size", cfg.batch_size)
+    positive_int(errors, "samples", cfg.samples, allow_none=True)
+    return errors
+
+
+def refuse(errors: list[str]) -> None:
+    """Raise the collected config errors as one ``ValueError`` (one line each)."""
+    if errors:
+        raise ValueError("\n       ".join(errors))
+
+
+def flat(tree: Mapping, prefix: str = "") -> dict[str, object]:
+    """``{"a.b": leaf}`` of a nested mapping (lists stay leaves)."""
+    out: dict[str, object] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out |= flat(value, f"{name}.")
+        else:
+            out[name] = value
+    return out
+
+
+def differing_keys(ours: Mapping, theirs: Mapping) -> list[str]:
+    """Keys (dotted) whose leaves differ between two nested mappings, as ``key: a vs b``."""
+    a, b = flat(ours), flat(theirs)
+    return [
+        f"{k}: {a.get(k)!r} vs {b.get(k)!r}"
+        for k in sorted(a.keys() | b.keys())
+        if a.get(k) != b.get(k)
+    ]
+
+
+def _raise_interrupted(signum: int, frame) -> None:
+    raise Interrupted(signum)
+
+
 @contextmanager
 def user_errors_exit() -> Iterator[None]:
-    """A user error (bad option, file, checkpoint) ends the command as one line, exit code 1."""
+    """A user error (bad option, file, checkpoint) ends the command as one line, exit code 1;
+    SIGTERM / SIGINT end it as one line with exit code 128 + the signal's number (the code
+    that opened a run marks it KILLED on the way out)."""
+    previous = {s: signal.signal(s, _raise_interrupted) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         yield
     except (ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
+    except Interrupted as err:
+        note = getattr(err, "note", "")
+        print(f"error: stopped by {err}{'; ' + note if note else ''}.", file=sys.stderr)
+        sys.exit(128 + err.signum)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -6,6 +6,8 @@ restores a model under ``torch.load``'s weights-only default.
 
 from __future__ import annotations
 
+import pickle
+import random
 from pathlib import Path
 
 import lightning as L
@@ -154,23 +156,67 @@ class Forecaster(L.LightningModule):
         return {"optimizer": optimizer, "lr_scheduler": scheduler}
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
-        """Record the MLflow run so evaluation, planning and resumption find it."""
+        """Record the MLflow run (so evaluation, planning and resumption find it) and the
+        random states (so a resumed training draws what an uninterrupted one would)."""
         logger = self.logger
         if logger is not None and hasattr(logger, "run_id"):
             checkpoint["tracking"] = {
                 "run_id": logger.run_id,
                 "tracking_uri": getattr(logger, "_tracking_uri", None),
             }
+        checkpoint["rng"] = rng_states()
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        if "rng" in checkpoint:
+            set_rng_states(checkpoint["rng"])
+
+
+def rng_states() -> dict:
+    """torch (CPU and CUDA), numpy and python random states as weights-only-loadable values."""
+    kind, keys, pos, has_gauss, gauss = np.random.get_state()
+    return {
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+        "numpy": [kind, torch.from_numpy(keys.astype(np.int64)), pos, has_gauss, gauss],
+        "python": random.getstate(),
+    }
+
+
+def set_rng_states(states: dict) -> None:
+    """Restore what :func:`rng_states` saved."""
+    torch.set_rng_state(states["torch"])
+    if states["cuda"] and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(states["cuda"])
+    kind, keys, pos, has_gauss, gauss = states["numpy"]
+    np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, gauss))
+    version, internal, gauss_next = states["python"]
+    random.setstate((version, tuple(internal), gauss_next))
 
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing or was not written by this project's Forecaster."""
 
 
+def read_checkpoint(path: str | Path) -> dict:
+    """A checkpoint's contents (weights-only), or one clear error for an unreadable file."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint {path} does not exist.") from None
+    except Exception as err:  # corrupted file, pickled objects, not a torch file
+        # torch's message advises weights_only=False, which would run the file's pickled code
+        what = "it holds objects other than tensors and plain values"
+        if "Unsupported operand" in str(err) or not isinstance(err, pickle.UnpicklingError):
+            what = "truncated, corrupted or not a torch file"
+        raise CheckpointError(
+            f"{path} is not a readable checkpoint of this project ({what})."
+        ) from None
+
+
 def read_tracking(path: str | Path) -> dict:
     """The ``{"run_id", "tracking_uri"}`` recorded in a checkpoint (empty if none)."""
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    return dict(ckpt.get("tracking") or {})
+    ckpt = read_checkpoint(path)
+    return dict(ckpt.get("tracking") or {}) if isinstance(ckpt, dict) else {}
 
 
 def load_forecaster(path: str | Path) -> Forecaster:
@@ -178,10 +224,7 @@ def load_forecaster(path: str | Path) -> Forecaster:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist; pass ckpt=<path to a .ckpt>.")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # corrupted file, pickled objects, not a torch file
-        raise CheckpointError(f"{path} is not a readable checkpoint ({err}).") from None
+    ckpt = read_checkpoint(path)
     hparams = ckpt.get("hyper_parameters", {}) if isinstance(ckpt, dict) else {}
     if not {"model", "loss", "optim"} <= set(hparams) or "state_dict" not in ckpt:
         raise CheckpointError(
@@ -218,3 +261,65 @@ class CheckpointPredictor:
 def load_predictor(path: str | Path) -> CheckpointPredictor:
     """The planner's one entry to the training side: a checkpoint → a predictor."""
     return CheckpointPredictor(path)
+
+
+class Diverged(ValueError):
+    """Training produced non-finite values or errors far beyond a trivial predictor's."""
+
+
+@torch.no_grad()
+def constant_velocity_ade(scenes) -> float:
+    """ADE of extrapolating each pedestrian's last observed step over the horizon, on a
+    :class:`~calibration.data.windows.SceneSet` (the divergence check's yardstick)."""
+    from calibration.data.datamodule import scene_loader
+
+    ade = ADE()
+    steps = torch.arange(1, PRED_LEN + 1, dtype=torch.float32)[:, None]
+    for batch in scene_loader(scenes, 256, shuffle=False):
+        velocity = batch.obs[:, :, -1] - batch.obs[:, :, -2]
+        ade.update(batch.obs[:, :, -1, None] + steps * velocity[:, :, None], batch.fut, batch.mask)
+    return float(ade.compute())
+
+
+class DivergenceCheck(L.Callback):
+    """Fail a training that diverged: a non-finite training loss or validation metric (at
+    once), or a final validation ADE above ``max_ratio`` × ``reference_ade`` (the
+    constant-velocity predictor's on the same split). Raises :class:`Diverged` with the reason.
+    """
+
+    HINT = "lower the learning rate (model.train.<regime>.lr) or clip gradients"
+
+    def __init__(self, reference_ade: float, max_ratio: float) -> None:
+        self.reference_ade = reference_ade
+        self.max_ratio = max_ratio
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        loss = outputs["loss"] if isinstance(outputs, dict) else outputs
+        if loss is not None and not torch.isfinite(loss):
+            raise Diverged(
+                f"diverged: training loss {float(loss)} at epoch {trainer.current_epoch}, "
+                f"step {trainer.global_step}; {self.HINT}."
+            )
+
+    def on_validation_end(self, trainer, pl_module) -> None:
+        metrics = self._val_metrics(trainer)
+        bad = sorted(k for k, v in metrics.items() if not np.isfinite(v))
+        if bad:
+            raise Diverged(
+                f"diverged: non-finite {', '.join(bad)} at epoch {trainer.current_epoch}; "
+                f"{self.HINT}."
+            )
+
+    def on_train_end(self, trainer, pl_module) -> None:
+        """The ADE test judges the trained model (early epochs may lag any yardstick)."""
+        ade = self._val_metrics(trainer).get("val/ade")
+        if ade is not None and ade > self.max_ratio * self.reference_ade:
+            raise Diverged(
+                f"diverged: val ADE {ade:.3g} m > {self.max_ratio:g} × the constant-velocity "
+                f"predictor's {self.reference_ade:.3g} m after epoch {trainer.current_epoch}; "
+                f"{self.HINT}."
+            )
+
+    @staticmethod
+    def _val_metrics(trainer) -> dict[str, float]:
+        return {k: float(v) for k, v in trainer.callback_metrics.items() if k[:4] == "val/"}

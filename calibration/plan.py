@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 import hydra
@@ -20,7 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 from calibration.config import user_errors_exit
 from calibration.console import route_logging
 from calibration.planning.config import from_node, metric_prefix
-from calibration.tracking import git_commit, log_to_run, prepare_tracking_uri
+from calibration.tracking import log_to_run, new_run, prepare_tracking_uri
 
 
 def scenario_cut(split: str, cut: float | None) -> float | None:
@@ -144,23 +145,6 @@ def plan_checkpoint(cfg: DictConfig, ckpt: str, dataset: str, protocol: str) -> 
     return summary
 
 
-def new_run(cfg: DictConfig, tags: dict[str, str]) -> tuple[str, str]:
-    """A fresh MLflow run for planning without a training run; returns (uri, run id)."""
-    import mlflow
-
-    uri = prepare_tracking_uri(cfg.paths.tracking_uri)
-    client = mlflow.MlflowClient(tracking_uri=uri)
-    exp = client.get_experiment_by_name(cfg.paths.mlflow_experiment)
-    exp_id = exp.experiment_id if exp else client.create_experiment(cfg.paths.mlflow_experiment)
-    run = client.create_run(
-        exp_id,
-        tags=tags | {"git_commit": git_commit()},
-        run_name=f"plan-{tags['arch']}-{tags['dataset']}",
-    )
-    client.set_terminated(run.info.run_id)
-    return uri, run.info.run_id
-
-
 def plan(cfg: DictConfig) -> dict[str, float]:
     from calibration.forecaster import read_tracking
 
@@ -181,11 +165,13 @@ def plan(cfg: DictConfig) -> dict[str, float]:
     tracking = read_tracking(cfg.ckpt) if cfg.ckpt else {}
     if tracking.get("run_id"):
         uri, run_id = tracking.get("tracking_uri") or cfg.paths.tracking_uri, tracking["run_id"]
+        record(summary, out_dir, uri, run_id)
     else:
-        uri, run_id = new_run(
-            cfg, {"arch": cfg.predictor, "dataset": dataset, "profile": "planning"}
-        )
-    record(summary, out_dir, uri, run_id)
+        uri = cfg.paths.tracking_uri
+        tags = {"arch": cfg.predictor, "dataset": dataset, "profile": "planning"}
+        name = f"plan-{cfg.predictor}-{dataset}"
+        with new_run(uri, cfg.paths.mlflow_experiment, tags, name) as run_id:
+            record(summary, out_dir, uri, run_id)
     for key, value in summary.items():
         print(f"{key:>36s}  {value: .4f}")
     print(f"wrote {out_dir / 'episodes.csv'} (protocol {protocol}); logged to run {run_id}")
@@ -195,7 +181,6 @@ def plan(cfg: DictConfig) -> dict[str, float]:
 def plan_own_scene(cfg: DictConfig) -> dict:
     """One episode in a user's tracks file from ``start`` to ``goal``: ``episodes.csv`` (the
     dataset mode's columns), ``episode.json`` and the rollout figure in ``out_dir``."""
-    import numpy as np
     import pandas as pd
 
     from calibration.planning.plots import plot_rollout
@@ -207,7 +192,7 @@ def plan_own_scene(cfg: DictConfig) -> dict:
     params = OmegaConf.to_container(cfg.constant_velocity, resolve=True)
     predictor = predictor_spec(cfg.predictor, cfg.ckpt, params, cfg.split)[0]()
     planner_cfg, sim_cfg = from_node(cfg.planning)
-    start, goal = np.asarray(list(cfg.start), float), np.asarray(list(cfg.goal), float)
+    start, goal = point("start", cfg.start), point("goal", cfg.goal)
     scenario, episode, notes = plan_scene_file(
         cfg.scene_file, start, goal, predictor, planner_cfg, sim_cfg
     )
@@ -220,9 +205,28 @@ def plan_own_scene(cfg: DictConfig) -> dict:
         k: v for k, v in episode.record().items() if k not in ARTEFACT_COLUMNS
     }
     write_episodes(pd.DataFrame([row]), out_dir)
-    (out_dir / "episode.json").write_text(json.dumps(row, indent=2, default=str) + "\n")
-    print(json.dumps(row, indent=2, default=str))
+    text = json.dumps(json_safe(row), indent=2, default=str, allow_nan=False)
+    (out_dir / "episode.json").write_text(text + "\n")
+    print(text)
     return row
+
+
+def point(key: str, value):
+    """``start=[x,y]`` / ``goal=[x,y]`` as two finite numbers (metres), or one clear error."""
+    import numpy as np
+
+    try:
+        xy = np.asarray(list(value), dtype=float) if not isinstance(value, str) else None
+    except (TypeError, ValueError):
+        xy = None
+    if xy is None or xy.shape != (2,) or not np.isfinite(xy).all():
+        raise ValueError(f"{key}={value} must be two numbers in metres, e.g. {key}=[3.5,-1.0].")
+    return xy
+
+
+def json_safe(row: dict) -> dict:
+    """``row`` with NaN (an undefined statistic) as null: JSON has no NaN."""
+    return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in row.items()}
 
 
 @hydra.main(config_path="../configs", config_name="plan", version_base="1.3")

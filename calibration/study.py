@@ -8,7 +8,8 @@ MLflow run carries the key as tag ``cell_key``. Re-running a sweep
   ``study.protocols``, if asked);
 - resumes an interrupted training from its ``last.ckpt`` in the same run;
 - evaluates / plans a trained cell that lacks test / planning metrics (per protocol);
-- never reuses a run that failed before writing any checkpoint (a new run is started).
+- never reuses a run that failed before writing any checkpoint (a new run is started);
+- refuses a cell whose run diverged (the same settings would diverge again).
 """
 
 from __future__ import annotations
@@ -22,21 +23,19 @@ import hydra
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from calibration.config import compose_config, user_errors_exit
 from calibration.console import route_logging, say, study_cell
 from calibration.planning.config import metric_prefix
-from calibration.tracking import prepare_tracking_uri
+from calibration.tracking import prepare_experiment, prepare_tracking_uri
 from calibration.train import module_options
 
 
 class PrepareTrackingStore(Callback):
-    """Hydra callback: create / migrate the MLflow store once before parallel jobs start
-    (concurrent first use of a new sqlite database races on its schema migrations)."""
+    """Hydra callback: create / migrate the MLflow store and the experiment once before
+    parallel jobs start (each job would also do it under the store's lock)."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        import mlflow
-
-        uri = prepare_tracking_uri(config.paths.tracking_uri)
-        mlflow.MlflowClient(tracking_uri=uri).search_experiments()
+        prepare_experiment(config.paths.tracking_uri, config.paths.mlflow_experiment)
 
     def on_run_start(self, config: DictConfig, **kwargs) -> None:
         self.on_multirun_start(config)
@@ -82,19 +81,19 @@ def resumable_checkpoint(run) -> str | None:
 
 
 def evaluation_config(cfg: DictConfig, ckpt: str) -> DictConfig:
-    """An ``evaluate`` config for ``ckpt`` with this job's paths."""
-    return OmegaConf.create(
-        {
-            "ckpt": ckpt,
-            "weights": None,
-            "out_dir": None,
-            "space": None,
-            "batch_size": cfg.study.eval_batch_size,
-            "samples": cfg.study.samples,
-            "seed": cfg.seed,
-            "paths": OmegaConf.to_container(cfg.paths, resolve=True),
-        }
-    )
+    """The composed ``evaluate`` config of ``ckpt`` (its own evaluation) with this job's paths
+    and batch size."""
+    evaluation = compose_config("evaluate", [f"batch_size={cfg.study.eval_batch_size}"])
+    evaluation.ckpt = ckpt
+    evaluation.paths = OmegaConf.to_container(cfg.paths, resolve=True)
+    return evaluation
+
+
+def stale(run) -> bool:
+    """Whether the run's ``test/*`` scored another checkpoint than its current best (its
+    training was resumed after the evaluation)."""
+    tags = run.data.tags
+    return "eval_step" in tags and "best_step" in tags and tags["eval_step"] != tags["best_step"]
 
 
 def run_cell(cfg: DictConfig) -> str:
@@ -119,21 +118,26 @@ def run_cell(cfg: DictConfig) -> str:
         return (
             r.info.status == "FINISHED"
             and r.data.tags.get("cell_complete") == "true"
+            and not stale(r)
             and all(planned(r, p) for p in protocols)
         )
 
     if run is not None and done(run):
         say(f"skip {cell}: finished in run {run.info.run_id}")
         return run.info.run_id
+    if run is not None and run.data.tags.get("failure", "").startswith("diverged"):
+        raise ValueError(
+            f"run {run.info.run_id} {run.data.tags['failure']}; the same settings would "
+            "diverge again: change them (a new cell) or delete that run."
+        )
     best = run.data.tags.get("ckpt_best") if run is not None else None
     if best and not readable(best):
         say(
             f"cell {cell}: checkpoint {best} of run {run.info.run_id} is missing or corrupted; "
-            "that run is marked FAILED and the cell is trained again in a new run"
+            "that run is marked incomplete and the cell is trained again in a new run"
         )
         client.set_tag(run.info.run_id, "cell_error", f"unreadable checkpoint {best}")
         client.set_tag(run.info.run_id, "cell_complete", "false")
-        client.update_run(run.info.run_id, status="FAILED")
         run = None
     if run is None or "ckpt_best" not in run.data.tags:
         resume = resumable_checkpoint(run) if run is not None else None
@@ -145,11 +149,12 @@ def run_cell(cfg: DictConfig) -> str:
     else:
         say(f"finish {cell}: evaluate / plan run {run.info.run_id}")
     run_id, tags = run.info.run_id, run.data.tags
-    if "test/mean_abs_desv" not in run.data.metrics:
+    rescore = stale(run)  # trained on after its evaluation: score and plan best.ckpt again
+    if "test/mean_abs_desv" not in run.data.metrics or rescore:
         evaluate(evaluation_config(cfg, tags["ckpt_best"]))
     current = client.get_run(run_id)
     for protocol in protocols:
-        if not planned(current, protocol):
+        if rescore or not planned(current, protocol):
             from calibration.plan import plan_checkpoint
 
             plan_checkpoint(cfg, tags["ckpt_best"], cfg.data.name, protocol)
@@ -164,7 +169,7 @@ def main(cfg: DictConfig) -> None:
     goes on and a re-run picks the cell up again."""
     route_logging(cfg)
     name = f"{cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/{cfg.split.name}/seed {cfg.seed}"
-    with study_cell(cfg, name) as cell:
+    with user_errors_exit(), study_cell(cfg, name) as cell:  # SIGTERM / SIGINT: non-zero
         try:
             cell.done(run_cell(cfg))
         except Exception as err:  # noqa: BLE001 - any failure of one cell must not stop the sweep

@@ -12,9 +12,15 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from calibration.config import user_errors_exit
+from calibration.config import differing_keys, refuse, training_errors, user_errors_exit
 from calibration.console import model_summary, route_logging
-from calibration.tracking import git_commit, prepare_tracking_uri
+from calibration.tracking import (
+    Interrupted,
+    artifact_root,
+    end_status,
+    git_commit,
+    prepare_experiment,
+)
 
 
 def training_settings(cfg: DictConfig) -> dict:
@@ -94,25 +100,99 @@ def epoch_timer():
     return EpochTimer()
 
 
+def resume_point(cfg: DictConfig, options: dict) -> dict:
+    """The ``{"run_id", "tracking_uri"}`` of ``ckpt_path`` after checking that the checkpoint
+    was trained with this config (training longer is allowed); empty without ``ckpt_path``."""
+    from calibration.forecaster import CheckpointError, read_checkpoint
+
+    if not cfg.ckpt_path:
+        return {}
+    path = Path(cfg.ckpt_path)
+    if not path.is_file():
+        raise FileNotFoundError(f"ckpt_path={path} does not exist.")
+    ckpt = read_checkpoint(path)
+    saved = ckpt.get("hyper_parameters") if isinstance(ckpt, dict) else None
+    if not saved or not {"model", "loss", "optim"} <= set(saved):
+        raise CheckpointError(f"ckpt_path={path} was not written by `python -m calibration.train`.")
+
+    def identity(opts: dict) -> dict:
+        optim = {k: v for k, v in opts["optim"].items() if k != "epochs"}
+        return {k: opts.get(k) for k in ("model", "loss", "space", "meta")} | {"optim": optim}
+
+    diffs = differing_keys(identity(saved), identity(options))
+    if diffs:
+        raise ValueError(
+            f"ckpt_path={path} was trained with another config ({'; '.join(diffs)}: checkpoint "
+            "vs now); pass the checkpoint's own options, or drop ckpt_path to train anew."
+        )
+    return dict(ckpt.get("tracking") or {})
+
+
+def run_logger(cfg: DictConfig, tags: dict[str, str], run_id: str | None):
+    """Lightning's MLflow logger that leaves a failed run's status to :func:`train`."""
+    from lightning.pytorch.loggers import MLFlowLogger
+
+    class RunLogger(MLFlowLogger):
+        def finalize(self, status: str = "success") -> None:
+            if status == "success":
+                super().finalize(status)
+
+    return RunLogger(
+        experiment_name=cfg.paths.mlflow_experiment,
+        tracking_uri=cfg.paths.tracking_uri,
+        artifact_location=artifact_root(cfg.paths.tracking_uri),
+        run_name=f"{tags['arch']}-{tags['loss']}-{tags['dataset']}-{tags['split']}-s{cfg.seed}",
+        tags=tags,
+        run_id=run_id,
+    )
+
+
+def close_run(client, run_id: str, error: BaseException, was: str | None) -> str:
+    """End ``run_id`` after ``error``: KILLED / FAILED with the reason as tag ``failure``, but a
+    run that was FINISHED before this command stays FINISHED (tag ``resume_error``)."""
+    from calibration.forecaster import Diverged
+
+    reason = f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
+    if was == "FINISHED":
+        client.set_tag(run_id, "resume_error", reason)
+        client.set_terminated(run_id, "FINISHED")
+        return f"run {run_id} keeps its earlier FINISHED results"
+    status = end_status(error)
+    client.set_tag(run_id, "failure", str(error) if isinstance(error, Diverged) else reason)
+    client.set_terminated(run_id, status)
+    return f"run {run_id} marked {status}"
+
+
 def train(cfg: DictConfig, extra_tags: dict[str, str] | None = None) -> dict[str, str]:
     """Train one model; returns the MLflow run id and checkpoint paths.
 
-    ``extra_tags`` are added to the run (the study driver's cell key).
+    Config, checkpoint and data are checked before a run is opened or touched. ``extra_tags``
+    are added to the run (the study driver's cell key).
     """
     import lightning as L
     import torch
     from lightning.pytorch.callbacks import ModelCheckpoint
-    from lightning.pytorch.loggers import MLFlowLogger
 
     from calibration.data.datamodule import TrajectoryDataModule
-    from calibration.forecaster import Forecaster, check_space, read_tracking
+    from calibration.forecaster import (
+        Diverged,
+        DivergenceCheck,
+        Forecaster,
+        check_space,
+        constant_velocity_ade,
+        read_checkpoint,
+    )
 
     check_space(cfg.space)
+    refuse(training_errors(cfg))
+    options = module_options(cfg)
+    tracking = resume_point(cfg, options)
     if cfg.trainer.threads:
         torch.set_num_threads(cfg.trainer.threads)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
-    options = module_options(cfg)
     optim = options["optim"]
+    module = Forecaster(**options)  # bad model / loss options fail here, before any run
+    module.configure_optimizers()
     datamodule = TrajectoryDataModule(
         data_dir=str(cfg.paths.data_dir),
         **data_options(cfg),
@@ -122,57 +202,82 @@ def train(cfg: DictConfig, extra_tags: dict[str, str] | None = None) -> dict[str
         seed=cfg.seed,
     )
     datamodule.setup()  # fail on bad data before a run is opened
+    divergence = DivergenceCheck(
+        constant_velocity_ade(datamodule.parts["val"]), cfg.divergence.max_ade_ratio
+    )
 
-    resume_run = None
-    if cfg.ckpt_path:
-        if not Path(cfg.ckpt_path).is_file():
-            raise FileNotFoundError(f"ckpt_path={cfg.ckpt_path} does not exist.")
-        resume_run = read_tracking(cfg.ckpt_path).get("run_id")
+    from mlflow.tracking import MlflowClient
+
+    uri = cfg.paths.tracking_uri
+    prepare_experiment(uri, cfg.paths.mlflow_experiment)
+    client = MlflowClient(tracking_uri=uri)
+    was = None
+    if tracking.get("run_id"):
+        from mlflow.exceptions import MlflowException
+
+        try:
+            resumed = client.get_run(tracking["run_id"])
+        except MlflowException:
+            raise ValueError(
+                f"ckpt_path={cfg.ckpt_path} belongs to run {tracking['run_id']}, which is not "
+                f"in the store {uri}; pass paths.tracking_uri={tracking.get('tracking_uri')}."
+            ) from None
+        was, failure = resumed.info.status, resumed.data.tags.get("failure", "")
+        if failure.startswith("diverged"):
+            raise Diverged(
+                f"run {tracking['run_id']} of ckpt_path={cfg.ckpt_path} {failure}; resuming "
+                "would only repeat it: train anew with other settings."
+            )
     tags = run_tags(cfg) | (extra_tags or {})
-    logger = MLFlowLogger(
-        experiment_name=cfg.paths.mlflow_experiment,
-        tracking_uri=prepare_tracking_uri(cfg.paths.tracking_uri),
-        run_name=f"{tags['arch']}-{tags['loss']}-{tags['dataset']}-{tags['split']}-s{cfg.seed}",
-        tags=tags,
-        run_id=resume_run,
-    )
-    ckpt_dir = Path(cfg.paths.checkpoints_dir) / logger.run_id
-    logger.experiment.set_tag(logger.run_id, "ckpt_dir", str(ckpt_dir))
-    if resume_run is None:
-        logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
-    checkpoint = ModelCheckpoint(
-        dirpath=ckpt_dir,
-        filename="best",
-        monitor=cfg.monitor,
-        mode="min",
-        save_top_k=1,
-        save_last=True,
-        enable_version_counter=False,
-    )
-    trainer = L.Trainer(
-        max_epochs=cfg.profile.max_epochs or optim["epochs"],
-        limit_train_batches=cfg.profile.limit_train_batches,
-        limit_val_batches=cfg.profile.limit_val_batches,
-        gradient_clip_val=optim.get("gradient_clip"),
-        accumulate_grad_batches=optim.get("accumulate", 1),
-        accelerator=cfg.trainer.accelerator,
-        devices=cfg.trainer.devices,
-        precision=cfg.trainer.precision,
-        logger=logger,
-        callbacks=[checkpoint, epoch_timer(), model_summary()],
-        default_root_dir=cfg.paths.runs_dir,
-        deterministic=True,
-        log_every_n_steps=10,
-        num_sanity_val_steps=0,
-    )
-    module = Forecaster(**options)
-    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path or None)
-    paths = {
-        "ckpt_best": str(Path(checkpoint.best_model_path).resolve()),
-        "ckpt_last": str((ckpt_dir / "last.ckpt").resolve()),
-    }
-    for key, value in paths.items():
-        logger.experiment.set_tag(logger.run_id, key, value)
+    logger = run_logger(cfg, tags, tracking.get("run_id"))
+    try:
+        ckpt_dir = Path(cfg.paths.checkpoints_dir) / logger.run_id
+        logger.experiment.set_tag(logger.run_id, "ckpt_dir", str(ckpt_dir))
+        if was is None:
+            logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
+        checkpoint = ModelCheckpoint(
+            dirpath=ckpt_dir,
+            filename="best",
+            monitor=cfg.monitor,
+            mode="min",
+            save_top_k=1,
+            save_last=True,
+            enable_version_counter=False,
+        )
+        trainer = L.Trainer(
+            max_epochs=cfg.profile.max_epochs or optim["epochs"],
+            limit_train_batches=cfg.profile.limit_train_batches,
+            limit_val_batches=cfg.profile.limit_val_batches,
+            gradient_clip_val=optim.get("gradient_clip"),
+            accumulate_grad_batches=optim.get("accumulate", 1),
+            accelerator=cfg.trainer.accelerator,
+            devices=cfg.trainer.devices,
+            precision=cfg.trainer.precision,
+            logger=logger,
+            callbacks=[divergence, checkpoint, epoch_timer(), model_summary()],
+            default_root_dir=cfg.paths.runs_dir,
+            deterministic=True,
+            log_every_n_steps=10,
+            num_sanity_val_steps=0,
+        )
+        trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.ckpt_path or None)
+        paths = {
+            "ckpt_best": str(Path(checkpoint.best_model_path).resolve()),
+            "ckpt_last": str((ckpt_dir / "last.ckpt").resolve()),
+        }
+        best_step = read_checkpoint(paths["ckpt_best"])["global_step"]
+        for key, value in (paths | {"best_step": best_step}).items():
+            logger.experiment.set_tag(logger.run_id, key, value)
+    except BaseException as err:
+        if logger._run_id is None:  # stopped before the run was created
+            raise
+        note = close_run(client, logger.run_id, err, was)
+        if isinstance(err, Interrupted):
+            last = Path(cfg.paths.checkpoints_dir) / logger.run_id / "last.ckpt"
+            err.note = f"{note}; resume with ckpt_path={last}"
+        elif isinstance(err, Diverged):
+            raise Diverged(f"{err} ({note})") from None
+        raise
     print(f"run {logger.run_id}: best {paths['ckpt_best']}, last {paths['ckpt_last']}")
     return {"run_id": logger.run_id, **paths}
 

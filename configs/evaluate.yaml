@@ -1,26 +1,28 @@
-# python -m calibration.evaluate ckpt=<path> [out_dir=<dir>] [space=position|displacement]
+# python -m calibration.evaluate ckpt=<path> [out_dir=<dir>]       (the cell's own test/*)
+# python -m calibration.evaluate ckpt=<path> data=hotel | space=displacement | samples=5 ...
+#        (a side evaluation: a child run of the training run; the cell's metrics stay)
 # python -m calibration.evaluate model=social_stgcnn weights=<file.pth> data=eth \
 #        split=leave_one_out out_dir=<dir>          (published weights, no checkpoint)
 defaults:
   - paths: default
-  - model: null      # with weights=: the architecture config (model/<name>.yaml)
-  - data: null       # with weights=: the dataset to score
-  - split: leave_one_out
+  - model: null      # with weights=: the architecture config (model/<name>.yaml); not with ckpt=
+  - data: null       # weights=: the dataset to score; ckpt=: another dataset (side evaluation)
+  - split: null      # default: the checkpoint's split (weights: leave_one_out)
   - _self_
 
 ckpt: null          # a Forecaster checkpoint (best.ckpt / last.ckpt)
-out_dir: null       # default: <checkpoint folder>/eval, or runs/eval/<model>-<data> for weights
+out_dir: null       # default: <checkpoint folder>/eval[/<what differs>], runs/eval/<model>-<data>
 space: null         # default: the space the checkpoint was trained in (weights: position)
 batch_size: 64      # scenes per forward pass
-samples: 20         # best-of-N
-seed: 0
+samples: null       # best-of-N; default the paper's 20
+seed: null          # best-of-N sampling seed; default the checkpoint's training seed (weights: 0)
 verbose: false      # true: library notices on the console too (else only in the log file)
 
 # Published weights (plain state_dicts) instead of a checkpoint; the architecture options are
 # model.net.*, e.g. model.net.integer_offsets=true for DSTIGCN's original behaviour.
 weights: null       # path to a .pth state_dict
 windows:
-  min_peds: 2
+  min_peds: null    # default: the checkpoint's (weights: 2)
 
 hydra:
   run:

@@ -6,6 +6,10 @@ defaults:
   - _self_
 
 space: position
+# A table counts the runs of each cell's default configuration (configs/study.yaml with the
+# cell's model / loss / data / split / seed, this profile as given) plus these Hydra overrides
+# applied to every cell, e.g. [model.train.cdf.lr=3e-4]; other runs are listed as left out.
+cell_overrides: []
 allow_missing: false   # true: render cells without a usable run as --, instead of refusing
 out_dir: reports
 

@@ -14,7 +14,6 @@ study:
   plan: false                 # plan the cell with the MPC after evaluation (Table III)
   protocols: [paper, strict]  # planned under each (paper: Table III; strict: its twin table)
   max_scenarios: ${profile.plan_max_scenarios}
-  samples: 20                 # best-of-N
   eval_batch_size: 64
   keep_going: true            # a failed cell is reported, the sweep goes on
 

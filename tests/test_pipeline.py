@@ -29,6 +29,7 @@ def overrides(tmp_path, tracking_uri, data_dir, *extra):
         f"paths.data_dir={data_dir}",
         "data=eth",
         "profile.max_epochs=1",
+        "divergence.max_ade_ratio=50",  # a few batches leave a model far from trained
         "model.net.hidden_size=16",
         "model.net.embedding_size=8",
         *extra,

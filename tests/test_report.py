@@ -17,7 +17,7 @@ from calibration.config import compose_config
 from calibration.reporting import write_report
 from calibration.reporting.figures import write_figures
 from calibration.reporting.readme import check_claims
-from calibration.reporting.runs import NoRunsError, load_runs
+from calibration.reporting.runs import DefaultCells, NoRunsError, load_runs
 from calibration.reporting.tables import (
     METRICS,
     TABLES,
@@ -372,7 +372,7 @@ def _log(
 
 
 def _tags(arch, loss, dataset, split="in_distribution", seed="0", profile="quick"):
-    return {
+    tags = {
         "arch": arch,
         "loss": loss,
         "dataset": dataset,
@@ -382,6 +382,10 @@ def _tags(arch, loss, dataset, split="in_distribution", seed="0", profile="quick
         "profile": profile,
         "git_commit": "abc123",
     }
+    return tags | {"cell_key": QUICK_CELLS.key(tags)}  # the cell's default configuration
+
+
+QUICK_CELLS = DefaultCells(dict(compose_config("report").profile))
 
 
 def test_exclusions_by_name_through_mlflow(tracking_uri):

@@ -16,6 +16,7 @@ from calibration.study import cell_key, run_cell
 TINY = [
     "data=eth",
     "profile.max_epochs=1",
+    "divergence.max_ade_ratio=50",  # a few batches leave a model far from trained
     "model.net.hidden_size=16",
     "model.net.embedding_size=8",
     "profile.plan_max_scenarios=1",
@@ -133,5 +134,6 @@ def test_corrupted_checkpoint_is_reported_and_the_cell_retrained(
     planned = study_cfg(tmp_path, tracking_uri, data_dir, "loss=nll", "study.plan=true")
     second = run_cell(planned)
     assert second != first and "missing or corrupted" in capsys.readouterr().out
-    assert client.get_run(first).info.status == "FAILED"
+    old = client.get_run(first)  # FINISHED stays FINISHED; the run no longer counts
+    assert old.info.status == "FINISHED" and old.data.tags["cell_complete"] == "false"
     assert client.get_run(second).data.tags["cell_complete"] == "true"

@@ -195,7 +195,7 @@ class TrajectoryDataModule(L.LightningDataModule):
                     raise ValueError(
                         f"the {part} part of {self.options['dataset']} "
                         f"({self.options['split']}) holds no window with "
-                        f"≥ {self.options['min_peds']} pedestrians; lower data.min_peds or "
+                        f"≥ {self.options['min_peds']} pedestrians; lower windows.min_peds or "
                         "change the split options."
                     )
 

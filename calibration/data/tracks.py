@@ -26,7 +26,7 @@ def read_tracks(path: str | Path) -> np.ndarray:
         )
     rows: list[tuple[float, float, float, float]] = []
     seen: dict[tuple[float, float], int] = {}
-    with path.open() as handle:
+    with path.open(encoding="utf-8-sig") as handle:  # a leading byte-order mark is fine
         for lineno, line in enumerate(handle, start=1):
             fields = line.split()
             if not fields:

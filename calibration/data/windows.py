@@ -2,11 +2,13 @@
 
 A pedestrian counts in a window only if present in all 20 frames; a window needs at least
 ``min_peds`` such pedestrians (2: the Social-GAN loader convention). Frames are the file's
-sorted unique frame numbers, as in that loader.
+sorted unique frame numbers, as in that loader: a window may bridge a gap in the frame
+numbers (ETH/UCY files have a few); it is kept, as there, and said once per file in the log.
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,6 +16,8 @@ import numpy as np
 from calibration import OBS_LEN, PRED_LEN
 
 SEQ_LEN = OBS_LEN + PRED_LEN
+log = logging.getLogger(__name__)
+_GAPS_SAID: set[str] = set()
 
 
 @dataclass(frozen=True)
@@ -74,6 +78,7 @@ def build_windows(
     starts = np.flatnonzero(full.sum(1) >= min_peds)
     if len(starts) == 0:
         return _empty(source)
+    _say_bridged_gaps(frames, starts, seq_len, source)
     win, ped = np.nonzero(full[starts])  # row-major: grouped by window, peds ascending
     t = np.arange(seq_len)
     positions = grid[starts[win][:, None] + t, ped[:, None]]  # [P, seq_len, 2]
@@ -85,6 +90,27 @@ def build_windows(
         start_frames=frames[starts].astype(np.int64),
         sources=np.full(len(starts), source),
     )
+
+
+def _say_bridged_gaps(frames: np.ndarray, starts: np.ndarray, seq_len: int, source: str) -> None:
+    """Log (once per file) how many windows span a gap larger than the usual frame step."""
+    steps = np.diff(frames)
+    if source in _GAPS_SAID or len(steps) == 0:
+        return
+    values, counts = np.unique(steps, return_counts=True)
+    gap = np.concatenate([[0], np.cumsum(steps != values[counts.argmax()])])
+    bridged = int(np.count_nonzero(gap[starts + seq_len - 1] - gap[starts]))
+    if bridged:
+        _GAPS_SAID.add(source)
+        log.info(
+            "%s: %d of %d windows bridge a gap in the frame numbers (step %g, largest gap %g); "
+            "kept, as in the original loaders",
+            source,
+            bridged,
+            len(starts),
+            values[counts.argmax()],
+            steps.max(),
+        )
 
 
 def _empty(source: str) -> SceneSet:

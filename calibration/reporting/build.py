@@ -68,8 +68,9 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     runset = load_runs(
         str(cfg["paths"]["tracking_uri"]),
         cfg["paths"]["mlflow_experiment"],
-        cfg["profile"]["name"],
+        dict(cfg["profile"]),
         cfg["space"],
+        list(cfg.get("cell_overrides") or ()),
     )
     prov = runset.provenance
     log.info("%d runs matched %r, %d used", prov.matched, prov.query, prov.used)

@@ -1,18 +1,23 @@
 """The study's MLflow runs → one tidy row per usable run, plus the left-out runs by name.
 
-A run counts when its status is FINISHED, its tag ``cell_complete`` is ``"true"``, it has the
-cell tags and none of the report's metrics is NaN (except the planning statistics that are
-undefined by construction: navigation time and path length without a success, minimum
-intrusion distance without an intrusion; those print as gaps). Of several such runs of one
-cell and seed the newest counts. Every other run the query matched is returned in
-``excluded`` with why.
+A run counts when it is not a side evaluation (tag ``side_of``), its status is FINISHED, its
+tag ``cell_complete`` is ``"true"``, it has the cell tags, its ``cell_key`` is the key of the
+cell's default configuration (the report's profile and ``cell_overrides`` applied; see
+:class:`DefaultCells`), and none of the report's metrics is NaN (except the planning
+statistics that are undefined by construction: navigation time and path length without a
+success, minimum intrusion distance without an intrusion; those print as gaps). Of several
+such runs of one cell and seed the newest counts. Every other run the query matched is
+returned in ``excluded`` with why: a run with other hyperparameters as "not part of this
+table" with the keys that differ, a failed run with its ``failure`` tag (e.g. divergence).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from functools import cache
 from pathlib import Path
 
 import pandas as pd
@@ -29,7 +34,18 @@ METRIC_KEYS = tuple(f"test/{m}" for m in TEST_METRICS) + tuple(
     f"{prefix}/{m}" for prefix in PLAN_PREFIXES for m in PLAN_METRICS
 )
 CELL_TAGS = ("arch", "loss", "dataset", "split", "seed")
-TAGS = (*RUN_TAGS, "cell_complete", "predictions", *(f"{prefix}_dir" for prefix in PLAN_PREFIXES))
+TAGS = (
+    *RUN_TAGS,
+    "cell_complete",
+    "predictions",
+    *(f"{prefix}_dir" for prefix in PLAN_PREFIXES),
+    "cell_key",
+    "side_of",
+    "differs",
+    "failure",
+    "eval_step",
+    "best_step",
+)
 EXCLUDED_COLUMNS = ["run_id", "run_name", "cell", "status", "reason"]
 
 
@@ -67,10 +83,92 @@ MAY_BE_UNDEFINED = frozenset(
 )
 
 
+#: The parts of a study config that make its cell (see ``calibration.study.cell_key``).
+CELL_GROUPS = ("model", "loss", "data", "split", "windows", "profile", "seed", "space")
+
+
+@cache
+def _study_config(arch: str, loss: str, split: str, overrides: tuple[str, ...]):
+    """``configs/study.yaml`` for one architecture, loss and split (None if none composes)."""
+    from omegaconf import OmegaConf
+
+    from calibration.config import compose_config
+
+    try:
+        cfg = compose_config(
+            "study", [f"model={arch}", f"loss={loss}", f"split={split}", *overrides]
+        )
+    except Exception:  # noqa: BLE001 - no such option: not a study cell
+        return None
+    return OmegaConf.create({k: cfg[k] for k in CELL_GROUPS})  # small: cheap to copy
+
+
+class DefaultCells:
+    """Cell tags → the cell key of that cell's default configuration and its identity options.
+
+    The configuration is ``configs/study.yaml`` with the cell's model, loss, dataset, split,
+    seed and space, the report's ``profile`` (as given, overrides included) and the Hydra
+    ``overrides`` the report applies to every cell. A cell that composes to no configuration
+    (an unknown architecture or loss) has no default.
+    """
+
+    def __init__(self, profile: Mapping, overrides: Sequence[str] = ()) -> None:
+        self.profile = dict(profile)
+        self.overrides = tuple(overrides)
+        self._keys: dict[tuple, str | None] = {}
+
+    def _base(self, arch: str, loss: str, split: str):
+        return _study_config(arch, loss, split, self.overrides)
+
+    def config(self, row: Mapping):
+        """The composed default configuration of the row's cell, or None."""
+        tags = [row.get(t) for t in ("arch", "loss", "dataset", "split", "seed", "space")]
+        if not all(isinstance(t, str) for t in tags) or not tags[4].lstrip("-").isdigit():
+            return None
+        arch, loss, dataset, split, seed, space = tags
+        base = self._base(arch, loss, split)
+        if base is None:
+            return None
+        cfg = base.copy()
+        cfg.data.name, cfg.seed, cfg.space, cfg.profile = dataset, int(seed), space, self.profile
+        return cfg
+
+    def key(self, row: Mapping) -> str | None:
+        from calibration.study import cell_key
+
+        tags = tuple(row.get(t) for t in ("arch", "loss", "dataset", "split", "seed", "space"))
+        if tags not in self._keys:
+            cfg = self.config(row)
+            self._keys[tags] = cell_key(cfg) if cfg is not None else None
+        return self._keys[tags]
+
+    def differing(self, row: Mapping, params: Mapping[str, str]) -> list[str]:
+        """``option=run value (default d)`` for each cell option whose logged value differs."""
+        from calibration.config import flat
+
+        cfg = self.config(row)
+        if cfg is None or not params:
+            return []
+        from omegaconf import OmegaConf
+
+        regime = cfg.loss.regime
+        tree = OmegaConf.to_container(cfg, resolve=True)
+        expected = flat(tree)
+        out = []
+        for key, value in expected.items():
+            if key.startswith("model.train.") and not key.startswith(f"model.train.{regime}."):
+                continue
+            logged = params.get(key.replace(".", "/"))
+            if logged is not None and logged != str(value)[:250]:
+                out.append(f"{key}={logged} (default {value})")
+        return out
+
+
 def _record(run) -> dict:
     """One MLflow run as a flat row; ``nan_metrics`` lists report metrics logged as NaN."""
     metrics, tags = run.data.metrics, run.data.tags
     return {
+        "params": dict(run.data.params),
         "run_id": run.info.run_id,
         "run_name": run.info.run_name,
         "status": run.info.status,
@@ -85,10 +183,35 @@ def _record(run) -> dict:
     }
 
 
-def _reasons(row) -> list[str]:
-    reasons = [f"status {row['status']}"] * (row["status"] != "FINISHED")
+def _text(value) -> str | None:
+    return value if isinstance(value, str) else None
+
+
+def _reasons(row, cells: DefaultCells) -> list[str]:
+    if _text(row.get("side_of")):
+        return [f"side evaluation of run {row['side_of']} ({row.get('differs')})"]
+    status = f"status {row['status']}"
+    if row["status"] != "FINISHED" and _text(row.get("failure")):
+        status += f" ({row['failure']})"
+    reasons = [status] * (row["status"] != "FINISHED")
     missing = [t for t in CELL_TAGS if not isinstance(row.get(t), str)]
     reasons += [f"missing tag(s) {', '.join(missing)}"] * bool(missing)
+    if not missing:
+        expected = cells.key(row)
+        if expected is None:
+            reasons.append("not part of this table: not a cell of the study's configs")
+        elif row.get("cell_key") != expected:
+            differing = cells.differing(row, row.get("params") or {})
+            what = "; ".join(differing) or (
+                f"cell_key {_text(row.get('cell_key')) or 'missing'}, default {expected}"
+            )
+            reasons.append(f"not part of this table: {what}")
+    steps = (_text(row.get("eval_step")), _text(row.get("best_step")))
+    if all(steps) and steps[0] != steps[1]:
+        reasons.append(
+            f"test/* scored the checkpoint of step {steps[0]}, but best.ckpt is now step "
+            f"{steps[1]} (training resumed after evaluation); re-run the cell"
+        )
     if row.get("cell_complete") != "true":
         reasons.append("cell not complete (tag cell_complete is not 'true')")
     if row["nan_metrics"]:
@@ -96,10 +219,11 @@ def _reasons(row) -> list[str]:
     return reasons
 
 
-def select_runs(records: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Split run rows (as :func:`_record` makes them) into (usable, excluded)."""
+def select_runs(records: pd.DataFrame, cells: DefaultCells) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Split run rows (as :func:`_record` makes them) into (usable, excluded): only runs of
+    each cell's default configuration (``cells``) are usable."""
     records = records.sort_values("start_time", ascending=False, kind="stable")
-    reasons = {i: _reasons(row) for i, row in records.iterrows()}
+    reasons = {i: _reasons(row, cells) for i, row in records.iterrows()}
     newest: dict[tuple, str] = {}
     for i, row in records.iterrows():
         if reasons[i]:
@@ -123,7 +247,8 @@ def select_runs(records: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
         ],
         columns=EXCLUDED_COLUMNS,
     )
-    usable = records.drop(index=bad).drop(columns="nan_metrics").reset_index(drop=True)
+    usable = records.drop(index=bad).drop(columns=["nan_metrics", "params"])
+    usable = usable.reset_index(drop=True)
     return usable, excluded
 
 
@@ -137,8 +262,28 @@ def _search(client, experiment_id: str, query: str) -> list:
             return runs
 
 
-def load_runs(tracking_uri: str, experiment: str, profile: str, space: str) -> RunSet:
-    """Every run of ``experiment`` with tags ``profile`` and ``space``, checked (see module)."""
+def load_runs(
+    tracking_uri: str,
+    experiment: str,
+    profile: str | Mapping,
+    space: str,
+    cell_overrides: Sequence[str] = (),
+) -> RunSet:
+    """Every run of ``experiment`` with tags ``profile`` and ``space``, checked (see module).
+
+    ``profile``: the profile config (its ``name`` is the tag; the whole of it enters the
+    default cell keys), or the name of one in ``configs/profile/``."""
+    if not isinstance(profile, Mapping):
+        from calibration.config import CONFIG_DIR, compose_config
+
+        known = (CONFIG_DIR / "profile" / f"{profile}.yaml").is_file()
+        profile = (
+            dict(compose_config("report", [f"profile={profile}"]).profile)
+            if known
+            else {"name": profile}
+        )
+    cells = DefaultCells(profile, cell_overrides)
+    profile = profile["name"]
     query = run_filter(profile, space)
     make = "make them with `make reproduce`"
     store = tracking_uri.removeprefix("sqlite:///")
@@ -157,7 +302,7 @@ def load_runs(tracking_uri: str, experiment: str, profile: str, space: str) -> R
             f"no runs in MLflow experiment '{experiment}' at {tracking_uri} match "
             f'"{query}"; {make} (or choose profile=, space=, paths.mlflow_experiment=).'
         )
-    runs, excluded = select_runs(pd.DataFrame(records))
+    runs, excluded = select_runs(pd.DataFrame(records), cells)
     commits = tuple(sorted({c for c in runs["git_commit"] if isinstance(c, str)}))
     provenance = Provenance(
         tracking_uri=tracking_uri,

@@ -1,6 +1,10 @@
+# @package _global_
 # The paper's epochs (the model's own training settings).
-name: paper
-max_epochs: null
-limit_train_batches: 1.0
-limit_val_batches: 1.0
-plan_max_scenarios: null  # every scenario
+profile:
+  name: paper
+  max_epochs: null
+  limit_train_batches: 1.0
+  limit_val_batches: 1.0
+  plan_max_scenarios: null  # every scenario
+divergence:               # not part of the cell: it judges a run, it does not change it
+  max_ade_ratio: 5.0      # fail a run whose final val ADE exceeds 5 × the constant-velocity one
