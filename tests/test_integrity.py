@@ -314,7 +314,13 @@ def test_two_processes_start_on_one_new_store(tmp_path):
 def test_a_signal_ends_training_non_zero_and_marks_the_run_killed(
     tmp_path, tracking_uri, data_dir, sig
 ):
-    args = [*paths(tmp_path, tracking_uri, data_dir), *TINY, "profile.max_epochs=10000"]
+    # verbose: Lightning's notices on the console; 200 epochs: far longer than the wait below
+    args = [
+        *paths(tmp_path, tracking_uri, data_dir),
+        *TINY,
+        "profile.max_epochs=200",
+        "verbose=true",
+    ]
     proc = subprocess.Popen(
         [sys.executable, "-m", "calibration.train", *args, f"hydra.run.dir={tmp_path}/h"],
         stdout=subprocess.PIPE,
