@@ -1,8 +1,13 @@
-"""Training throughput per architecture and split-building time, beside the spec's anchors.
+"""Training throughput per architecture and split-building time, beside the spec's anchors,
+and the projected training time of the paper profile.
 
-``python benchmarks/bench_training.py [--seconds 8] [--dataset zara]``; reads CALIBRATION_DATA
-(or data/eth_ucy). Throughput = pedestrian-sequences (and scenes) per second of
-forward + NLL (position space) + backward + Adam step, on batches of whole training scenes.
+``python benchmarks/bench_training.py [--seconds 8] [--dataset zara] [--project-batches 6]``;
+reads CALIBRATION_DATA (or data/eth_ucy). Throughput = pedestrian-sequences (and scenes) per
+second of forward + NLL (position space) + backward + Adam step, on batches of whole training
+scenes. DSTIGCN is also timed as it trains: 128 scenes per optimiser step, in micro-batches of
+32 with gradient accumulation (configs/model/dstigcn.yaml). The projection times micro-batches
+at each model's configured batch size on every training set of the paper's cells, spread over
+a size-bucketed epoch, and scales them with :func:`calibration.reproduce.cell_training_seconds`.
 """
 
 from __future__ import annotations
@@ -13,15 +18,119 @@ import time
 
 import torch
 
+from calibration.config import compose_config
 from calibration.data.datamodule import scene_loader
 from calibration.data.splits import build_split
 from calibration.gaussian import Gaussian2D
 from calibration.losses import NLLLoss
 from calibration.models import ARCHITECTURES, build_model
+from calibration.reproduce import cell_training_seconds, paper_cells
 
 ANCHORS = {
     "social_stgcnn": "original loop 6,100–6,500 seq/s (600 graphs/s); target ≥ 65,000 seq/s",
 }
+#: DSTIGCN as trained on ZARA before the fused interaction layers (commit 349c58d), 1 thread,
+#: CPU seconds, measured interleaved with the new code: (seq/s, s per optimiser step).
+DSTIGCN_BEFORE = (1123.0, 0.501)
+PAPER_TARGET_H = 12.0  # job-hours per seed of the paper profile (issue 8)
+#: VLSTM / SLSTM / Social-STGCNN as trained (the paper's scenes per step), before the LSTMs'
+#: fused recurrence (commit 349c58d), two interleaved runs of this table on ZARA, 1 thread,
+#: CPU seconds, shared 2-core machine: (seq/s range, ms per optimiser step range, goal).
+AS_TRAINED_BEFORE = {
+    "vlstm": ("3,400–3,790", "12.8–14.2", "≥ 2×"),
+    "slstm": ("1,070–1,100", "46–48", "≥ 3×"),
+    "social_stgcnn": ("26,000–32,800", "17–22", "≥ 65,000 seq/s"),
+}
+
+
+def nll_step(model, batch, nll: NLLLoss) -> torch.Tensor:
+    """NLL (position space) of one batch, the loss the throughput figures train with."""
+    disp = Gaussian2D.from_raw(model(batch.obs, batch.mask))
+    pos = disp.cumulate(batch.obs[:, :, -1], dim=2)
+    return nll(pos.mean, pos.cov, batch.fut, batch.step_mask)
+
+
+def trained(name: str) -> tuple[torch.nn.Module, torch.optim.Optimizer]:
+    """A fresh model in training mode and its Adam optimiser."""
+    torch.manual_seed(0)
+    model = build_model(name).train()
+    return model, torch.optim.Adam(model.parameters(), lr=1e-3)
+
+
+def run_micro_batches(model, optimizer, batches: list, accumulate: int) -> float:
+    """CPU seconds of this process (robust to a shared machine, with one thread) of forward +
+    NLL + backward over ``batches``, an Adam step every ``accumulate`` micro-batches and after
+    the last."""
+    nll = NLLLoss()
+    start = time.process_time()
+    for i, batch in enumerate(batches, 1):
+        nll_step(model, batch, nll).backward()
+        if i % accumulate == 0 or i == len(batches):
+            optimizer.step()
+            optimizer.zero_grad()
+    return time.process_time() - start
+
+
+def micro_batch_seconds(name: str, batches: list, accumulate: int) -> float:
+    """Mean seconds per micro-batch (after one warm-up micro-batch)."""
+    model, optimizer = trained(name)
+    run_micro_batches(model, optimizer, batches[:1], 1)
+    return run_micro_batches(model, optimizer, batches, accumulate) / len(batches)
+
+
+def train_loader(name: str, scenes) -> tuple[list, int]:
+    """The model's shuffled training micro-batches (its NLL regime's batch size and size
+    buckets) and micro-batches per optimiser step."""
+    optim = compose_config("train", [f"model={name}"]).model.train.nll
+    pool = optim.get("bucket_pool", 20)
+    batches = list(scene_loader(scenes, optim.batch_size, shuffle=True, seed=0, pool=pool))
+    return batches, int(optim.get("accumulate", 1))
+
+
+def as_trained(
+    scenes, seconds: float, repeats: int = 3, name: str = "dstigcn"
+) -> tuple[float, float]:
+    """Best of ``repeats`` windows (the machine may be shared): (pedestrian-sequences / s,
+    seconds per optimiser step) of model ``name`` at its configured micro-batches."""
+    batches, accumulate = train_loader(name, scenes)
+    steps = [batches[i : i + accumulate] for i in range(0, len(batches), accumulate)]
+    model, optimizer = trained(name)
+    run_micro_batches(model, optimizer, steps[0], accumulate)
+    best, i = (0.0, float("inf")), 0
+    for _ in range(repeats):
+        elapsed = n_seq = n_steps = 0
+        while elapsed < seconds / repeats:
+            step = steps[i % len(steps)]
+            elapsed += run_micro_batches(model, optimizer, step, accumulate)
+            n_seq += sum(int(b.mask.sum()) for b in step)
+            n_steps, i = n_steps + 1, i + 1
+        if n_seq / elapsed > best[0]:
+            best = (n_seq / elapsed, elapsed / n_steps)
+    return best
+
+
+def projection(parts: dict, per_set: int) -> None:
+    """Print the paper profile's projected training job-hours per seed, per architecture."""
+    times = {}  # (model, data, split) -> (s per micro-batch, micro-batches per epoch)
+    hours: dict[str, float] = {}
+    for name, loss, data, split in paper_cells():
+        key = (name, data, split)
+        if key not in times:
+            batches, accumulate = train_loader(name, parts[data, split]["train"])
+            sample = batches[:: max(1, len(batches) // per_set)][:per_set]
+            times[key] = (micro_batch_seconds(name, sample, accumulate), len(batches))
+        batch_s, epoch_batches = times[key]
+        hours[name] = (
+            hours.get(name, 0.0) + cell_training_seconds(name, loss, batch_s, epoch_batches) / 3600
+        )
+    print(
+        f"\nprojected paper profile, training only ({len(paper_cells())} cells, one seed, "
+        f"1 thread per job, CPU time of {per_set} micro-batches per training set)"
+    )
+    for name, h in hours.items():
+        print(f"  {name:14s} {h:8.1f} job-hours")
+    total = sum(hours.values())
+    print(f"  {'total':14s} {total:8.1f} job-hours per seed   target ≤ {PAPER_TARGET_H:.0f}")
 
 
 def throughput(name: str, batches: list, seconds: float) -> tuple[float, float]:
@@ -53,6 +162,9 @@ def main() -> None:
     parser.add_argument("--dataset", default="zara")
     parser.add_argument("--batch-size", type=int, default=128, help="scenes per step")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument(
+        "--project-batches", type=int, default=6, help="micro-batches timed per training set"
+    )
     args = parser.parse_args()
     data_dir = os.environ.get("CALIBRATION_DATA", "data/eth_ucy")
     torch.set_num_threads(args.threads)
@@ -61,10 +173,11 @@ def main() -> None:
         "split building (all windows of train/val/test; anchor: original 183–201 s for eth "
         "train windows + graphs; target ≤ 5 s)"
     )
+    all_parts = {}
     for dataset in ("eth", "hotel", "univ", "zara"):
         for split in ("in_distribution", "leave_one_out"):
             t0 = time.perf_counter()
-            parts = build_split(data_dir, dataset, split)
+            parts = all_parts[dataset, split] = build_split(data_dir, dataset, split)
             dt = time.perf_counter() - t0
             sizes = " ".join(f"{k}={v.num_sequences}" for k, v in parts.items())
             print(f"  {dataset:6s} {split:16s} {dt:6.2f} s   {sizes}")
@@ -81,6 +194,29 @@ def main() -> None:
     for name in ARCHITECTURES:
         seq_s, scene_s = throughput(name, batches, args.seconds)
         print(f"  {name:14s} {seq_s:10,.0f} {scene_s:10,.0f}   {ANCHORS.get(name, '')}")
+    seq_s, step_s = as_trained(scenes, args.seconds)
+    print(
+        f"\nDSTIGCN as trained on {args.dataset} (128 scenes per optimiser step in micro-batches "
+        f"of 32, CPU time): {seq_s:,.0f} seq/s, {step_s:.3f} s per step"
+    )
+    if args.dataset == "zara":
+        before_seq, before_step = DSTIGCN_BEFORE
+        print(
+            f"  before (349c58d): {before_seq:,.0f} seq/s, {before_step:.3f} s per step → "
+            f"{before_step / step_s:.2f}× per step (target ≥ 5×)"
+        )
+    print(
+        f"\nas trained on {args.dataset} (the paper's scenes per optimiser step, CPU time, "
+        "best of 3 windows)"
+    )
+    print(
+        f"  {'model':14s} {'seq/s':>10s} {'ms/step':>9s}   before (349c58d): seq/s, ms/step; goal"
+    )
+    for name, (seq_before, step_before, goal) in AS_TRAINED_BEFORE.items():
+        seq_s, step_s = as_trained(scenes, args.seconds, name=name)
+        before = f"{seq_before}, {step_before}; {goal}" if args.dataset == "zara" else ""
+        print(f"  {name:14s} {seq_s:10,.0f} {step_s * 1e3:9.1f}   {before}")
+    projection(all_parts, args.project_batches)
 
 
 if __name__ == "__main__":

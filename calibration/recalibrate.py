@@ -3,10 +3,12 @@
 ``python -m calibration.recalibrate ckpt=<best.ckpt> method=scale|scale_per_step|isotonic``
 fits the recalibrator (:mod:`calibration.recalibration`) on the checkpoint's validation
 windows, saves it beside the checkpoint (``<stem>.recal-<method>-<split>.json``), logs its
-scales to the checkpoint's MLflow run as params, and scores the test split in a new MLflow run
-tagged ``recalibration``, ``base_loss`` and ``parent_run`` (the cell's own run keeps its own
-test metrics). Everything of ``evaluate`` applies; ``evaluate`` and ``plan`` take
-``recalibration=<method>`` the same way. Published weights (``weights=``) come without a
+scales to the checkpoint's MLflow run as params, and scores the test split in a side run of
+the checkpoint's run (``tracking.side_run``: ``differs`` names the recalibration; tags
+``recalibration`` and ``base_loss``; files under ``<checkpoint folder>/eval/<what differs>``;
+the cell's own test metrics stay as they are). Everything of ``evaluate`` applies;
+``evaluate`` and ``plan`` take ``recalibration=<method>`` the same way (a planning joins the
+newest side run of the same recalibration). Published weights (``weights=``) come without a
 validation split of their own: pass ``fit_split=val`` or ``fit_split=train`` explicitly.
 """
 
@@ -19,17 +21,16 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+import calibration.planning.config  # noqa: F401 - registers planning/default for Hydra
 from calibration.config import user_errors_exit
 from calibration.recalibration import build, load
 
 FIT_SPLITS = ("val", "train")
-#: tags of the training run a recalibrated run does not inherit (they name the cell's own run)
-OWN_TAGS = ("cell_key", "cell_complete", "predictions", "plan_dir", "mlflow.runName")
 
 
 def planner_p_col(cfg: DictConfig) -> float:
     """The planner's collision probability: ``planning.planner.p_col``, or its default."""
-    from calibration.planning.mpc import PlannerConfig
+    from calibration.planning.config import PlannerConfig
 
     return float(OmegaConf.select(cfg, "planning.planner.p_col", default=PlannerConfig.p_col))
 
@@ -96,98 +97,58 @@ def recalibrator_path(
     return out_dir / f"{Path(cfg.weights).stem}.recal-{tail}.json"
 
 
-def side_tags(cfg: DictConfig) -> dict[str, str]:
-    """The tags that tell a recalibrated run of a checkpoint from its others."""
-    return {
-        "recalibration": cfg.recalibration,
-        "fit_split": fit_split(cfg),
-        "eval_dropout": str(bool(cfg.get("eval_dropout"))).lower(),
-    }
-
-
-def recalibrated_run(
-    tracking: dict, tracking_uri: str, tags: dict[str, str], extra: dict[str, str] | None = None
-) -> dict:
-    """The MLflow run of ``tracking``'s run recalibrated as ``tags`` say (one per parent and
-    tags, so evaluation and planning share it): found, or created with the parent's tags (none
-    of its cell bookkeeping) and ``extra``; returns its ``{"run_id", "tracking_uri"}``."""
-    import mlflow
-
-    client = mlflow.MlflowClient(tracking_uri=tracking_uri)
-    parent = client.get_run(tracking["run_id"])
-    tags = tags | {"parent_run": tracking["run_id"]}
-    query = " AND ".join(f"tags.{k} = '{v}'" for k, v in tags.items())
-    found = client.search_runs([parent.info.experiment_id], filter_string=query, max_results=1)
-    if found:
-        return {"run_id": found[0].info.run_id, "tracking_uri": tracking_uri}
-    inherited = {k: v for k, v in parent.data.tags.items() if k not in OWN_TAGS}
-    base = inherited.get("loss", "?")
-    method = tags["recalibration"]
-    run = client.create_run(
-        parent.info.experiment_id,
-        tags=inherited | {"base_loss": base, "loss": f"{base}+{method}"} | tags | (extra or {}),
-        run_name=f"{parent.info.run_name}-{method}",
-    )
-    client.set_terminated(run.info.run_id)
-    return {"run_id": run.info.run_id, "tracking_uri": tracking_uri}
+def recalibration_differs(cfg: DictConfig) -> dict[str, str]:
+    """What a recalibrated evaluation or planning changes (a side run's ``differs``):
+    ``recalibration``, and ``fit_split`` where it is not ``val``; empty without one."""
+    if not cfg.get("recalibration"):
+        return {}
+    method, split = check_options(cfg)
+    return {"recalibration": method} | ({"fit_split": split} if split != "val" else {})
 
 
 def check_options(cfg: DictConfig) -> tuple[str, str]:
     """``(method, fit split)`` of ``cfg``, refusing bad ones before any work."""
-
     build(cfg.recalibration)
     return cfg.recalibration, fit_split(cfg)
 
 
-def prepare(
-    cfg: DictConfig, predict, splits: dict, tracking: dict, out_dir: Path, ckpt: str | None
-):
-    """The recalibrator of ``cfg.recalibration`` for checkpoint ``ckpt`` (None: ``cfg.weights``)
-    — loaded, or fitted and saved — the tracking of the run its scores go to, and their
-    output folder."""
-
+def prepare(cfg: DictConfig, predict, splits: dict, out_dir: Path, ckpt: str | None):
+    """``(recalibrator, its file)`` of ``cfg.recalibration`` for checkpoint ``ckpt`` (None:
+    ``cfg.weights``, saved in ``out_dir``): loaded, or fitted on ``splits[fit split]`` and
+    saved."""
     method, split = check_options(cfg)
-    path = recalibrator_path(cfg, ckpt, out_dir, method, split)
+    path = recalibrator_path(cfg, ckpt, out_dir, method, split).resolve()
     if path.is_file():
-        recalibrator = load(path)
         print(f"recalibration {method}: loaded {path}")
-    else:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            recalibrator = fit(
-                method,
-                predict,
-                splits[split],
-                split,
-                cfg.get("batch_size", 64),
-                cfg.get("seed", 0),
-                bool(cfg.get("eval_dropout")),
-                **method_options(method, cfg),
-            )
-        for warning in caught:
-            print(f"warning: {warning.message}")
-        recalibrator.save(path)
-        info = recalibrator.fit_info
-        print(
-            f"recalibration {method} fitted on {info['points']} {split} points: scales "
-            f"{[round(s, 4) for s in recalibrator.scales]}, {split} mean |ΔESV| "
-            f"{info['mean_abs_desv_before']:.4f} → {info['mean_abs_desv_after']:.4f}; "
-            f"wrote {path}"
+        return load(path), path
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        recalibrator = fit(
+            method,
+            predict,
+            splits[split],
+            split,
+            cfg.get("batch_size", 64),
+            cfg.get("seed") or 0,
+            bool(cfg.get("eval_dropout")),
+            **method_options(method, cfg),
         )
-    uri = tracking.get("tracking_uri") or cfg.paths.tracking_uri
-    if tracking.get("run_id"):
-        log_params(uri, tracking["run_id"], recalibrator.params())
-        tracking = recalibrated_run(
-            tracking, uri, side_tags(cfg), {"recalibration_file": str(path.resolve())}
-        )
-    if not cfg.get("out_dir"):
-        out_dir = out_dir.with_name(f"{out_dir.name}-{method}")
-    return recalibrator, tracking, out_dir
+    for warning in caught:
+        print(f"warning: {warning.message}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    recalibrator.save(path)
+    info = recalibrator.fit_info
+    print(
+        f"recalibration {method} fitted on {info['points']} {split} points: scales "
+        f"{[round(s, 4) for s in recalibrator.scales]}, {split} mean |ΔESV| "
+        f"{info['mean_abs_desv_before']:.4f} → {info['mean_abs_desv_after']:.4f}; wrote {path}"
+    )
+    return recalibrator, path
 
 
-def prepare_planning(cfg: DictConfig, spec, tracking: dict, out_dir: Path):
-    """``plan``'s hook: ``spec`` with the recalibrator's per-step covariance scales, the run
-    the planning metrics go to, and their folder."""
+def planning_spec(cfg: DictConfig, spec):
+    """``plan``'s hook: ``spec`` (a checkpoint's) with the per-step covariance scales of
+    ``cfg.recalibration`` (the fit of the checkpoint's evaluation, or a new one)."""
     from dataclasses import replace
 
     from calibration import PRED_LEN
@@ -199,11 +160,9 @@ def prepare_planning(cfg: DictConfig, spec, tracking: dict, out_dir: Path):
         raise ValueError("recalibration= plans a trained predictor: pass ckpt=<checkpoint>.")
     module = load_forecaster(spec.checkpoint)
     splits = build_split(str(cfg.paths.data_dir), **module.hparams.meta["data"])
-    recalibrator, tracking, out_dir = prepare(
-        cfg, module, splits, tracking, out_dir, spec.checkpoint
-    )
+    recalibrator, _ = prepare(cfg, module, splits, Path(spec.checkpoint).parent, spec.checkpoint)
     scales = recalibrator.step_scales(PRED_LEN, torch.float64).tolist()
-    return replace(spec, cov_scales=tuple(scales)), tracking, out_dir
+    return replace(spec, cov_scales=tuple(scales))
 
 
 def log_params(tracking_uri: str, run_id: str, params: dict[str, str]) -> None:
@@ -222,8 +181,10 @@ def log_params(tracking_uri: str, run_id: str, params: dict[str, str]) -> None:
 
 @hydra.main(config_path="../configs", config_name="recalibrate", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    from calibration.console import route_logging
     from calibration.evaluate import evaluate
 
+    route_logging(cfg)
     with user_errors_exit():
         evaluate(cfg)
 

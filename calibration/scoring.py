@@ -1,8 +1,8 @@
 """Score a predictor on a split's scenes and collect its predictions for export.
 
-Metrics (flat keys): ``test/ade``, ``test/fde`` (mean trajectory), ``test/bon_ade``,
-``test/bon_fde`` (best of ``n_samples``), ``test/desv_{1,2,3}``, ``test/mean_abs_desv`` and
-``test/nll`` (in the configured space).
+Metrics (flat keys, the ``test`` group of :mod:`calibration.registry`): ``test/ade``,
+``test/fde`` (mean trajectory), ``test/bon_ade``, ``test/bon_fde`` (best of ``n_samples``),
+``test/desv_{1,2,3}``, ``test/mean_abs_desv`` and ``test/nll`` (in the configured space).
 
 Dropout at scoring (``dropout=True``, the ``eval_dropout`` option): the predictor's dropout
 layers (``nn.Dropout*``, and DSTIGCN's ``always_dropout`` flag) stay active while every other
@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 from torch import Tensor, nn
+from torchmetrics import MeanMetric
 
 from calibration.data.datamodule import scene_loader
 from calibration.data.windows import SceneSet
@@ -94,7 +95,7 @@ def _score(predict, scenes, space, batch_size, n_samples, seed, recalibrator):
     loader = scene_loader(scenes, batch_size, shuffle=False)
     esv, ade, fde = DeltaESV(), ADE(), FDE()
     bon = BestOfN(n=n_samples, generator=seed)
-    nll, nll_sum, nll_count = NLLLoss(), 0.0, 0
+    nll, nll_mean = NLLLoss(), MeanMetric()
     rows: dict[str, list[np.ndarray]] = {
         k: []
         for k in ("obs", "gt", "pos_mean", "pos_cov", "disp_mean", "disp_cov", "scene", "ped_id")
@@ -111,9 +112,7 @@ def _score(predict, scenes, space, batch_size, n_samples, seed, recalibrator):
         ade.update(pos.mean, batch.fut, batch.mask)
         fde.update(pos.mean, batch.fut, batch.mask)
         bon.update(disp.mean, disp.cov, batch.obs[:, :, -1], batch.fut, batch.mask)
-        n_valid = int(step_mask.sum())
-        nll_sum += float(nll(gauss.mean, gauss.cov, target, step_mask)) * n_valid
-        nll_count += n_valid
+        nll_mean.update(nll(gauss.mean, gauss.cov, target, step_mask), weight=step_mask.sum())
         m = batch.mask
         for key, value in (
             ("obs", batch.obs),
@@ -131,7 +130,7 @@ def _score(predict, scenes, space, batch_size, n_samples, seed, recalibrator):
     metrics |= {
         "test/ade": float(ade.compute()),
         "test/fde": float(fde.compute()),
-        "test/nll": nll_sum / nll_count,
+        "test/nll": float(nll_mean.compute()),  # per (pedestrian, step), as val/nll
     }
     predictions = {k: np.concatenate(v) for k, v in rows.items()}
     predictions["scene_source"] = scenes.sources[predictions["scene"]]

@@ -4,10 +4,12 @@ Each Hydra job is one study *cell* (architecture × loss × dataset × split × 
 profile). A cell is identified by a key hashed from everything that changes its model; its
 MLflow run carries the key as tag ``cell_key``. Re-running a sweep
 
-- skips a cell whose run is FINISHED and tagged ``cell_complete`` (and planned, if asked);
+- skips a cell whose run is FINISHED and tagged ``cell_complete`` (and planned under each of
+  ``study.protocols``, if asked);
 - resumes an interrupted training from its ``last.ckpt`` in the same run;
-- evaluates / plans a trained cell that lacks test / planning metrics;
-- never reuses a run that failed before writing any checkpoint (a new run is started).
+- evaluates / plans a trained cell that lacks test / planning metrics (per protocol);
+- never reuses a run that failed before writing any checkpoint (a new run is started);
+- refuses a cell whose run diverged (the same settings would diverge again).
 """
 
 from __future__ import annotations
@@ -21,19 +23,19 @@ import hydra
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from calibration.tracking import prepare_tracking_uri
+from calibration.config import compose_config, user_errors_exit
+from calibration.console import route_logging, say, study_cell
+from calibration.planning.config import metric_prefix
+from calibration.tracking import prepare_experiment, prepare_tracking_uri
 from calibration.train import module_options
 
 
 class PrepareTrackingStore(Callback):
-    """Hydra callback: create / migrate the MLflow store once before parallel jobs start
-    (concurrent first use of a new sqlite database races on its schema migrations)."""
+    """Hydra callback: create / migrate the MLflow store and the experiment once before
+    parallel jobs start (each job would also do it under the store's lock)."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        import mlflow
-
-        uri = prepare_tracking_uri(config.paths.tracking_uri)
-        mlflow.MlflowClient(tracking_uri=uri).search_experiments()
+        prepare_experiment(config.paths.tracking_uri, config.paths.mlflow_experiment)
 
     def on_run_start(self, config: DictConfig, **kwargs) -> None:
         self.on_multirun_start(config)
@@ -79,20 +81,19 @@ def resumable_checkpoint(run) -> str | None:
 
 
 def evaluation_config(cfg: DictConfig, ckpt: str) -> DictConfig:
-    """An ``evaluate`` config for ``ckpt`` with this job's paths."""
-    return OmegaConf.create(
-        {
-            "ckpt": ckpt,
-            "weights": None,
-            "out_dir": None,
-            "space": None,
-            "batch_size": cfg.study.eval_batch_size,
-            "samples": cfg.study.samples,
-            "seed": cfg.seed,
-            "eval_dropout": cfg.study.eval_dropout,
-            "paths": OmegaConf.to_container(cfg.paths, resolve=True),
-        }
-    )
+    """The composed ``evaluate`` config of ``ckpt`` (its own evaluation) with this job's paths
+    and batch size."""
+    evaluation = compose_config("evaluate", [f"batch_size={cfg.study.eval_batch_size}"])
+    evaluation.ckpt = ckpt
+    evaluation.paths = OmegaConf.to_container(cfg.paths, resolve=True)
+    return evaluation
+
+
+def stale(run) -> bool:
+    """Whether the run's ``test/*`` scored another checkpoint than its current best (its
+    training was resumed after the evaluation)."""
+    tags = run.data.tags
+    return "eval_step" in tags and "best_step" in tags and tags["eval_step"] != tags["best_step"]
 
 
 def run_cell(cfg: DictConfig) -> str:
@@ -108,95 +109,110 @@ def run_cell(cfg: DictConfig) -> str:
     run = latest_cell_run(client, cfg.paths.mlflow_experiment, key)
     cell = f"{cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/{cfg.split.name}/seed {cfg.seed}"
 
+    protocols = cfg.study.protocols if cfg.study.plan else ()
+
+    def planned(r, protocol: str) -> bool:  # the tag is written last (older runs lack it)
+        return r.data.tags.get(f"{metric_prefix(protocol)}_protocol") == protocol
+
     def done(r) -> bool:
-        tags, metrics = r.data.tags, r.data.metrics
         return (
             r.info.status == "FINISHED"
-            and tags.get("cell_complete") == "true"
-            and (not cfg.study.plan or "plan/success_rate" in metrics)
+            and r.data.tags.get("cell_complete") == "true"
+            and not stale(r)
+            and all(planned(r, p) for p in protocols)
         )
 
     if run is not None and done(run):
-        print(f"skip {cell}: finished in run {run.info.run_id}")
-        recalibrated_rows(cfg, run.data.tags["ckpt_best"])
+        say(f"skip {cell}: finished in run {run.info.run_id}")
+        recalibrated_rows(cfg, run.data.tags["ckpt_best"], protocols)
         return run.info.run_id
+    if run is not None and run.data.tags.get("failure", "").startswith("diverged"):
+        raise ValueError(
+            f"run {run.info.run_id} {run.data.tags['failure']}; the same settings would "
+            "diverge again: change them (a new cell) or delete that run."
+        )
     best = run.data.tags.get("ckpt_best") if run is not None else None
     if best and not readable(best):
-        print(
+        say(
             f"cell {cell}: checkpoint {best} of run {run.info.run_id} is missing or corrupted; "
-            "that run is marked FAILED and the cell is trained again in a new run"
+            "that run is marked incomplete and the cell is trained again in a new run"
         )
         client.set_tag(run.info.run_id, "cell_error", f"unreadable checkpoint {best}")
         client.set_tag(run.info.run_id, "cell_complete", "false")
-        client.update_run(run.info.run_id, status="FAILED")
         run = None
     if run is None or "ckpt_best" not in run.data.tags:
         resume = resumable_checkpoint(run) if run is not None else None
         train_cfg = cfg.copy()
         OmegaConf.update(train_cfg, "ckpt_path", resume)
-        print(f"{'resume' if resume else 'train'} {cell}")
+        say(f"{'resume' if resume else 'train'} {cell}")
         run_id = train(train_cfg, extra_tags={"cell_key": key})["run_id"]
         run = client.get_run(run_id)
+    else:
+        say(f"finish {cell}: evaluate / plan run {run.info.run_id}")
     run_id, tags = run.info.run_id, run.data.tags
-    if "test/mean_abs_desv" not in run.data.metrics:
+    rescore = stale(run)  # trained on after its evaluation: score and plan best.ckpt again
+    if "test/mean_abs_desv" not in run.data.metrics or rescore:
         evaluate(evaluation_config(cfg, tags["ckpt_best"]))
-    if cfg.study.plan and "plan/success_rate" not in client.get_run(run_id).data.metrics:
-        from calibration.plan import plan_checkpoint
+    current = client.get_run(run_id)
+    for protocol in protocols:
+        if rescore or not planned(current, protocol):
+            from calibration.plan import plan_checkpoint
 
-        plan_checkpoint(cfg, tags["ckpt_best"], cfg.data.name)
+            plan_checkpoint(cfg, tags["ckpt_best"], cfg.data.name, protocol)
     client.set_tag(run_id, "cell_complete", "true")
     client.update_run(run_id, status="FINISHED")
-    recalibrated_rows(cfg, tags["ckpt_best"])
+    recalibrated_rows(cfg, tags["ckpt_best"], protocols)
     return run_id
 
 
-def recalibrated_rows(cfg: DictConfig, ckpt: str) -> None:
+def recalibrated_rows(cfg: DictConfig, ckpt: str, protocols) -> None:
     """The cell's post-hoc rows: each of ``study.recalibrations`` (for cells whose loss is in
-    ``study.recalibrate_losses``) scored, and planned, in its own run, once."""
+    ``study.recalibrate_losses``) scored, and planned under ``protocols``, in one side run of
+    the cell's run (``tracking.side_run``, which planning joins), tagged ``cell_complete``."""
     import mlflow
 
     from calibration.evaluate import evaluate
     from calibration.forecaster import read_tracking
-    from calibration.recalibrate import recalibrated_run, side_tags
+    from calibration.plan import plan_checkpoint
+    from calibration.recalibrate import recalibration_differs
+    from calibration.tracking import find_side_run
 
     if cfg.loss.name not in cfg.study.recalibrate_losses:
         return
-    uri = prepare_tracking_uri(cfg.paths.tracking_uri)
+    tracking = read_tracking(ckpt)
+    uri = prepare_tracking_uri(tracking.get("tracking_uri") or cfg.paths.tracking_uri)
     client = mlflow.MlflowClient(tracking_uri=uri)
     for method in cfg.study.recalibrations:
         eval_cfg = evaluation_config(cfg, ckpt)
         eval_cfg.recalibration = method
-        side = recalibrated_run(read_tracking(ckpt), uri, side_tags(eval_cfg))["run_id"]
-        if client.get_run(side).data.tags.get("cell_complete") == "true":
+        differs = recalibration_differs(eval_cfg)
+        side = find_side_run(uri, tracking["run_id"], differs)
+        if side is not None and client.get_run(side).data.tags.get("cell_complete") == "true":
             continue
-        print(f"recalibration {method} of {ckpt}")
-        evaluate(eval_cfg)
-        if cfg.study.plan:
-            from calibration.plan import plan_checkpoint
-
-            plan_cfg = cfg.copy()
-            with open_dict(plan_cfg):
-                plan_cfg.recalibration = method
-                plan_cfg.eval_dropout = cfg.study.eval_dropout  # the same fit, the same run
-            plan_checkpoint(plan_cfg, ckpt, cfg.data.name)
-        client.set_tag(side, "cell_complete", "true")
-        client.update_run(side, status="FINISHED")
+        say(f"recalibration {method} of {ckpt}")
+        if side is None or "test/mean_abs_desv" not in client.get_run(side).data.metrics:
+            evaluate(eval_cfg)
+        plan_cfg = cfg.copy()
+        with open_dict(plan_cfg):
+            plan_cfg.recalibration = method
+        for protocol in protocols:
+            plan_checkpoint(plan_cfg, ckpt, cfg.data.name, protocol)
+        client.set_tag(find_side_run(uri, tracking["run_id"], differs), "cell_complete", "true")
 
 
 @hydra.main(config_path="../configs", config_name="study", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     """One cell; a failure is reported and leaves the cell incomplete, so the rest of a sweep
     goes on and a re-run picks the cell up again."""
-    try:
-        run_cell(cfg)
-    except Exception as err:  # noqa: BLE001 - any failure of one cell must not stop the sweep
-        print(
-            f"error in cell {cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/"
-            f"{cfg.split.name}/seed {cfg.seed}: {type(err).__name__}: {err}",
-            file=sys.stderr,
-        )
-        if not cfg.study.keep_going:
-            sys.exit(1)
+    route_logging(cfg)
+    name = f"{cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/{cfg.split.name}/seed {cfg.seed}"
+    with user_errors_exit(), study_cell(cfg, name) as cell:  # SIGTERM / SIGINT: non-zero
+        try:
+            cell.done(run_cell(cfg))
+        except Exception as err:  # noqa: BLE001 - any failure of one cell must not stop the sweep
+            cell.failed(err)
+            if not cfg.study.keep_going:
+                sys.exit(1)
 
 
 if __name__ == "__main__":

@@ -12,16 +12,20 @@ trainer:
 
 study:
   plan: false                 # plan the cell with the MPC after evaluation (Table III)
+  protocols: [paper, strict]  # planned under each (paper: Table III; strict: its twin table)
   max_scenarios: ${profile.plan_max_scenarios}
-  samples: 20                 # best-of-N
   eval_batch_size: 64
-  eval_dropout: false         # score with dropout active (as the original DSTIGCN); tag eval_dropout
-  recalibrations: []          # post-hoc rows of a cell, e.g. [scale, isotonic] (own runs, no training)
+  recalibrations: []          # post-hoc rows of a cell, e.g. [scale, isotonic] (side runs, no training)
   recalibrate_losses: [nll]   # the losses whose cells get those rows
   keep_going: true            # a failed cell is reported, the sweep goes on
 
 hydra:
+  hydra_logging:
+    root:
+      level: ${log_level:${verbose}}   # the launcher's job list only with verbose=true
   callbacks:
+    progress:                 # cells-done / cells-total and the time left in each end line
+      _target_: calibration.console.SweepProgress
     tracking_store:
       _target_: calibration.study.PrepareTrackingStore
   sweep:

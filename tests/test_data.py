@@ -1,4 +1,5 @@
-"""Parser validation, window counts on the real files, split disjointness, batching."""
+"""Parser validation, window counts on the real files, split disjointness, batching (on the
+synthetic tree unless a test says real data)."""
 
 from __future__ import annotations
 
@@ -63,8 +64,8 @@ def test_windows_need_all_twenty_frames_and_two_pedestrians():
         ("zara2", 921, 5833),
     ],
 )
-def test_leave_one_out_test_windows_match_reference_counts(data_dir, dataset, windows, sequences):
-    test = build_split(data_dir, dataset, "leave_one_out")["test"]
+def test_leave_one_out_test_windows_match_reference_counts(real_data, dataset, windows, sequences):
+    test = build_split(real_data, dataset, "leave_one_out")["test"]
     assert (len(test), test.num_sequences) == (windows, sequences)
 
 
@@ -120,8 +121,8 @@ def test_batches_pad_whole_scenes(data_dir):
     assert (batch.ped_ids[~batch.mask] == -1).all()
 
 
-def test_download_from_a_folder_verifies_every_file(data_dir, tmp_path):
-    download(str(data_dir), tmp_path)
+def test_download_from_a_folder_verifies_every_file(real_data, tmp_path):
+    download(str(real_data), tmp_path)  # the sums are pinned to the real files
     assert all((tmp_path / name).is_file() for name in pinned_sums())
     (tmp_path / "all_data" / "biwi_eth.txt").write_text("tampered\n")
     bad_source = tmp_path / "bad"
@@ -148,3 +149,24 @@ def test_size_buckets_cover_every_scene_once_and_cut_padding(data_dir):
         len(rng[i : i + 16]) * sizes[rng[i : i + 16]].max() for i in range(0, len(rng), 16)
     )
     assert padded < 0.8 * random_padded
+
+
+def test_whole_epoch_buckets_pad_least(real_data):
+    """``pool=None`` sorts the whole epoch: every scene once, less padding of N² than pools
+    of 20 batches, still reshuffled per epoch; a pool < 1 is refused."""
+    from calibration.data.datamodule import SizeBucketSampler
+
+    sizes = np.diff(build_split(real_data, "hotel", "leave_one_out")["train"].ptr)
+
+    def cost(pool, epoch=0):
+        sampler = SizeBucketSampler(sizes, 32, shuffle=True, seed=0, pool=pool)
+        sampler.set_epoch(epoch)
+        batches = list(sampler)
+        assert sorted(i for b in batches for i in b) == list(range(len(sizes)))
+        return sum(len(b) * sizes[b].max() ** 2 for b in batches), batches
+
+    whole, batches = cost(None)
+    assert whole < 0.9 * cost(20)[0] and whole < 1.1 * (sizes**2).sum()
+    assert cost(None, epoch=1)[1] != batches
+    with pytest.raises(ValueError, match="bucket_pool must be"):
+        SizeBucketSampler(sizes, 32, shuffle=True, pool=0)

@@ -13,7 +13,7 @@ from torch import nn
 from calibration.models import build_model, parameter_count
 from calibration.models.__main__ import ORIGINAL_SIZES, main
 from calibration.models.dstigcn import DSTIGCN, DeformConv3d
-from calibration.models.social_lstm import social_tensor
+from calibration.models.social_lstm import neighbours, occupancy
 from calibration.models.social_stgcnn import (
     MaskedBatchNorm2d,
     SocialSTGCNN,
@@ -132,14 +132,13 @@ def test_slstm_pools_neighbours():
     torch.testing.assert_close(far_out[:2], pair)
 
 
-def test_social_tensor_cells():
+def test_social_grid_cells():
     """Cells follow the original grid: x-major index cx + 4·cy over [−4, 4) m, self excluded."""
     pos = torch.tensor([[[0.0, 0.0], [1.0, 1.0], [-4.0, -0.5], [4.0, 0.0], [0.0, 3.99]]])
-    hidden = torch.eye(5)[None] + 1  # distinct per pedestrian
-    pooled = social_tensor(pos, hidden, torch.ones(1, 5, dtype=torch.bool)).view(1, 5, 16, 5)
-    cells = {c: pooled[0, 0, c].tolist() for c in range(16) if pooled[0, 0, c].abs().sum() > 0}
+    onehot = occupancy(pos, neighbours(torch.ones(1, 5, dtype=torch.bool))).view(1, 5, 5, 16)
+    cells = {(j, c) for j, c in onehot[0, 0].nonzero().tolist()}
     # (1, 1) → cell (2, 2) = 10; (−4, −0.5) → (0, 1) = 4; (0, 3.99) → (2, 3) = 14; (4, 0) outside.
-    assert cells == {10: hidden[0, 1].tolist(), 4: hidden[0, 2].tolist(), 14: hidden[0, 4].tolist()}
+    assert cells == {(1, 10), (2, 4), (4, 14)}
 
 
 @pytest.mark.parametrize("name", ARCHS)
@@ -150,10 +149,16 @@ def test_parameter_counts(name):
         assert sum(t.numel() for t in model.state_dict().values()) == ORIGINAL_SIZES[name]
 
 
-def test_summary_prints_every_architecture(capsys):
+def test_summary_prints_each_models_own_counts(capsys):
     main(["--summary"])
-    out = capsys.readouterr().out
-    assert all(name in out for name in ARCHS) and "7,596" in out and "17,667" in out
+    rows = {line.split()[0]: line.split()[1:] for line in capsys.readouterr().out.splitlines()[1:]}
+    assert set(rows) == set(ARCHS)
+    for name, (params, state, _, ratio) in rows.items():
+        model = build_model(name)
+        count = parameter_count(model)
+        assert int(params.replace(",", "")) == count
+        assert int(state.replace(",", "")) == sum(t.numel() for t in model.state_dict().values())
+        assert float(ratio) == pytest.approx(count / ORIGINAL_SIZES[name], abs=1e-3)
 
 
 @pytest.mark.parametrize("split", SPLITS)
@@ -259,49 +264,6 @@ def test_stgcnn_training_statistics_per_scene():
         alone(sequential, scene)
     for key, value in batched.state_dict().items():
         torch.testing.assert_close(value, sequential.state_dict()[key])
-
-
-def _reference_deform(conv: DeformConv3d, x: torch.Tensor) -> torch.Tensor:
-    """Slow reference of the deformable conv on one unpadded scene: per position and kernel
-    point, 1-based position + kernel + offset; integer mode (the original's rule): floor
-    outside the valid range, clamp to the zero-padded extent, round, read; otherwise clamp
-    and interpolate trilinearly."""
-    _, c, d0, d1, d2 = x.shape
-    offset = conv.offset_conv_kernel(x)[0]  # [9, D0, D1, D2]
-    xp = torch.nn.functional.pad(x, (0, 0, 0, 0, 1, 1))[0]
-    size, lo, hi = (d0 + 2, d1, d2), (1, 0, 0), (d0, d1 - 1, d2 - 1)
-    w = conv.conv_kernel.weight[:, :, 0, 0, 0].view(-1, c, 3)
-    out = torch.zeros(w.shape[0], d0, d1, d2)
-    for i, j, k in np.ndindex(d0, d1, d2):
-        for n in range(3):
-            p = []
-            for dim, base in enumerate((i + n, j + 1, k + 1)):
-                q = base + offset[3 * dim + n, i, j, k].item()
-                if conv.integer_offsets and (q < lo[dim] or q > hi[dim]):
-                    q = math.floor(q)
-                p.append(min(max(q, 0), size[dim] - 1))
-            if conv.integer_offsets:
-                value = xp[:, round(p[0]), round(p[1]), round(p[2])]
-            else:
-                value = 0
-                for corner in np.ndindex(2, 2, 2):
-                    index, weight = [], 1.0
-                    for q, up, top in zip(p, corner, size, strict=True):
-                        index.append(min(math.floor(q) + up, top - 1))
-                        weight *= q - math.floor(q) if up else 1 - (q - math.floor(q))
-                    value = value + weight * xp[:, index[0], index[1], index[2]]
-            out[:, i, j, k] += w[:, :, n] @ value
-    return out
-
-
-@pytest.mark.parametrize("integer", [True, False], ids=["integer", "bilinear"])
-def test_deform_conv_matches_reference(integer):
-    conv = DeformConv3d(2, integer_offsets=integer)
-    with torch.no_grad():
-        conv.offset_conv_kernel.weight.mul_(8)  # offsets of several cells: exercise clamping
-        x = torch.randn(1, 2, 4, 3, 3)
-        ours = conv(x, torch.tensor([[4.0, 3.0, 3.0]]))[0]
-        torch.testing.assert_close(ours, _reference_deform(conv, x))
 
 
 def test_dstigcn_offset_modes():

@@ -1,4 +1,5 @@
-"""Tiny train → checkpoint → resume → evaluate on real data, and CLI errors for bad input."""
+"""Tiny train → checkpoint → resume → evaluate on the synthetic tree, published weights on the
+real data, and CLI errors for bad input."""
 
 from __future__ import annotations
 
@@ -11,22 +12,14 @@ import numpy as np
 import pytest
 import torch
 
+from calibration import registry
 from calibration.config import compose_config
+from calibration.data.splits import build_split
 from calibration.evaluate import evaluate
 from calibration.forecaster import CheckpointError, load_forecaster, load_predictor
 from calibration.train import train
 
-METRIC_KEYS = {
-    "test/ade",
-    "test/fde",
-    "test/bon_ade",
-    "test/bon_fde",
-    "test/desv_1",
-    "test/desv_2",
-    "test/desv_3",
-    "test/mean_abs_desv",
-    "test/nll",
-}
+METRIC_KEYS = set(registry.keys("test"))
 
 
 def overrides(tmp_path, tracking_uri, data_dir, *extra):
@@ -36,6 +29,7 @@ def overrides(tmp_path, tracking_uri, data_dir, *extra):
         f"paths.data_dir={data_dir}",
         "data=eth",
         "profile.max_epochs=1",
+        "divergence.max_ade_ratio=50",  # a few batches leave a model far from trained
         "model.net.hidden_size=16",
         "model.net.embedding_size=8",
         *extra,
@@ -70,7 +64,8 @@ def test_train_resume_evaluate(tmp_path, tracking_uri, data_dir, loss, space):
     assert set(metrics) == METRIC_KEYS and all(np.isfinite(list(metrics.values())))
     assert json.loads((out / "metrics.json").read_text()) == metrics
     pred = np.load(out / "predictions.npz")
-    assert pred["pos_cov"].shape == (110, 12, 2, 2) and str(pred["space"]) == space
+    n_test = build_split(data_dir, "eth", "in_distribution")["test"].num_sequences
+    assert pred["pos_cov"].shape == (n_test, 12, 2, 2) and str(pred["space"]) == space
     np.testing.assert_allclose(
         pred["pos_mean"][:, 0], pred["obs"][:, -1] + pred["disp_mean"][:, 0], atol=1e-5
     )
@@ -105,7 +100,7 @@ def test_same_seed_same_numbers(tmp_path, tracking_uri, data_dir):
 
 
 def test_published_social_stgcnn_eth_weights_score_like_the_original(
-    tmp_path, tracking_uri, data_dir, reference
+    tmp_path, tracking_uri, real_data, reference
 ):
     """The original code gives best-of-20 0.725–0.737 / 1.205–1.231 with these weights."""
     metrics = evaluate(
@@ -117,7 +112,7 @@ def test_published_social_stgcnn_eth_weights_score_like_the_original(
                 "data=eth",
                 "split=leave_one_out",
                 f"out_dir={tmp_path}",
-                f"paths.data_dir={data_dir}",
+                f"paths.data_dir={real_data}",
                 f"paths.tracking_uri={tracking_uri}",
             ],
         )
@@ -141,10 +136,6 @@ def test_foreign_checkpoints_are_refused(tmp_path):
     garbage.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="not a readable checkpoint"):
         load_forecaster(garbage)
-
-
-def run_cli(*args, env_data=None):
-    return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True)
 
 
 @pytest.mark.parametrize(
@@ -172,7 +163,7 @@ def test_cli_bad_input_is_one_clear_error(tmp_path, args, phrase, monkeypatch):
 
 @pytest.mark.parametrize("arch", ["vlstm", "slstm", "social_stgcnn", "dstigcn"])
 @pytest.mark.parametrize("loss", ["nll", "mhd", "cdf"])
-def test_every_architecture_and_loss_takes_an_optimiser_step_on_real_data(data_dir, arch, loss):
+def test_every_architecture_and_loss_takes_an_optimiser_step(data_dir, arch, loss):
     from calibration.data.datamodule import SceneDataset, collate_scenes
     from calibration.data.splits import build_split
     from calibration.forecaster import Forecaster
@@ -187,9 +178,7 @@ def test_every_architecture_and_loss_takes_an_optimiser_step_on_real_data(data_d
     optimizer = optimizer["optimizer"] if isinstance(optimizer, dict) else optimizer
     before = [p.detach().clone() for p in module.parameters()]
     module.train()
-    disp, pos, _ = module.distributions(batch)
-    gauss, target = module.in_space(batch, disp, pos)
-    loss_value = module.criterion(gauss.mean, gauss.cov, target, batch.step_mask)
+    loss_value = module.training_step(batch, 0)
     optimizer.zero_grad()
     loss_value.backward()
     assert torch.isfinite(loss_value)
@@ -219,3 +208,24 @@ def test_lstms_can_also_score_the_observed_transitions(data_dir, arch):
         losses.append(module.training_step(batch, 0))
     torch.testing.assert_close(horizons[0], horizons[1])  # the horizon is unchanged
     assert not torch.isclose(losses[0], losses[1])  # the observed steps enter the loss
+
+
+def test_val_nll_and_test_nll_average_the_same_entries(data_dir):
+    """Both are means over (pedestrian, step): batching the scenes differently changes neither."""
+    import lightning as L
+
+    from calibration.data.datamodule import scene_loader
+    from calibration.forecaster import Forecaster
+    from calibration.scoring import score
+    from calibration.train import module_options
+
+    cfg = compose_config("train", ["model.net.hidden_size=16", "model.net.embedding_size=8"])
+    torch.manual_seed(0)
+    module = Forecaster(**module_options(cfg)).eval()
+    scenes = build_split(data_dir, "eth", "in_distribution")["test"]
+    trainer = L.Trainer(
+        logger=False, enable_progress_bar=False, enable_model_summary=False, accelerator="cpu"
+    )
+    (val,) = trainer.validate(module, scene_loader(scenes, 7, shuffle=False), verbose=False)
+    metrics, _ = score(module, scenes, "position", batch_size=64)
+    assert val["val/nll"] == pytest.approx(metrics["test/nll"], rel=1e-5)

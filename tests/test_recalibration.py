@@ -132,11 +132,11 @@ def test_fitted_on_validation_windows_only(zara, tmp_path):
         }
     )
     ckpt = str(tmp_path / "best.ckpt")
-    recal, tracking, out_dir = prepare(cfg, predict, splits, {}, tmp_path / "eval", ckpt)
+    recal, path = prepare(cfg, predict, splits, tmp_path / "eval", ckpt)
     assert recal.scales == fit("scale", predict, zara["val"], "val").scales
     assert recal.scales != fit("scale", predict, zara["test"], "val").scales  # a leak's value
-    assert recal.fit_info["split"] == "val" and tracking == {} and out_dir.name == "eval-scale"
-    assert (tmp_path / "best.recal-scale-val.json").is_file()  # saved beside the checkpoint
+    assert recal.fit_info["split"] == "val"
+    assert path == tmp_path / "best.recal-scale-val.json" and path.is_file()  # beside the ckpt
 
 
 def test_recalibrated_scores_keep_ade_and_match_the_fit(zara):
@@ -158,8 +158,9 @@ def test_recalibrated_scores_keep_ade_and_match_the_fit(zara):
 
 
 def test_recalibrate_a_checkpoint_end_to_end(tmp_path, tracking_uri, data_dir):
-    """Train a tiny cell, score it, recalibrate it: a new run with the cell's tags plus
-    ``recalibration`` / ``base_loss``, params on the cell's run, whose test metrics stay."""
+    """Train a tiny cell, score it, recalibrate it: a side run of the cell's run (``side_of``,
+    ``differs``, ``recalibration`` / ``base_loss``), files under ``eval/<what differs>``,
+    params on the cell's run, whose test metrics stay."""
     import mlflow
 
     from calibration.config import compose_config
@@ -194,19 +195,24 @@ def test_recalibrate_a_checkpoint_end_to_end(tmp_path, tracking_uri, data_dir):
     scales = cell.data.params["recal/isotonic-p0.2/val/scales"].split(",")
     assert len(scales) == 12
     (side,) = client.search_runs(
-        [cell.info.experiment_id], filter_string=f"tags.parent_run = '{trained['run_id']}'"
+        [cell.info.experiment_id], filter_string=f"tags.side_of = '{trained['run_id']}'"
     )
     tags = side.data.tags
     assert tags["recalibration"] == "isotonic" and tags["base_loss"] == "nll"
-    assert tags["loss"] == "nll+isotonic" and "cell_key" not in tags
+    assert tags["differs"] == "recalibration=isotonic" and tags["loss"] == "nll"
+    assert "cell_key" not in tags
+    folder = Path(ckpt).parent / "eval" / "recalibration-isotonic"
+    assert tags["predictions"] == str((folder / "predictions.npz").resolve())
     assert tags["arch"] == "vlstm" and tags["dataset"] == "eth"
     assert side.data.metrics["test/mean_abs_desv"] == pytest.approx(
         recalibrated["test/mean_abs_desv"]
     )
     saved = load(tags["recalibration_file"])
     assert [f"{s:.6g}" for s in saved.scales] == scales
-    evaluate(cfg)  # again: the saved recalibrator is loaded, the same run receives the scores
-    assert len(client.search_runs([cell.info.experiment_id])) == 2
+    again = evaluate(cfg)  # the saved recalibrator is loaded: the same scores, a new side run
+    assert again["test/mean_abs_desv"] == recalibrated["test/mean_abs_desv"]
+    assert list(Path(ckpt).parent.glob("*.json")) == [Path(tags["recalibration_file"])]
+    assert len(client.search_runs([cell.info.experiment_id])) == 3
 
 
 def test_published_weights_need_an_explicit_fit_split(data_dir, reference):
@@ -239,11 +245,13 @@ def test_planner_sees_the_scaled_covariances():
 
 
 def test_study_adds_the_post_hoc_rows_once(tmp_path, tracking_uri, data_dir):
-    """``study.recalibrations``: the NLL cell gets a complete ``nll+scale`` run with test and
-    planning metrics; a rerun adds nothing."""
+    """``study.recalibrations``: the NLL cell gets one complete side run (``recalibration=scale``)
+    with test and planning metrics under both protocols, which the report counts as the row
+    ``nll+scale``; a rerun adds nothing."""
     import mlflow
 
     from calibration.config import compose_config
+    from calibration.reporting.runs import load_runs
     from calibration.study import run_cell
 
     cfg = compose_config(
@@ -267,11 +275,12 @@ def test_study_adds_the_post_hoc_rows_once(tmp_path, tracking_uri, data_dir):
     cell = run_cell(cfg)
     client = mlflow.MlflowClient(tracking_uri)
     (side,) = client.search_runs(
-        [client.get_run(cell).info.experiment_id], f"tags.parent_run = '{cell}'"
+        [client.get_run(cell).info.experiment_id], f"tags.side_of = '{cell}'"
     )
     assert side.info.status == "FINISHED" and side.data.tags["cell_complete"] == "true"
-    assert side.data.tags["loss"] == "nll+scale"
-    assert {"test/mean_abs_desv", "plan/success_rate"} <= set(side.data.metrics)
+    assert side.data.tags["differs"] == "recalibration=scale"
+    planned = {"test/mean_abs_desv", "plan/success_rate", "plan_strict/success_rate"}
+    assert planned <= set(side.data.metrics)
     cell_run = client.get_run(cell)
     assert cell_run.data.metrics["test/ade"] == side.data.metrics["test/ade"]
     assert "recal/scale/val/scales" in cell_run.data.params
@@ -279,6 +288,10 @@ def test_study_adds_the_post_hoc_rows_once(tmp_path, tracking_uri, data_dir):
     assert [p.name for p in ckpt_dir.glob("*.json")] == ["best.recal-scale-val.json"]  # one fit
     assert run_cell(cfg) == cell
     assert len(client.search_runs([side.info.experiment_id])) == 2
+    net = ["model.net.hidden_size=16", "model.net.embedding_size=8"]
+    found = load_runs(tracking_uri, "calibration", dict(cfg.profile), "position", net)
+    rows = dict(zip(found.runs["loss"], found.runs["run_id"], strict=True))
+    assert rows == {"nll": cell, "nll+scale": side.info.run_id}
 
 
 def test_a_split_without_validation_windows_names_the_fix(data_dir):

@@ -17,7 +17,7 @@ from calibration.config import compose_config
 from calibration.reporting import write_report
 from calibration.reporting.figures import write_figures
 from calibration.reporting.readme import check_claims
-from calibration.reporting.runs import NoRunsError, load_runs
+from calibration.reporting.runs import DefaultCells, NoRunsError, load_runs
 from calibration.reporting.tables import (
     METRICS,
     TABLES,
@@ -89,7 +89,7 @@ def small_runs(drop: str | None = None) -> pd.DataFrame:
 
 def paper_runs() -> pd.DataFrame:
     """One run per study cell carrying the paper's numbers (the first table's, for a cell
-    printed twice)."""
+    printed twice; its planning numbers under both protocols)."""
     paper = paper_values()
     paper = paper[paper["dataset"] != "ave"].drop_duplicates(
         ["setting", "dataset", "architecture", "loss", "metric"]
@@ -107,6 +107,11 @@ def paper_runs() -> pd.DataFrame:
                 "split": setting,
                 "seed": "0",
                 **{METRICS[m]: v for m, v in zip(g["metric"], g["paper"], strict=True)},
+                **{
+                    METRICS[f"strict_{m}"]: v
+                    for m, v in zip(g["metric"], g["paper"], strict=True)
+                    if f"strict_{m}" in METRICS
+                },
             }
         )
     return pd.DataFrame(rows)
@@ -154,7 +159,13 @@ def test_mean_std_over_seeds_and_combined_standard_error():
     assert math.isnan(cells.loc[("ave", "nll", "ADE"), "std"])
 
     spec = TableSpec(
-        "plan", "Plan", (("vlstm", "nll"),), ("nav_time_mean",), average=False, datasets=("eth",)
+        "plan",
+        "Plan",
+        (("vlstm", "nll"),),
+        ("nav_time_mean", "strict_SR"),
+        average=False,
+        datasets=("eth",),
+        extra=("nav_steps_mean",),
     )
     runs = pd.DataFrame(
         [
@@ -165,16 +176,21 @@ def test_mean_std_over_seeds_and_combined_standard_error():
                 "dataset": "eth",
                 "split": "in_distribution",
                 "seed": str(i),
-                "plan/nav_steps_mean": m,
-                "plan/nav_steps_se": se,
+                "plan/nav_time_s_mean": m,
+                "plan/nav_time_s_se": se,
+                "plan/nav_steps_mean": m / 0.4,
+                "plan_strict/success_rate": sr,
             }
-            for i, m, se in ((0, 10.0, 0.3), (1, 12.0, 0.4))
+            for i, m, se, sr in ((0, 10.0, 0.3, 0.5), (1, 12.0, 0.4, 0.7))
         ]
     )
     plan = table_cells(run_values(runs), spec).set_index("metric")
-    assert plan.loc["nav_time_mean", "mean"] == pytest.approx(11.0)
+    assert plan.loc["nav_time_mean", "mean"] == pytest.approx(11.0)  # seconds
     assert plan.loc["nav_time_pm", "mean"] == pytest.approx(0.25)  # √(0.3² + 0.4²) / 2
-    assert "11.00 $\\pm$ 0.25" in render_latex(table_cells(run_values(runs), spec), spec)
+    assert plan.loc["nav_steps_mean", "mean"] == pytest.approx(27.5)  # kept in the CSV
+    assert plan.loc["strict_SR", "mean"] == pytest.approx(0.6)  # from plan_strict/
+    latex = render_latex(table_cells(run_values(runs), spec), spec)
+    assert "11.00 $\\pm$ 0.25" in latex and "Nav. time [s]" in latex and "27.5" not in latex
 
 
 def test_missing_cell_refused_or_marked():
@@ -317,7 +333,9 @@ def test_figures_from_synthetic_predictions(tmp_path, caplog):
     caplog.set_level(logging.INFO, logger="calibration.reporting")
     paths, skipped = write_figures(runs, cells, opts, out, prov)
     assert "Fig. 6 shows rollout_zara01_1_bottom_top (cdf won, nll did not)" in caplog.text
-    assert skipped == {}
+    assert skipped == {  # drawn from a store in test_val_history_figure_from_a_store
+        "val_desv_per_epoch": "no in-distribution NLL or CDF run has a val/mean_abs_desv history"
+    }
     for name in ("fig3_cdf", "fig4_differences", "fig5_trajectories", "fig6_rollouts"):
         assert (out / f"{name}.png").stat().st_size > 1000 and (out / f"{name}.pdf").exists()
     assert len(paths) == 8
@@ -357,7 +375,7 @@ def _log(
 
 
 def _tags(arch, loss, dataset, split="in_distribution", seed="0", profile="quick"):
-    return {
+    tags = {
         "arch": arch,
         "loss": loss,
         "dataset": dataset,
@@ -367,6 +385,10 @@ def _tags(arch, loss, dataset, split="in_distribution", seed="0", profile="quick
         "profile": profile,
         "git_commit": "abc123",
     }
+    return tags | {"cell_key": QUICK_CELLS.key(tags)}  # the cell's default configuration
+
+
+QUICK_CELLS = DefaultCells(dict(compose_config("report").profile))
 
 
 def test_exclusions_by_name_through_mlflow(tracking_uri):
@@ -401,6 +423,37 @@ def test_exclusions_by_name_through_mlflow(tracking_uri):
     assert prov.query == "tags.profile = 'quick' AND tags.space = 'position'"
     with pytest.raises(NoRunsError, match="make reproduce"):
         load_runs(tracking_uri, "calibration", "nope", "position")
+
+
+def test_a_recalibrated_row_counts_only_as_a_side_run_of_the_counted_run(tracking_uri):
+    """``nll+scale`` comes from the side run (only change: ``recalibration=scale``) of the
+    run that counts for the cell; one of a superseded run, or one that changes more, does not."""
+    import mlflow
+
+    client = mlflow.MlflowClient(tracking_uri)
+    exp = client.create_experiment("calibration")
+    ok = {"test/ade": 0.5, "test/mean_abs_desv": 0.1}
+    older = _log(client, exp, _tags("vlstm", "nll", "eth"), ok, start=1)
+    good = _log(client, exp, _tags("vlstm", "nll", "eth"), ok, start=2)
+    side = {k: v for k, v in _tags("vlstm", "nll", "eth").items() if k != "cell_key"}
+
+    def recalibrated(parent, start, differs="recalibration=scale", **kw):
+        tags = side | {"side_of": parent, "differs": differs, "recalibration": "scale"}
+        return _log(client, exp, tags, {**ok, "test/mean_abs_desv": 0.05}, start=start, **kw)
+
+    stale = recalibrated(older, 3)
+    wider = recalibrated(good, 4, "eval_dropout=true, recalibration=scale")
+    unfinished = recalibrated(good, 5, complete=False)
+    row = recalibrated(good, 6)
+    found = load_runs(tracking_uri, "calibration", "quick", "position")
+    runs = found.runs.set_index("run_id")
+    assert sorted(runs.index) == sorted([good, row])
+    assert runs.at[row, "loss"] == "nll+scale" and runs.at[good, "loss"] == "nll"
+    assert runs.at[row, "test/mean_abs_desv"] == 0.05
+    reasons = dict(zip(found.excluded["run_id"], found.excluded["reason"], strict=True))
+    assert reasons[stale] == f"side evaluation of run {older} (recalibration=scale)"
+    assert reasons[wider].startswith(f"side evaluation of run {good} (eval_dropout=true")
+    assert reasons[unfinished] == "cell not complete (tag cell_complete is not 'true')"
 
 
 def _study(client, exp, skip: tuple = ()) -> None:
@@ -440,8 +493,12 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
         "README.md",
         "report.log",
         "tables/tp_result.tex",
+        "tables/tp_result_strict.tex",
         "tables/tp_mhd.csv",
         "tables/paper_comparison.csv",
+        "tables/c2_paired.csv",
+        "tables/claims_per_dataset.csv",
+        "tables/claims_sign_test.csv",
     } <= names
     for path in paths:
         if path.suffix in (".tex", ".csv", ".log"):
@@ -452,6 +509,12 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
     assert "status FAILED" in readme and "fig3_cdf: skipped" in readme
     assert "### Table II" in readme and "ours: **holds**" in readme
     assert "-- | --" in (out / "README.md").read_text()
+    assert "Over the 31 Table III cells planned under both protocols: SR" in readme
+    assert "No NLL / CDF twins with planned episodes." in readme  # no planner folders here
+    assert "Our verdicts resting on one seed: 2, 3, 4, 9, 10." in readme  # the others: --
+    assert "Every comparison rests on one seed" in readme
+    signs = pd.read_csv(out / "tables" / "claims_sign_test.csv", comment="#")
+    assert signs.set_index("comparison").loc["ΔESV1 of SLSTM+MHD", "units"] == 4
     log = (out / "report.log").read_text()
     assert f"left out run {failed}" in log and "figure fig5_trajectories skipped" in log
     table = pd.read_csv(out / "tables" / "paper_comparison.csv", comment="#")
@@ -478,3 +541,68 @@ def test_cli_error_without_store(tmp_path):
     assert proc.returncode == 1
     assert proc.stderr.startswith(f"error: no MLflow store at {tmp_path}/x.db;")
     assert "make reproduce" in proc.stderr and not (tmp_path / "x.db").exists()
+
+
+def _history(client, run_id, values, epochs=True, start=0, steps=15, time=1000):
+    """Log ``values`` as ``val/mean_abs_desv`` per epoch (at steps 15, 30, …), with Lightning's
+    ``epoch`` metric at those steps and at a training step of each epoch."""
+    from mlflow.entities import Metric
+
+    metrics = []
+    for i, v in enumerate(values):
+        epoch, step = start + i, steps * (start + i + 1)
+        metrics.append(Metric("val/mean_abs_desv", v, time + step, step))
+        if epochs:
+            metrics += [Metric("epoch", epoch, time + s, s) for s in (step - 5, step)]
+    client.log_batch(run_id, metrics=metrics)
+
+
+def test_val_history_figure_from_a_store(tracking_uri, tmp_path):
+    import mlflow
+    from PIL import Image
+
+    from calibration.reporting.history import val_history
+
+    client = mlflow.MlflowClient(tracking_uri)
+    exp = client.create_experiment("calibration")
+    ok = {"test/ade": 0.5, "test/mean_abs_desv": 0.1}
+    ids = {
+        (arch, loss, seed): _log(client, exp, _tags(arch, loss, "zara", seed=seed), ok, start=i)
+        for i, (arch, loss, seed) in enumerate(
+            [("vlstm", "nll", "0"), ("vlstm", "cdf", "0"), ("vlstm", "cdf", "1")]
+            + [("slstm", "mhd", "0"), ("dstigcn", "nll", "0")]
+        )
+    }
+    _history(client, ids["vlstm", "nll", "0"], [0.30, 0.25, 0.20])
+    _history(client, ids["vlstm", "cdf", "0"], [0.28, 0.15, 0.10])
+    _history(
+        client, ids["vlstm", "cdf", "0"], [0.12], start=1, time=9000
+    )  # resumed: epoch 1 again, later
+    _history(client, ids["vlstm", "cdf", "1"], [0.26, 0.11], epochs=False)  # no epoch metric
+    _history(client, ids["slstm", "mhd", "0"], [0.5, 0.4])  # not NLL / CDF: not drawn
+    loo = _log(client, exp, _tags("vlstm", "nll", "zara", "leave_one_out"), ok, start=9)
+    _history(client, loo, [0.9, 0.8])  # leave-one-out: not drawn
+
+    runs = load_runs(tracking_uri, "calibration", "quick", "position").runs
+    history = val_history(tracking_uri, runs).sort_values(["loss", "seed", "epoch"])
+    got = list(history[["loss", "seed", "epoch", "value"]].itertuples(index=False, name=None))
+    assert got == [
+        ("cdf", "0", 0, 0.28),
+        ("cdf", "0", 1, 0.12),  # the resumed run's later entry
+        ("cdf", "0", 2, 0.10),
+        ("cdf", "1", 0, 0.26),
+        ("cdf", "1", 1, 0.11),
+        ("nll", "0", 0, 0.30),
+        ("nll", "0", 1, 0.25),
+        ("nll", "0", 2, 0.20),
+    ]
+    assert set(history["arch"]) == {"vlstm"}  # DSTIGCN NLL has no history
+
+    out = tmp_path / "reports"
+    cfg = [f"paths.tracking_uri={tracking_uri}", f"out_dir={out}", "allow_missing=true"]
+    write_report(compose_config("report", cfg))
+    png = out / "figures" / "val_desv_per_epoch.png"
+    assert png.stat().st_size > 1000 and png.with_suffix(".pdf").is_file()
+    assert "MLflow query" in Image.open(png).info["Description"]
+    readme = (out / "README.md").read_text()
+    assert "![val_desv_per_epoch](figures/val_desv_per_epoch.png)" in readme

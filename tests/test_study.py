@@ -16,6 +16,7 @@ from calibration.study import cell_key, run_cell
 TINY = [
     "data=eth",
     "profile.max_epochs=1",
+    "divergence.max_ade_ratio=50",  # a few batches leave a model far from trained
     "model.net.hidden_size=16",
     "model.net.embedding_size=8",
     "profile.plan_max_scenarios=1",
@@ -52,11 +53,12 @@ def test_cell_runs_once_then_is_skipped_and_planned_on_demand(
     assert cell_key(planned) == cell_key(cfg)  # planning does not change the trained cell
     assert run_cell(planned) == run_id
     run = client.get_run(run_id)
-    assert {"plan/success_rate", "plan/collision_rate", "plan/timeout_rate"} <= set(
-        run.data.metrics
-    )
-    episodes = pd.read_csv(f"{run.data.tags['plan_dir']}/episodes.csv")
-    assert len(episodes) == 4 and set(episodes["outcome"]) <= {"success", "collision", "timeout"}
+    for prefix, protocol in (("plan", "paper"), ("plan_strict", "strict")):  # both protocols
+        assert {f"{prefix}/success_rate", f"{prefix}/nav_time_s_mean"} <= set(run.data.metrics)
+        assert run.data.tags[f"{prefix}_protocol"] == protocol
+        episodes = pd.read_csv(f"{run.data.tags[f'{prefix}_dir']}/episodes.csv")
+        assert len(episodes) == 4 and (episodes["protocol"] == protocol).all()
+        assert set(episodes["outcome"]) <= {"success", "collision", "timeout"}
     assert len(client.search_runs([run.info.experiment_id])) == 1
 
 
@@ -88,6 +90,15 @@ def test_two_job_sweep_then_report(tmp_path, tracking_uri, data_dir):
     ]
     proc = subprocess.run(args, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
+    # the console: per cell a start line and an end line with metrics and progress
+    ends = [line for line in proc.stdout.splitlines() if " done vlstm/" in line]
+    assert sorted(line[:5] for line in ends) == ["[1/2,", "[2/2,"]
+    assert all(" left] " in line and " ADE " in line for line in ends)
+    assert proc.stdout.count("train vlstm/") == 2
+    for noise in ("Total params", "litlogger", "GPU available"):  # in the cells' logs only
+        assert noise not in proc.stdout + proc.stderr
+    logs = list((tmp_path / "runs" / "hydra" / "study").rglob("study.log"))
+    assert len(logs) == 2 and all("Total params" in log.read_text() for log in logs)
     client = mlflow.MlflowClient(tracking_uri)
     exp = client.get_experiment_by_name("calibration")
     runs = client.search_runs([exp.experiment_id], "tags.cell_complete = 'true'")
@@ -123,5 +134,6 @@ def test_corrupted_checkpoint_is_reported_and_the_cell_retrained(
     planned = study_cfg(tmp_path, tracking_uri, data_dir, "loss=nll", "study.plan=true")
     second = run_cell(planned)
     assert second != first and "missing or corrupted" in capsys.readouterr().out
-    assert client.get_run(first).info.status == "FAILED"
+    old = client.get_run(first)  # FINISHED stays FINISHED; the run no longer counts
+    assert old.info.status == "FINISHED" and old.data.tags["cell_complete"] == "false"
     assert client.get_run(second).data.tags["cell_complete"] == "true"

@@ -8,7 +8,10 @@ from pathlib import Path
 
 import pandas as pd
 
+from calibration.reporting.claim_stats import claim_statistics
 from calibration.reporting.figures import write_figures
+from calibration.reporting.history import val_history
+from calibration.reporting.paired import c2_sentences, c2_statistics
 from calibration.reporting.provenance import write_text
 from calibration.reporting.readme import check_claims, render_readme
 from calibration.reporting.runs import load_runs
@@ -42,7 +45,10 @@ def write_report(cfg: Mapping) -> list[Path]:
     """Write the report of the runs ``cfg`` selects (``configs/report.yaml``); return the paths.
 
     Under ``<out_dir>``: ``tables/<table>.tex|csv``, ``tables/paper_comparison.csv``,
-    ``figures/fig{3..6}_*.pdf|png``, ``README.md`` and ``report.log``. Raises
+    ``tables/c2_paired.csv`` (claim C2 episode by episode), ``tables/claims_per_dataset.csv``
+    and ``tables/claims_sign_test.csv`` (claims C1 and C3 by dataset and seed),
+    ``figures/fig{3..6}_*.pdf|png``, ``figures/val_desv_per_epoch.pdf|png`` (validation
+    mean |ΔESV| per epoch), ``README.md`` and ``report.log``. Raises
     :class:`~calibration.reporting.runs.NoRunsError` when the query matches no run and
     :class:`~calibration.reporting.tables.MissingCellsError` (before writing anything) when
     a table lacks cells and ``allow_missing`` is false.
@@ -62,8 +68,9 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     runset = load_runs(
         str(cfg["paths"]["tracking_uri"]),
         cfg["paths"]["mlflow_experiment"],
-        cfg["profile"]["name"],
+        dict(cfg["profile"]),
         cfg["space"],
+        list(cfg.get("cell_overrides") or ()),
     )
     prov = runset.provenance
     log.info("%d runs matched %r, %d used", prov.matched, prov.query, prov.used)
@@ -91,8 +98,9 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     paths.append(
         write_text(out / "tables" / "paper_comparison.csv", comparison.to_csv(index=False), prov)
     )
+    history = val_history(str(cfg["paths"]["tracking_uri"]), runset.runs)
     figures, skipped = write_figures(
-        runset.runs, cells["tp_result"], cfg["figures"], out / "figures", prov
+        runset.runs, cells["tp_result"], cfg["figures"], out / "figures", prov, history
     )
     paths += figures
     claims = check_claims(every_cell, paper, cfg["claims"])
@@ -103,8 +111,15 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
         f"{prov.matched} runs matched by `{prov.query}` in experiment "
         f"`{prov.experiment}` ({prov.tracking_uri}); report code at {prov.git_commit}."
     )
+    per_dataset = claim_statistics(values)
+    for name, frame in zip(("claims_per_dataset", "claims_sign_test"), per_dataset, strict=True):
+        paths.append(write_text(out / "tables" / f"{name}.csv", frame.to_csv(index=False), prov))
+    c2 = c2_statistics(runset.runs)
+    paths.append(write_text(out / "tables" / "c2_paired.csv", c2.to_csv(index=False), prov))
+    for line in c2_sentences(c2):
+        log.info("claim C2 paired: %s", line.removeprefix("- ").replace("**", ""))
     readme = render_readme(
-        cells, runset.excluded, comparison, claims, figures, skipped, out, summary
+        cells, runset.excluded, comparison, claims, figures, skipped, out, summary, c2, per_dataset
     )
     paths.append(write_text(out / "README.md", readme, prov))
     log.info("wrote %d files under %s", len(paths) + 1, out)
