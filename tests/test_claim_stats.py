@@ -146,7 +146,9 @@ def test_verdicts_say_how_many_seeds_they_rest_on(tmp_path):
             per_dataset=claim_statistics(values),
         )
         verdicts[name + "_readme"] = readme
-    assert verdicts["one"] == [1] * len(verdicts["one"])
+    # the paper's claims (1-10) read one seed each; claim 11 (NLL + scaling) reads cells the
+    # paper's tables have not
+    assert verdicts["one"] == [1] * 10 + [None]
     assert "Our verdicts resting on one seed: 1, 2, 3, 4, 5, 6" in verdicts["one_readme"]
     # claims 1, 5–8 read VLSTM cells (one seed); claims 2–4 (SLSTM) and 9–10 (DSTIGCN) two
     assert verdicts["two"][:10] == [1, 2, 2, 2, 1, 1, 1, 1, 2, 2]

@@ -252,13 +252,6 @@ CLAIMS = (
         _higher_sr,
     ),
     Claim(
-        "Calibrating in training beats calibrating afterwards: CDF-trained predictors have "
-        "lower mean |ΔESV| and higher SR than their NLL twins rescaled on validation "
-        "(NLL + scaling), in most pairs.",
-        "beyond the paper: its case for the CDF loss, without a post-hoc baseline",
-        _cdf_beats_scaling,
-    ),
-    Claim(
         "CDF-trained models keep ADE comparable to NLL; any increase is marginal.",
         "Sec. V, on Table III",
         _ade_comparable,
@@ -284,6 +277,13 @@ CLAIMS = (
         "ΔESV is generally higher under leave-one-out than under in-distribution training.",
         "Table IV",
         _ood_higher,
+    ),
+    Claim(
+        "Calibrating in training beats calibrating afterwards: CDF-trained predictors have "
+        "lower mean |ΔESV| and higher SR than their NLL twins rescaled on validation "
+        "(NLL + scaling), in most pairs.",
+        "beyond the paper: its case for the CDF loss, without a post-hoc baseline",
+        _cdf_beats_scaling,
     ),
 )
 
