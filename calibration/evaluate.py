@@ -249,11 +249,17 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     return metrics
 
 
-@hydra.main(config_path="../configs", config_name="evaluate", version_base="1.3")
-def main(cfg: DictConfig) -> None:
+def run(cfg: DictConfig) -> None:
+    """The command line's body (``evaluate`` and ``recalibrate``): logging, then one clear
+    error line on bad input."""
     route_logging(cfg)
     with user_errors_exit():
         evaluate(cfg)
+
+
+@hydra.main(config_path="../configs", config_name="evaluate", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    run(cfg)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 import calibration.planning.config  # noqa: F401 - registers planning/default for Hydra
-from calibration.config import user_errors_exit
+from calibration.evaluate import run
 from calibration.recalibration import build, load
 
 FIT_SPLITS = ("val", "train")
@@ -181,12 +181,7 @@ def log_params(tracking_uri: str, run_id: str, params: dict[str, str]) -> None:
 
 @hydra.main(config_path="../configs", config_name="recalibrate", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    from calibration.console import route_logging
-    from calibration.evaluate import evaluate
-
-    route_logging(cfg)
-    with user_errors_exit():
-        evaluate(cfg)
+    run(cfg)
 
 
 if __name__ == "__main__":

@@ -33,15 +33,19 @@ def squared_mahalanobis(mean, cov, x):
     return (e.transpose(-1, -2) @ torch.linalg.solve(cov, e)).squeeze(-1).squeeze(-1)
 
 
+def steps(mean, cov, target, mask):
+    """Per step with a pedestrian: its ``(mean [M, 2], target [M, 2], d² [M])``."""
+    for t in range(mean.shape[2]):
+        m = mask[:, :, t]
+        if m.any():
+            mu, x = mean[:, :, t][m], target[:, :, t][m]
+            yield mu, x, squared_mahalanobis(mu, cov[:, :, t][m], x)
+
+
 def dense_cdf_loss(mean, cov, target, mask, beta, bin_step=0.01, temperature=0.005, l2=True):
     """Obvious reference: per step, a full [N, k] softmax over every bin."""
     per_step = []
-    for t in range(mean.shape[2]):
-        m = mask[:, :, t]
-        if not m.any():
-            continue
-        mu, x = mean[:, :, t][m], target[:, :, t][m]
-        d2 = squared_mahalanobis(mu, cov[:, :, t][m], x)
+    for mu, x, d2 in steps(mean, cov, target, mask):
         k = math.floor(d2.max().item() / bin_step) + 1
         c = torch.arange(k, dtype=d2.dtype) * bin_step
         w = torch.softmax(-((c[None, :] - d2[:, None]) ** 2) / temperature, dim=1)
@@ -330,12 +334,8 @@ def test_one_huge_distance_costs_nothing_and_equals_reference():
 def dense_level_loss(mean, cov, target, mask, beta, levels=100, width=0.01):
     """Obvious reference: per step, a loop over the levels of the smoothed empirical CDF."""
     per_step = []
-    for t in range(mean.shape[2]):
-        m = mask[:, :, t]
-        if not m.any():
-            continue
-        mu, x = mean[:, :, t][m], target[:, :, t][m]
-        u = 1 - torch.exp(-squared_mahalanobis(mu, cov[:, :, t][m], x) / 2)
+    for mu, x, d2 in steps(mean, cov, target, mask):
+        u = 1 - torch.exp(-d2 / 2)
         errors = []
         for j in range(levels):
             p = (j + 0.5) / levels
