@@ -1,0 +1,53 @@
+"""Epoch budgets of study profiles (calibration.budget)."""
+
+from __future__ import annotations
+
+import pytest
+
+from calibration.budget import check_rules, training_epochs
+
+CELL = {"arch": "dstigcn", "loss": "cdf", "split": "leave_one_out", "dataset": "eth"}
+RULES = [
+    {"arch": "dstigcn", "split": "leave_one_out", "scale": 0.05},
+    {"arch": "dstigcn", "scale": 0.25},
+]
+
+
+def test_first_matching_rule_scales_the_model_epochs():
+    assert training_epochs(600, None, RULES, CELL) == (30, "30/600")
+    in_dist = {**CELL, "split": "in_distribution"}
+    assert training_epochs(100, None, RULES, in_dist) == (25, "25/100")
+
+
+def test_no_rule_or_full_scale_trains_the_full_epochs():
+    other = {**CELL, "arch": "vlstm"}
+    assert training_epochs(200, None, RULES, other) == (200, "full")
+    assert training_epochs(200, None, [{"arch": "vlstm", "scale": 1}], other) == (200, "full")
+
+
+def test_a_tiny_scale_still_trains_one_epoch():
+    assert training_epochs(100, None, [{"scale": 1e-6}], CELL) == (1, "1/100")
+
+
+def test_max_epochs_overrides_the_rules():
+    assert training_epochs(600, 3, RULES, CELL) == (3, "3/600")
+    assert training_epochs(2, 3, RULES, CELL) == (3, "full")
+
+
+@pytest.mark.parametrize(
+    "rule, fragment",
+    [
+        ({"arch": "dstigcn", "scale": 0}, "scale=0 must be a number > 0"),
+        ({"arch": "dstigcn", "scale": -1.0}, "scale=-1.0 must be"),
+        ({"arch": "dstigcn"}, "scale=None must be"),
+        ({"model": "dstigcn", "scale": 0.5}, "unknown keys ['model']"),
+    ],
+)
+def test_bad_rules_get_one_line_each(rule, fragment):
+    errors = check_rules([rule])
+    assert len(errors) >= 1 and fragment in errors[0]
+    assert errors[0].startswith("profile.epoch_scale[0]")
+
+
+def test_good_rules_pass():
+    assert check_rules(RULES) == [] and check_rules(None) == []
