@@ -8,3 +8,8 @@ profile:
   plan_max_scenarios: null  # every scenario
 divergence:               # not part of the cell: it judges a run, it does not change it
   max_ade_ratio: 5.0      # fail a run whose final val ADE exceeds 5 × the constant-velocity one
+budget:                   # no cell trains on an epoch budget (see profile/claims.yaml)
+  epoch_scale: []
+  checks: []
+reproduce:
+  seeds: "0,1,2"          # make reproduce's default seeds
