@@ -17,11 +17,24 @@ import subprocess
 import sys
 
 EXPERIMENTS = ("table3", "table2", "table4", "appendix")
-PAPER_SEEDS = "0,1,2"
+
+
+def profile_file(name: str) -> dict:
+    """The profile ``configs/profile/<name>.yaml`` as a plain dict (a one-line error when the
+    profile does not exist)."""
+    from omegaconf import OmegaConf
+
+    from calibration.config import CONFIG_DIR
+
+    known = sorted(p.stem for p in (CONFIG_DIR / "profile").glob("*.yaml"))
+    if name not in known:
+        raise ValueError(f"unknown profile {name!r}; use profile=<one of {', '.join(known)}>.")
+    return OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / "profile" / f"{name}.yaml"))
 
 
 def parse(argv: list[str]) -> tuple[str, str, list[str]]:
-    """(profile, seeds, remaining overrides) of the command line."""
+    """(profile, seeds, remaining overrides) of the command line; seeds default to the
+    profile's own (``profile.seeds``)."""
     profile, seeds, rest = "quick", None, []
     for arg in argv:
         key, _, value = arg.partition("=")
@@ -33,9 +46,10 @@ def parse(argv: list[str]) -> tuple[str, str, list[str]]:
             rest.append("verbose=true")
         else:
             rest.append(arg)
-    if profile not in ("quick", "paper"):
-        raise ValueError(f"unknown profile {profile!r}; use profile=quick or profile=paper.")
-    return profile, seeds or ("0" if profile == "quick" else PAPER_SEEDS), rest
+    seeds = seeds or str(profile_file(profile)["seeds"])
+    if not all(s.strip().isdigit() for s in seeds.split(",")):
+        raise ValueError(f"seeds={seeds!r} must be integers separated by commas, e.g. seeds=0,1,2.")
+    return profile, seeds, rest
 
 
 def paper_cells() -> list[tuple[str, str, str, str]]:
@@ -90,7 +104,7 @@ def projected_paper_hours(tracking_uri: str, experiment: str, profile: str) -> s
         counted += 1
     if not counted:
         return "no timed runs to project from"
-    seeds = len(PAPER_SEEDS.split(","))
+    seeds = len(str(profile_file("paper")["seeds"]).split(","))
     jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
     hours = total_s * seeds / 3600
     return (
@@ -108,21 +122,16 @@ def main(argv: list[str] | None = None) -> None:
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
-    for experiment in EXPERIMENTS:
-        cmd = [
-            sys.executable,
-            "-m",
-            "calibration.study",
-            "-m",
-            f"experiment={experiment}",
-            f"profile={profile}",
-            f"seed={seeds}",
-            *rest,
-        ]
-        print(f"== {experiment}: {' '.join(cmd[2:])}", flush=True)
+    sweeps = [[f"experiment={experiment}"] for experiment in EXPERIMENTS] + [
+        [*check, "profile.epoch_scale=[]"] for check in profile_file(profile)["budget_checks"]
+    ]
+    for sweep in sweeps:
+        cmd = [sys.executable, "-m", "calibration.study", "-m", *sweep]
+        cmd += [f"profile={profile}", f"seed={seeds}", *rest]
+        print(f"== {' '.join(cmd[2:])}", flush=True)
         if subprocess.run(cmd).returncode != 0:
             print(
-                f"error: the {experiment} sweep failed; re-run `make reproduce` to resume it.",
+                f"error: the sweep {' '.join(sweep)} failed; re-run `make reproduce` to resume it.",
                 file=sys.stderr,
             )
             sys.exit(1)

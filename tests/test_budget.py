@@ -51,3 +51,29 @@ def test_bad_rules_get_one_line_each(rule, fragment):
 
 def test_good_rules_pass():
     assert check_rules(RULES) == [] and check_rules(None) == []
+
+
+def test_reproduce_takes_each_profiles_seeds_and_refuses_unknown_ones():
+    from calibration.reproduce import parse
+
+    assert parse(["profile=claims"])[:2] == ("claims", "0")
+    assert parse(["profile=paper"])[:2] == ("paper", "0,1,2")
+    assert parse(["profile=paper", "seeds=4"])[:2] == ("paper", "4")
+    with pytest.raises(ValueError, match=r"unknown profile 'fast'; use profile=<one of claims, "):
+        parse(["profile=fast"])
+    with pytest.raises(ValueError, match=r"seeds='0,x' must be integers"):
+        parse(["seeds=0,x"])
+
+
+def test_every_profile_rule_is_well_formed_and_budget_checks_compose():
+    from omegaconf import OmegaConf
+
+    from calibration.config import compose_config
+    from calibration.reproduce import profile_file
+
+    for name in ("quick", "paper", "claims"):
+        profile = profile_file(name)
+        assert check_rules(profile["epoch_scale"]) == []
+        for check in profile["budget_checks"]:
+            cfg = compose_config("study", [*check, f"profile={name}", "profile.epoch_scale=[]"])
+            assert OmegaConf.to_container(cfg.profile.epoch_scale) == []
