@@ -67,6 +67,12 @@ def training_errors(cfg: DictConfig) -> list[str]:
     optim = cfg.model.train[regime]
     prefix = f"model.train.{regime}"
     positive_int(errors, "profile.max_epochs", cfg.profile.max_epochs, allow_none=True)
+    if cfg.profile.get("epoch_scale"):
+        from omegaconf import OmegaConf
+
+        from calibration.budget import check_rules
+
+        errors += check_rules(OmegaConf.to_container(cfg.profile.epoch_scale))
     positive_int(errors, f"{prefix}.epochs", optim.epochs)
     positive_int(errors, f"{prefix}.batch_size", optim.batch_size)
     positive_int(errors, f"{prefix}.accumulate", optim.get("accumulate", 1))

@@ -34,7 +34,7 @@ def profile_file(name: str) -> dict:
 
 def parse(argv: list[str]) -> tuple[str, str, list[str]]:
     """(profile, seeds, remaining overrides) of the command line; seeds default to the
-    profile's own (``profile.seeds``)."""
+    profile's own (``reproduce.seeds`` of its file)."""
     profile, seeds, rest = "quick", None, []
     for arg in argv:
         key, _, value = arg.partition("=")
@@ -46,7 +46,7 @@ def parse(argv: list[str]) -> tuple[str, str, list[str]]:
             rest.append("verbose=true")
         else:
             rest.append(arg)
-    seeds = seeds or str(profile_file(profile)["seeds"])
+    seeds = seeds or str(profile_file(profile)["reproduce"]["seeds"])
     if not all(s.strip().isdigit() for s in seeds.split(",")):
         raise ValueError(f"seeds={seeds!r} must be integers separated by commas, e.g. seeds=0,1,2.")
     return profile, seeds, rest
@@ -104,7 +104,7 @@ def projected_paper_hours(tracking_uri: str, experiment: str, profile: str) -> s
         counted += 1
     if not counted:
         return "no timed runs to project from"
-    seeds = len(str(profile_file("paper")["seeds"]).split(","))
+    seeds = len(str(profile_file("paper")["reproduce"]["seeds"]).split(","))
     jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
     hours = total_s * seeds / 3600
     return (
@@ -123,7 +123,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
     sweeps = [[f"experiment={experiment}"] for experiment in EXPERIMENTS] + [
-        [*check, "profile.epoch_scale=[]"] for check in profile_file(profile)["budget_checks"]
+        [*check, "profile.epoch_scale=[]"]
+        for check in profile_file(profile)["reproduce"]["budget_checks"]
     ]
     for sweep in sweeps:
         cmd = [sys.executable, "-m", "calibration.study", "-m", *sweep]

@@ -23,7 +23,7 @@ import hydra
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from calibration.config import compose_config, user_errors_exit
+from calibration.config import compose_config, refuse, training_errors, user_errors_exit
 from calibration.console import route_logging, say, study_cell
 from calibration.planning.config import metric_prefix
 from calibration.tracking import prepare_experiment, prepare_tracking_uri
@@ -103,6 +103,7 @@ def run_cell(cfg: DictConfig) -> str:
     from calibration.evaluate import evaluate
     from calibration.train import train
 
+    refuse(training_errors(cfg))
     key = cell_key(cfg)
     uri = prepare_tracking_uri(cfg.paths.tracking_uri)
     client = mlflow.MlflowClient(tracking_uri=uri)

@@ -14,7 +14,17 @@ from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
-RUN_TAGS = ("arch", "loss", "dataset", "split", "space", "seed", "profile", "git_commit")
+RUN_TAGS = (
+    "arch",
+    "loss",
+    "dataset",
+    "split",
+    "space",
+    "seed",
+    "profile",
+    "epoch_budget",
+    "git_commit",
+)
 
 
 class Interrupted(BaseException):

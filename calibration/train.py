@@ -24,11 +24,28 @@ from calibration.tracking import (
 
 
 def training_settings(cfg: DictConfig) -> dict:
-    """The model's training settings for the loss's regime (``model.train.<regime>``)."""
+    """The model's training settings for the loss's regime (``model.train.<regime>``); the
+    cell trains :func:`cell_epochs` of their ``epochs``."""
     regime = cfg.loss.regime
     if regime not in cfg.model.train:
         raise ValueError(f"model {cfg.model.name!r} has no training settings for {regime!r}.")
     return OmegaConf.to_container(cfg.model.train[regime], resolve=True)
+
+
+def cell_epochs(cfg: DictConfig, model_epochs: int) -> tuple[int, str]:
+    """(epochs, ``epoch_budget`` tag) of the cell: the model's ``model_epochs``, the profile's
+    ``max_epochs``, or a ``profile.epoch_scale`` rule (:mod:`calibration.budget`)."""
+    from calibration.budget import training_epochs
+
+    cell = {
+        "arch": cfg.model.name,
+        "loss": cfg.loss.name,
+        "split": cfg.split.name,
+        "dataset": cfg.data.name,
+    }
+    rules = cfg.profile.get("epoch_scale")
+    rules = OmegaConf.to_container(rules) if OmegaConf.is_config(rules) else rules
+    return training_epochs(model_epochs, cfg.profile.max_epochs, rules, cell)
 
 
 def module_options(cfg: DictConfig) -> dict:
@@ -72,6 +89,7 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
         "space": cfg.space,
         "seed": str(cfg.seed),
         "profile": cfg.profile.name,
+        "epoch_budget": cell_epochs(cfg, training_settings(cfg)["epochs"])[1],
         "git_commit": git_commit(),
     }
 
@@ -245,7 +263,7 @@ def train(cfg: DictConfig, extra_tags: dict[str, str] | None = None) -> dict[str
             enable_version_counter=False,
         )
         trainer = L.Trainer(
-            max_epochs=cfg.profile.max_epochs or optim["epochs"],
+            max_epochs=cell_epochs(cfg, optim["epochs"])[0],
             limit_train_batches=cfg.profile.limit_train_batches,
             limit_val_batches=cfg.profile.limit_val_batches,
             gradient_clip_val=optim.get("gradient_clip"),

@@ -73,7 +73,33 @@ def test_every_profile_rule_is_well_formed_and_budget_checks_compose():
 
     for name in ("quick", "paper", "claims"):
         profile = profile_file(name)
-        assert check_rules(profile["epoch_scale"]) == []
-        for check in profile["budget_checks"]:
+        assert check_rules(profile["profile"]["epoch_scale"]) == []
+        for check in profile["reproduce"]["budget_checks"]:
             cfg = compose_config("study", [*check, f"profile={name}", "profile.epoch_scale=[]"])
             assert OmegaConf.to_container(cfg.profile.epoch_scale) == []
+
+
+def test_a_budgeted_cell_trains_its_epochs_and_says_so():
+    from calibration.config import compose_config
+    from calibration.study import cell_key
+    from calibration.train import cell_epochs, run_tags
+
+    loo = ["model=dstigcn", "loss=cdf", "data=eth", "split=leave_one_out", "profile=claims"]
+    cfg = compose_config("train", loo)
+    assert cell_epochs(cfg, 600) == (12, "12/600") and run_tags(cfg)["epoch_budget"] == "12/600"
+    full = compose_config("train", ["model=vlstm", "loss=cdf", "data=zara", "profile=claims"])
+    assert cell_epochs(full, 600) == (600, "full") and run_tags(full)["epoch_budget"] == "full"
+    unbudgeted = compose_config("study", [*loo, "profile.epoch_scale=[]"])
+    assert cell_key(unbudgeted) != cell_key(compose_config("study", loo))
+
+
+def test_a_malformed_rule_is_refused_before_training(data_dir, tracking_uri):
+    from calibration.config import compose_config
+    from calibration.train import train
+
+    cfg = compose_config(
+        "train",
+        [f"paths.data_dir={data_dir}", "profile=claims", "profile.epoch_scale=[{scale:0}]"],
+    )
+    with pytest.raises(ValueError, match=r"profile.epoch_scale\[0\].scale=0 must be a number > 0"):
+        train(cfg)

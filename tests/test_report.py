@@ -572,3 +572,19 @@ def test_val_history_figure_from_a_store(tracking_uri, tmp_path):
     assert "MLflow query" in Image.open(png).info["Description"]
     readme = (out / "README.md").read_text()
     assert "![val_desv_per_epoch](figures/val_desv_per_epoch.png)" in readme
+
+
+def test_cells_on_an_epoch_budget_are_flagged():
+    """A cell with one run on a budget is marked † (LaTeX: a dagger) and the notes say why;
+    a table without such a cell says nothing of budgets."""
+    runs = small_runs().assign(epoch_budget="full")
+    runs.loc[runs["run_id"] == "d", "epoch_budget"] = "20/200"
+    cells = table_cells(run_values(runs), SMALL)
+    assert set(cells.loc[cells["dataset"] == "hotel", "budget"]) >= {"20/200"}
+    assert set(cells.loc[cells["dataset"] == "eth", "budget"]) == {""}
+    markdown = render_markdown(cells, SMALL)
+    assert "| HOTEL | VLSTM | **0.50†** |" in markdown and "| ETH | VLSTM* | **0.90** |" in markdown
+    assert "| AVE | VLSTM | 0.80† |" in markdown  # an average over a budgeted cell is too
+    latex = render_latex(cells, SMALL)
+    assert r"0.50$^\dagger$" in latex and "trained on an epoch budget" in latex
+    assert "epoch budget" not in render_latex(table_cells(run_values(small_runs()), SMALL), SMALL)

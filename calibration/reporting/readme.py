@@ -25,6 +25,7 @@ from calibration.reporting.tables import (
     LOO,
     TABLES,
     notes,
+    on_budget,
     render_markdown,
 )
 
@@ -418,7 +419,8 @@ def render_readme(
         "",
         "## Tables",
         "",
-        f"+MHD = trained with NLL plus the Mahalanobis penalty. {notes(latex=False)}",
+        "+MHD = trained with NLL plus the Mahalanobis penalty. "
+        + notes(latex=False, budget=any(on_budget(c) for c in cells.values())),
         "",
     ]
     for name, spec in TABLES.items():

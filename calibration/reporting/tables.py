@@ -21,13 +21,14 @@ import numpy as np
 import pandas as pd
 
 from calibration import registry
+from calibration.budget import FULL as FULL_BUDGET
 
 PAPER_DIR = Path(__file__).resolve().parent / "paper"
 IN_DIST, LOO = "in_distribution", "leave_one_out"
 DATASETS = ("eth", "hotel", "zara", "univ")
 ARCHS = ("vlstm", "slstm", "social_stgcnn", "dstigcn")
 KEYS = ["table", "setting", "dataset", "architecture", "loss", "metric"]
-CELL_COLUMNS = [*KEYS, "mean", "std", "n_seeds", "run_ids"]
+CELL_COLUMNS = [*KEYS, "mean", "std", "n_seeds", "run_ids", "budget"]
 ARCH_LABEL = {
     "vlstm": "VLSTM",
     "slstm": "SLSTM",
@@ -202,9 +203,11 @@ def method_label(arch: str, loss: str) -> str:
 
 def run_values(runs: pd.DataFrame) -> pd.DataFrame:
     """One row per (usable run, metric) with a finite value: setting, dataset, architecture,
-    loss, seed, run_id, metric, value."""
-    ids = ["setting", "dataset", "architecture", "loss", "seed", "run_id"]
+    loss, seed, run_id, epoch_budget (``full`` or ``<epochs>/<model's epochs>``), metric, value."""
+    ids = ["setting", "dataset", "architecture", "loss", "seed", "run_id", "epoch_budget"]
     frame = runs.rename(columns={"arch": "architecture", "split": "setting"})
+    budget = frame["epoch_budget"] if "epoch_budget" in frame else pd.Series(index=frame.index)
+    frame = frame.assign(epoch_budget=budget.fillna(FULL_BUDGET))
     keys = [key for key in METRICS.values() if key in frame]
     long = frame.melt(id_vars=ids, value_vars=keys, var_name="key", value_name="value")
     long["value"] = pd.to_numeric(long["value"], errors="coerce")
@@ -212,8 +215,16 @@ def run_values(runs: pd.DataFrame) -> pd.DataFrame:
     return long[np.isfinite(long["value"])].reset_index(drop=True)
 
 
+def _budgets(budgets: pd.Series) -> str:
+    """The distinct epoch budgets of a cell's runs (``;``-joined), empty where all ran full."""
+    return ";".join(
+        sorted({b for part in budgets for b in str(part).split(";")} - {FULL_BUDGET, ""})
+    )
+
+
 def _aggregate(values: pd.DataFrame) -> pd.DataFrame:
-    """Per (setting, dataset, architecture, loss, metric): mean, std, n_seeds, run_ids."""
+    """Per (setting, dataset, architecture, loss, metric): mean, std, n_seeds, run_ids, budget
+    (the epoch budgets of its runs, empty where all trained their full epochs)."""
     group = ["setting", "dataset", "architecture", "loss", "metric"]
     grouped = values.assign(square=values["value"] ** 2).groupby(group, sort=False)
     cells = grouped.agg(
@@ -222,6 +233,7 @@ def _aggregate(values: pd.DataFrame) -> pd.DataFrame:
         n_seeds=("value", "size"),
         square=("square", "sum"),
         run_ids=("run_id", lambda ids: ";".join(sorted(ids))),
+        budget=("epoch_budget", _budgets),
     ).reset_index()
     se = cells["metric"].isin(STANDARD_ERRORS)
     cells.loc[se, "mean"] = np.sqrt(cells.loc[se, "square"]) / cells.loc[se, "n_seeds"]
@@ -238,7 +250,12 @@ def _average(values: pd.DataFrame, cells: pd.DataFrame, n_datasets: int) -> pd.D
         return full
     ave = (
         full.groupby(group)
-        .agg(mean=("mean", "mean"), n_seeds=("n_seeds", "min"), run_ids=("run_ids", ";".join))
+        .agg(
+            mean=("mean", "mean"),
+            n_seeds=("n_seeds", "min"),
+            run_ids=("run_ids", ";".join),
+            budget=("budget", _budgets),
+        )
         .reset_index()
     )
     per_seed = values.groupby([*group, "seed"]).agg(
@@ -273,8 +290,9 @@ def table_cells(values: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
     return cells.assign(table=spec.name).reindex(columns=CELL_COLUMNS).reset_index(drop=True)
 
 
-def _lookup(cells: pd.DataFrame) -> dict[tuple, tuple[float, float]]:
-    keys = zip(
+def _keys(cells: pd.DataFrame):
+    """(setting, dataset, architecture, loss, metric) of each cell."""
+    return zip(
         cells["setting"],
         cells["dataset"],
         cells["architecture"],
@@ -282,7 +300,10 @@ def _lookup(cells: pd.DataFrame) -> dict[tuple, tuple[float, float]]:
         cells["metric"],
         strict=True,
     )
-    return dict(zip(keys, zip(cells["mean"], cells["std"], strict=True), strict=True))
+
+
+def _lookup(cells: pd.DataFrame) -> dict[tuple, tuple[float, float]]:
+    return dict(zip(_keys(cells), zip(cells["mean"], cells["std"], strict=True), strict=True))
 
 
 #: Planning statistics undefined by construction (no successful / no intruding episode):
@@ -334,6 +355,12 @@ def _number(value: float, digits: int) -> str:
 def _display(cells: pd.DataFrame, spec: TableSpec, latex: bool) -> tuple[pd.DataFrame, np.ndarray]:
     """The printed strings (rows × columns) and where they are bold."""
     stat, pm = _lookup(cells), r"$\pm$" if latex else "±"
+    budgeted = {
+        key[:4]
+        for key, budget in zip(_keys(cells), cells["budget"].fillna(""), strict=True)
+        if budget
+    }
+    flag = r"$^\dagger$" if latex else "†"  # as in notes()
     cols = [(s, COLUMNS[c]) for s in spec.settings for c in spec.columns]
     text, score = [], []
     for dataset, (arch, loss) in itertools.product(spec.rows, spec.methods):
@@ -348,7 +375,8 @@ def _display(cells: pd.DataFrame, spec: TableSpec, latex: bool) -> tuple[pd.Data
                 continue
             shown = _number(mean, col.digits)
             spread = f" {pm} {_number(std, col.digits)}" if np.isfinite(std) else ""
-            row_text.append(shown + spread)
+            budget = flag if (setting, dataset, arch, loss) in budgeted else ""
+            row_text.append(shown + spread + budget)
             value = float(shown)  # ties as printed, like the paper's bold
             row_score.append({"lower": value, "higher": -value, "zero": abs(value)}[col.better])
         text.append(row_text)
@@ -374,16 +402,27 @@ def _display(cells: pd.DataFrame, spec: TableSpec, latex: bool) -> tuple[pd.Data
     return pd.DataFrame(text, index=index, columns=columns), best.reshape(len(text), len(cols))
 
 
-def notes(latex: bool) -> str:
-    """What bold, * and ± mean."""
+def notes(latex: bool, budget: bool = False) -> str:
+    """What bold, * and ± mean (and †, where a cell is on an epoch ``budget``)."""
     pm, desv = (r"$\pm$", r"$\Delta$ESV") if latex else ("±", "ΔESV")
+    dagger = r"$^\dagger$" if latex else "†"
     return (
         f"* = trained with the CDF loss. Bold: best of each architecture's group (lower "
         f"errors, {desv} closer to zero, higher SR and min. intrusion distance, lower "
         f"rest). {pm}: std over seeds where there are several; for planning, the standard "
         f"error over episodes. {MISSING}: no usable run, or undefined (navigation time and "
         f"path length without a success, intrusion distance without an intrusion)."
+    ) + (
+        f" {dagger}: trained on an epoch budget, fewer epochs than the model's own (run tag "
+        "epoch_budget)."
+        if budget
+        else ""
     )
+
+
+def on_budget(cells: pd.DataFrame) -> bool:
+    """Whether any cell trained on an epoch budget."""
+    return bool(cells["budget"].fillna("").astype(bool).any())
 
 
 def render_latex(cells: pd.DataFrame, spec: TableSpec, allow_missing: bool = False) -> str:
@@ -411,7 +450,7 @@ def render_latex(cells: pd.DataFrame, spec: TableSpec, allow_missing: bool = Fal
         position="htbp",
         position_float="centering",
         environment="table*" if wide else None,
-        caption=f"{spec.title}. {notes(latex=True)}",
+        caption=f"{spec.title}. {notes(latex=True, budget=on_budget(cells))}",
         label=f"tab:{spec.name}",
     )
     rule = f"\\cline{{1-{width}}}\n"

@@ -9,17 +9,16 @@ profile:
   limit_train_batches: 1.0
   limit_val_batches: 1.0
   plan_max_scenarios: null  # every scenario
-divergence:
-  max_ade_ratio: 5.0
-budget:
   epoch_scale:              # the first matching rule (keys: arch, loss, split, dataset) wins
     - {arch: dstigcn, split: leave_one_out, scale: 0.02}
     - {arch: dstigcn, dataset: univ, scale: 0.05}
     - {arch: dstigcn, dataset: zara, scale: 0.25}
     - {dataset: univ, scale: 0.1}
-  checks:                   # one cell of each budgeted kind, also trained at its full epochs
+divergence:
+  max_ade_ratio: 5.0
+reproduce:
+  seeds: "0"
+  budget_checks:            # one cell of each budgeted kind, also trained at its full epochs
     - [model=vlstm, loss=nll, data=univ]
     - [model=dstigcn, loss=nll, data=zara]
     - [model=dstigcn, loss=nll, data=univ, split=leave_one_out]
-reproduce:
-  seeds: "0"

@@ -5,11 +5,10 @@ profile:
   max_epochs: null
   limit_train_batches: 1.0
   limit_val_batches: 1.0
+  epoch_scale: []          # no cell on an epoch budget (see profile/claims.yaml)
   plan_max_scenarios: null  # every scenario
 divergence:               # not part of the cell: it judges a run, it does not change it
   max_ade_ratio: 5.0      # fail a run whose final val ADE exceeds 5 × the constant-velocity one
-budget:                   # no cell trains on an epoch budget (see profile/claims.yaml)
-  epoch_scale: []
-  checks: []
 reproduce:
+  budget_checks: []
   seeds: "0,1,2"          # make reproduce's default seeds

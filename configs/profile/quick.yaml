@@ -6,11 +6,10 @@ profile:
   max_epochs: 3
   limit_train_batches: 15
   limit_val_batches: 5
+  epoch_scale: []          # no cell on an epoch budget (see profile/claims.yaml)
   plan_max_scenarios: 2   # scenarios planned per dataset in the study (each × 4 start-goal pairs)
 divergence:               # not part of the cell: it judges a run, it does not change it
   max_ade_ratio: 50.0     # 45 batches leave a model far from trained (Social-STGCNN: ~11 × CV)
-budget:                   # no cell trains on an epoch budget (see profile/claims.yaml)
-  epoch_scale: []
-  checks: []
 reproduce:
+  budget_checks: []
   seeds: "0"              # make reproduce's default seeds
