@@ -110,27 +110,42 @@ def as_trained(
 
 
 def projection(parts: dict, per_set: int) -> None:
-    """Print the paper profile's projected training job-hours per seed, per architecture."""
+    """Print the projected training job-hours per seed, per architecture, of the paper profile
+    and of the claims profile (its epoch budgets applied, :mod:`calibration.budget`)."""
+    from calibration.budget import training_epochs
+    from calibration.reproduce import profile_file
+
+    claims = profile_file("claims")["profile"]
     times = {}  # (model, data, split) -> (s per micro-batch, micro-batches per epoch)
-    hours: dict[str, float] = {}
+    hours: dict[str, list[float]] = {}
     for name, loss, data, split in paper_cells():
         key = (name, data, split)
         if key not in times:
             batches, accumulate = train_loader(name, parts[data, split]["train"])
             sample = batches[:: max(1, len(batches) // per_set)][:per_set]
             times[key] = (micro_batch_seconds(name, sample, accumulate), len(batches))
-        batch_s, epoch_batches = times[key]
-        hours[name] = (
-            hours.get(name, 0.0) + cell_training_seconds(name, loss, batch_s, epoch_batches) / 3600
-        )
+        paper_h = cell_training_seconds(name, loss, *times[key]) / 3600
+        regime = compose_config("train", [f"model={name}", f"loss={loss}"]).loss.regime
+        epochs = compose_config("train", [f"model={name}"]).model.train[regime].epochs
+        cell = {"arch": name, "loss": loss, "dataset": data, "split": split}
+        budget, _ = training_epochs(epochs, None, claims["epoch_scale"], cell)
+        per_arch = hours.setdefault(name, [0.0, 0.0])
+        per_arch[0] += paper_h
+        per_arch[1] += paper_h * budget / epochs
     print(
-        f"\nprojected paper profile, training only ({len(paper_cells())} cells, one seed, "
-        f"1 thread per job, CPU time of {per_set} micro-batches per training set)"
+        f"\nprojected training job-hours per seed ({len(paper_cells())} cells, 1 thread per "
+        f"job, CPU time of {per_set} micro-batches per training set); claims: the paper's "
+        "epochs but where configs/profile/claims.yaml budgets them"
     )
-    for name, h in hours.items():
-        print(f"  {name:14s} {h:8.1f} job-hours")
-    total = sum(hours.values())
-    print(f"  {'total':14s} {total:8.1f} job-hours per seed   target ≤ {PAPER_TARGET_H:.0f}")
+    print(f"  {'model':14s} {'paper':>8s} {'claims':>8s}")
+    for name, (paper_h, claims_h) in hours.items():
+        print(f"  {name:14s} {paper_h:8.1f} {claims_h:8.2f}")
+    paper_total, claims_total = (sum(h[i] for h in hours.values()) for i in (0, 1))
+    print(
+        f"  {'total':14s} {paper_total:8.1f} {claims_total:8.2f}   paper target ≤ "
+        f"{PAPER_TARGET_H:.0f} job-hours; claims: {claims_total * 30:.0f} min wall on 2 jobs "
+        "before planning (target ≤ 150 min with planning)"
+    )
 
 
 def throughput(name: str, batches: list, seconds: float) -> tuple[float, float]:
