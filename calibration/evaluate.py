@@ -90,10 +90,10 @@ def _from_checkpoint(cfg: DictConfig) -> Source:
     if cfg.windows.min_peds is not None:
         data["min_peds"] = cfg.windows.min_peds
     differs = {OPTION[k]: v for k, v in data.items() if own.get(k) != v}  # split= implies its cut
-    space = check_space(cfg.space or hp.space)
+    space = check_space(cfg.space or "position")  # a cell is scored in position space
     samples = cfg.samples or PAPER_SAMPLES
     seed = hp.meta["seed"] if cfg.seed is None else cfg.seed
-    differs |= {"space": space} if space != hp.space else {}
+    differs |= {"space": space} if space != "position" else {}
     differs |= {"samples": samples} if samples != PAPER_SAMPLES else {}
     differs |= {"eval_seed": seed} if seed != hp.meta["seed"] else {}
     ckpt = read_checkpoint(cfg.ckpt)

@@ -12,7 +12,7 @@ defaults:
 
 ckpt: null          # a Forecaster checkpoint (best.ckpt / last.ckpt)
 out_dir: null       # default: <checkpoint folder>/eval[/<what differs>], runs/eval/<model>-<data>
-space: null         # default: the space the checkpoint was trained in (weights: position)
+space: null         # default position, whatever space the model trained in; displacement: a side evaluation
 batch_size: 64      # scenes per forward pass
 samples: null       # best-of-N; default the paper's 20
 seed: null          # best-of-N sampling seed; default the checkpoint's training seed (weights: 0)

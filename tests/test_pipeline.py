@@ -65,7 +65,8 @@ def test_train_resume_evaluate(tmp_path, tracking_uri, data_dir, loss, space):
     assert json.loads((out / "metrics.json").read_text()) == metrics
     pred = np.load(out / "predictions.npz")
     n_test = build_split(data_dir, "eth", "in_distribution")["test"].num_sequences
-    assert pred["pos_cov"].shape == (n_test, 12, 2, 2) and str(pred["space"]) == space
+    # a cell is scored in position space, whichever space it trained in
+    assert pred["pos_cov"].shape == (n_test, 12, 2, 2) and str(pred["space"]) == "position"
     np.testing.assert_allclose(
         pred["pos_mean"][:, 0], pred["obs"][:, -1] + pred["disp_mean"][:, 0], atol=1e-5
     )
