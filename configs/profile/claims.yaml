@@ -14,6 +14,7 @@ profile:
     - {arch: dstigcn, dataset: univ, scale: 0.05}
     - {arch: dstigcn, dataset: zara, scale: 0.25}
     - {dataset: univ, scale: 0.1}
+    - {loss: cdf_level, scale: 0.25}  # our variant (issue 11), not a paper cell
 divergence:
   max_ade_ratio: 5.0
 reproduce:
