@@ -111,11 +111,9 @@ def as_trained(
 
 def projection(parts: dict, per_set: int) -> None:
     """Print the projected training job-hours per seed, per architecture, of the paper profile
-    and of the claims profile (its epoch budgets applied, :mod:`calibration.budget`)."""
-    from calibration.budget import training_epochs
-    from calibration.reproduce import profile_file
+    and of the claims profile (its epoch budgets applied, :func:`calibration.train.cell_epochs`)."""
+    from calibration.train import cell_epochs, training_settings
 
-    claims = profile_file("claims")["profile"]
     times = {}  # (model, data, split) -> (s per micro-batch, micro-batches per epoch)
     hours: dict[str, list[float]] = {}
     for name, loss, data, split in paper_cells():
@@ -125,10 +123,10 @@ def projection(parts: dict, per_set: int) -> None:
             sample = batches[:: max(1, len(batches) // per_set)][:per_set]
             times[key] = (micro_batch_seconds(name, sample, accumulate), len(batches))
         paper_h = cell_training_seconds(name, loss, *times[key]) / 3600
-        regime = compose_config("train", [f"model={name}", f"loss={loss}"]).loss.regime
-        epochs = compose_config("train", [f"model={name}"]).model.train[regime].epochs
-        cell = {"arch": name, "loss": loss, "dataset": data, "split": split}
-        budget, _ = training_epochs(epochs, None, claims["epoch_scale"], cell)
+        cell = [f"model={name}", f"loss={loss}", f"data={data}", f"split={split}"]
+        claims = compose_config("train", [*cell, "profile=claims"])
+        epochs = training_settings(claims)["epochs"]
+        budget = cell_epochs(claims, epochs)[0]
         per_arch = hours.setdefault(name, [0.0, 0.0])
         per_arch[0] += paper_h
         per_arch[1] += paper_h * budget / epochs
