@@ -26,13 +26,14 @@ from pathlib import Path
 import pandas as pd
 
 from calibration import registry
+from calibration.planning.config import PROTOCOLS, metric_prefix
 from calibration.reporting.provenance import Provenance
 from calibration.tracking import RUN_TAGS, git_commit
 
 TEST_METRICS = registry.names("test")
 PLAN_METRICS = registry.names("plan", reported_only=True)
 #: planning metrics per protocol: ``plan/`` (paper, Table III) and ``plan_strict/``
-PLAN_PREFIXES = ("plan", "plan_strict")
+PLAN_PREFIXES = tuple(metric_prefix(protocol) for protocol in PROTOCOLS)
 METRIC_KEYS = tuple(f"test/{m}" for m in TEST_METRICS) + tuple(
     f"{prefix}/{m}" for prefix in PLAN_PREFIXES for m in PLAN_METRICS
 )
