@@ -113,6 +113,23 @@ def projected_paper_hours(tracking_uri: str, experiment: str, profile: str) -> s
     )
 
 
+def run_sweeps(sweeps: list[list[str]], common: list[str]) -> None:
+    """Run the study sweeps side by side (each with the overrides ``common``); exit when one
+    fails."""
+    procs = []
+    for sweep in sweeps:
+        cmd = [sys.executable, "-m", "calibration.study", "-m", *sweep, *common]
+        print(f"== {' '.join(cmd[2:])}", flush=True)
+        procs.append((sweep, subprocess.Popen(cmd)))
+    for sweep, proc in procs:
+        if proc.wait() != 0:
+            print(
+                f"error: the sweep {' '.join(sweep)} failed; re-run `make reproduce` to resume it.",
+                file=sys.stderr,
+            )
+            sys.exit(1)
+
+
 def main(argv: list[str] | None = None) -> None:
     from calibration.config import compose_config
 
@@ -121,20 +138,18 @@ def main(argv: list[str] | None = None) -> None:
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
-    sweeps = [[f"experiment={experiment}"] for experiment in EXPERIMENTS] + [
+    experiments = [[f"experiment={experiment}"] for experiment in EXPERIMENTS]
+    checks = [
         [*check, "profile.epoch_scale=[]"]
         for check in profile_file(profile)["reproduce"]["budget_checks"]
     ]
-    for sweep in sweeps:
-        cmd = [sys.executable, "-m", "calibration.study", "-m", *sweep]
-        cmd += [f"profile={profile}", f"seed={seeds}", *rest]
-        print(f"== {' '.join(cmd[2:])}", flush=True)
-        if subprocess.run(cmd).returncode != 0:
-            print(
-                f"error: the sweep {' '.join(sweep)} failed; re-run `make reproduce` to resume it.",
-                file=sys.stderr,
-            )
-            sys.exit(1)
+    common = [f"profile={profile}", f"seed={seeds}", *rest]
+    for sweep in experiments:
+        run_sweeps([sweep], common)
+    # the checks are one cell each: run them side by side, as the launcher runs a sweep's jobs
+    jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
+    for i in range(0, len(checks), jobs):
+        run_sweeps(checks[i : i + jobs], common)
     report = subprocess.run([sys.executable, "-m", "calibration.report", f"profile={profile}"])
     cfg = compose_config("study", [f"profile={profile}"])
     print(

@@ -110,7 +110,7 @@ def run_cell(cfg: DictConfig) -> str:
     run = latest_cell_run(client, cfg.paths.mlflow_experiment, key)
     cell = f"{cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/{cfg.split.name}/seed {cfg.seed}"
 
-    protocols = cfg.study.protocols if cfg.study.plan else ()
+    protocols = row_protocols(cfg, cfg.loss.name) if cfg.study.plan else ()
 
     def planned(r, protocol: str) -> bool:  # the tag is written last (older runs lack it)
         return r.data.tags.get(f"{metric_prefix(protocol)}_protocol") == protocol
@@ -125,7 +125,7 @@ def run_cell(cfg: DictConfig) -> str:
 
     if run is not None and done(run):
         say(f"skip {cell}: finished in run {run.info.run_id}")
-        recalibrated_rows(cfg, run.data.tags["ckpt_best"], protocols)
+        recalibrated_rows(cfg, run.data.tags["ckpt_best"])
         return run.info.run_id
     if run is not None and run.data.tags.get("failure", "").startswith("diverged"):
         raise ValueError(
@@ -162,13 +162,24 @@ def run_cell(cfg: DictConfig) -> str:
             plan_checkpoint(cfg, tags["ckpt_best"], cfg.data.name, protocol)
     client.set_tag(run_id, "cell_complete", "true")
     client.update_run(run_id, status="FINISHED")
-    recalibrated_rows(cfg, tags["ckpt_best"], protocols)
+    recalibrated_rows(cfg, tags["ckpt_best"])
     return run_id
 
 
-def recalibrated_rows(cfg: DictConfig, ckpt: str, protocols) -> None:
+def row_protocols(cfg: DictConfig, row: str) -> list[str]:
+    """The protocols a table row (a loss, or ``<loss>+<recalibration>``) is planned under:
+    ``study.protocols`` for Table III's rows, ``study.beyond_protocols`` for the rest (only the
+    paper-protocol table ``tp_recal`` reads them)."""
+    from calibration.reporting.tables import TABLE3_METHODS
+
+    in_table3 = row in {loss for _, loss in TABLE3_METHODS}
+    return list(cfg.study.protocols if in_table3 else cfg.study.beyond_protocols)
+
+
+def recalibrated_rows(cfg: DictConfig, ckpt: str) -> None:
     """The cell's post-hoc rows: each of ``study.recalibrations`` (for cells whose loss is in
-    ``study.recalibrate_losses``) scored, and planned under ``protocols``, in one side run of
+    ``study.recalibrate_losses``) scored, and planned (``study.plan``) under its protocols
+    (:func:`row_protocols`), in one side run of
     the cell's run (``tracking.side_run``, which planning joins), tagged ``cell_complete``."""
     import mlflow
 
@@ -196,7 +207,7 @@ def recalibrated_rows(cfg: DictConfig, ckpt: str, protocols) -> None:
         plan_cfg = cfg.copy()
         with open_dict(plan_cfg):
             plan_cfg.recalibration = method
-        for protocol in protocols:
+        for protocol in row_protocols(cfg, f"{cfg.loss.name}+{method}") if cfg.study.plan else ():
             plan_checkpoint(plan_cfg, ckpt, cfg.data.name, protocol)
         client.set_tag(find_side_run(uri, tracking["run_id"], differs), "cell_complete", "true")
 

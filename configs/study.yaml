@@ -13,6 +13,7 @@ trainer:
 study:
   plan: false                 # plan the cell with the MPC after evaluation (Table III)
   protocols: [paper, strict]  # planned under each (paper: Table III; strict: its twin table)
+  beyond_protocols: [paper]   # rows outside Table III (cdf_level, isotonic): only tp_recal reads them
   max_scenarios: ${profile.plan_max_scenarios}
   eval_batch_size: 64
   recalibrations: []          # post-hoc rows of a cell, e.g. [scale, isotonic] (side runs, no training)
