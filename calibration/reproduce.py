@@ -2,7 +2,10 @@
 
 ``python -m calibration.reproduce [profile=quick|paper] [seeds=0|0,1,2] [-v] [<override> ...]``
 runs the experiment sweeps in order (Table III first: it plans; the later tables reuse its
-cells), then ``python -m calibration.report``, and prints the projected wall time of the
+cells), the profile's budget checks (``reproduce.budget_checks``: budgeted cells again at their
+full epochs, side by side), the trainings of its readings (``reproduce.readings``) and their
+side evaluations (``reproduce.side_readings``: ``python -m calibration.readings``), then
+``python -m calibration.report``, and prints the projected wall time of the
 ``paper`` profile on this machine from the measured per-batch training times. Re-running
 skips finished cells and resumes interrupted ones. Each cell prints a start and an end line
 (its metrics, the sweep's progress and time left); ``-v`` (= ``verbose=true``) prints
@@ -117,8 +120,10 @@ def run_sweeps(sweeps: list[list[str]], common: list[str]) -> None:
     """Run the study sweeps side by side (each with the overrides ``common``); exit when one
     fails."""
     procs = []
-    for sweep in sweeps:
+    for i, sweep in enumerate(sweeps):
         cmd = [sys.executable, "-m", "calibration.study", "-m", *sweep, *common]
+        if len(sweeps) > 1:  # a sweep folder each: its progress file is its own
+            cmd.append(f"hydra.sweep.dir=${{paths.runs_dir}}/hydra/study/side-by-side-{i}")
         print(f"== {' '.join(cmd[2:])}", flush=True)
         procs.append((sweep, subprocess.Popen(cmd)))
     for sweep, proc in procs:
@@ -138,11 +143,9 @@ def main(argv: list[str] | None = None) -> None:
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
+    plan = profile_file(profile)["reproduce"]
     experiments = [[f"experiment={experiment}"] for experiment in EXPERIMENTS]
-    checks = [
-        [*check, "profile.epoch_scale=[]"]
-        for check in profile_file(profile)["reproduce"]["budget_checks"]
-    ]
+    checks = [[*check, "profile.epoch_scale=[]"] for check in plan["budget_checks"]]
     common = [f"profile={profile}", f"seed={seeds}", *rest]
     for sweep in experiments:
         run_sweeps([sweep], common)
@@ -150,6 +153,15 @@ def main(argv: list[str] | None = None) -> None:
     jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
     for i in range(0, len(checks), jobs):
         run_sweeps(checks[i : i + jobs], common)
+    for sweep in plan["readings"]:
+        run_sweeps([sweep], common)
+    if plan["side_readings"]:
+        readings = [sys.executable, "-m", "calibration.readings", f"profile={profile}"]
+        if subprocess.run(readings).returncode != 0:
+            print(
+                "error: the readings' side evaluations failed; re-run to resume.", file=sys.stderr
+            )
+            sys.exit(1)
     report = subprocess.run([sys.executable, "-m", "calibration.report", f"profile={profile}"])
     cfg = compose_config("study", [f"profile={profile}"])
     print(

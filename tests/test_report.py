@@ -499,6 +499,8 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
         "tables/c2_paired.csv",
         "tables/claims_per_dataset.csv",
         "tables/claims_sign_test.csv",
+        "tables/readings.csv",
+        "tables/gaps.csv",
     } <= names
     for path in paths:
         if path.suffix in (".tex", ".csv", ".log"):
@@ -513,6 +515,8 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
     assert "No NLL / CDF twins with planned episodes." in readme  # no planner folders here
     assert "Our verdicts resting on one seed: 2, 3, 4, 9, 10." in readme  # the others: --
     assert "Every comparison rests on one seed" in readme
+    assert "## The paper's open choices, measured" in readme  # no variants in this store
+    assert "No reading was measured in these runs." in readme
     signs = pd.read_csv(out / "tables" / "claims_sign_test.csv", comment="#")
     assert signs.set_index("comparison").loc["ΔESV1 of SLSTM+MHD", "units"] == 4
     log = (out / "report.log").read_text()

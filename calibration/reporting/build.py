@@ -13,6 +13,13 @@ from calibration.reporting.figures import write_figures
 from calibration.reporting.history import val_history
 from calibration.reporting.paired import c2_sentences, c2_statistics
 from calibration.reporting.provenance import write_text
+from calibration.reporting.readings import (
+    gaps,
+    profile_records,
+    reading_rows,
+    reading_summary,
+    readings_markdown,
+)
 from calibration.reporting.readme import check_claims, render_readme
 from calibration.reporting.runs import load_runs
 from calibration.reporting.tables import (
@@ -47,6 +54,8 @@ def write_report(cfg: Mapping) -> list[Path]:
     Under ``<out_dir>``: ``tables/<table>.tex|csv``, ``tables/paper_comparison.csv``,
     ``tables/c2_paired.csv`` (claim C2 episode by episode), ``tables/claims_per_dataset.csv``
     and ``tables/claims_sign_test.csv`` (claims C1 and C3 by dataset and seed),
+    ``tables/readings.csv``, ``readings_summary.csv`` and ``gaps.csv`` (the paper's open
+    choices measured, :mod:`calibration.reporting.readings`),
     ``figures/fig{3..6}_*.pdf|png``, ``figures/val_desv_per_epoch.pdf|png`` (validation
     mean |ΔESV| per epoch), ``README.md`` and ``report.log``. Raises
     :class:`~calibration.reporting.runs.NoRunsError` when the query matches no run and
@@ -64,6 +73,12 @@ def write_report(cfg: Mapping) -> list[Path]:
         logger.setLevel(level)
 
 
+def _budgets(runs: pd.DataFrame) -> dict[tuple, str]:
+    """(setting, dataset, arch, loss) → the epoch budget tag of the counted runs' cells."""
+    keys = zip(runs["split"], runs["dataset"], runs["arch"], runs["loss"], strict=True)
+    return dict(zip(keys, runs["epoch_budget"].fillna("full"), strict=True))
+
+
 def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     runset = load_runs(
         str(cfg["paths"]["tracking_uri"]),
@@ -79,12 +94,12 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     values = run_values(runset.runs)
     cells = {name: table_cells(values, spec) for name, spec in TABLES.items()}
     missing = {
-        name: gaps for name, spec in TABLES.items() if (gaps := missing_cells(cells[name], spec))
+        name: holes for name, spec in TABLES.items() if (holes := missing_cells(cells[name], spec))
     }
     if missing and not cfg["allow_missing"]:
         raise MissingCellsError(missing)
-    for name, gaps in missing.items():
-        log.warning("table %s: %d cell(s) marked --: %s", name, len(gaps), ", ".join(gaps))
+    for name, holes in missing.items():
+        log.warning("table %s: %d cell(s) marked --: %s", name, len(holes), ", ".join(holes))
 
     paths = []
     for name, spec in TABLES.items():
@@ -118,8 +133,26 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     paths.append(write_text(out / "tables" / "c2_paired.csv", c2.to_csv(index=False), prov))
     for line in c2_sentences(c2):
         log.info("claim C2 paired: %s", line.removeprefix("- ").replace("**", ""))
+    records = profile_records(
+        str(cfg["paths"]["tracking_uri"]), prov.experiment, cfg["profile"]["name"]
+    )
+    rows = reading_rows(runset.runs, records, dict(cfg["profile"]), paper)
+    summary_rows = reading_summary(rows)
+    gap = gaps(comparison, _budgets(runset.runs), rows)
+    for name, frame in (("readings", rows), ("readings_summary", summary_rows), ("gaps", gap)):
+        paths.append(write_text(out / "tables" / f"{name}.csv", frame.to_csv(index=False), prov))
     readme = render_readme(
-        cells, runset.excluded, comparison, claims, figures, skipped, out, summary, c2, per_dataset
+        cells,
+        runset.excluded,
+        comparison,
+        claims,
+        figures,
+        skipped,
+        out,
+        summary,
+        c2,
+        per_dataset,
+        readings_markdown(rows, summary_rows, gap),
     )
     paths.append(write_text(out / "README.md", readme, prov))
     log.info("wrote %d files under %s", len(paths) + 1, out)

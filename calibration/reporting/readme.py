@@ -369,10 +369,12 @@ def render_readme(
     summary: str,
     c2: pd.DataFrame | None = None,
     per_dataset: tuple[pd.DataFrame, pd.DataFrame] | None = None,
+    readings: list[str] | None = None,
 ) -> str:
     """The README's markdown (without its provenance header); ``c2``: the paired statistics
     of :func:`calibration.reporting.paired.c2_statistics`; ``per_dataset``: claims C1 and
-    C3 by dataset, :func:`calibration.reporting.claim_stats.claim_statistics`."""
+    C3 by dataset, :func:`calibration.reporting.claim_stats.claim_statistics`; ``readings``:
+    the lines of :func:`calibration.reporting.readings.readings_markdown`."""
     out = [
         "# Reproduction of “Rethinking Gaussian Trajectory Predictors”",
         "",
@@ -432,6 +434,7 @@ def render_readme(
             "",
             *c2_sentences(c2),
         ]
+    out += ["", "## The paper's open choices, measured", "", *(readings or ["Not computed."])]
     out += [
         "",
         "## Planning protocols",

@@ -12,4 +12,6 @@ divergence:               # not part of the cell: it judges a run, it does not c
   max_ade_ratio: 50.0     # 45 batches leave a model far from trained (Social-STGCNN: ~11 × CV)
 reproduce:
   budget_checks: []
+  readings: []             # training sweeps behind the report's readings
+  side_readings: false     # last.ckpt / dropout side evaluations (the smoke test skips them)
   seeds: "0"              # make reproduce's default seeds

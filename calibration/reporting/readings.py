@@ -1,0 +1,373 @@
+"""The readings of the paper, measured: each counted cell beside the same cell read another way.
+
+A *reading* is a choice the paper leaves open. Its variant of a cell is either
+
+- a side evaluation of the cell's run (tag ``side_of``; ``differs`` says what changed): the
+  last epoch instead of the best by validation, dropout active at scoring; or
+- another training of the cell: the cell's default configuration with ``overrides`` (e.g. the
+  CDF loss pooled per scene), another training ``space`` (NLL baselines fitted as per-step
+  displacement Gaussians, as the originals), or the profile without its epoch budgets (the
+  budget checks of ``reproduce.budget_checks``).
+
+Every variant is scored like the cell itself: in position space, on the same test windows.
+:func:`reading_rows` pairs them (one row per cell and variant, the paper's number beside);
+:func:`reading_summary` says per reading and variant how close the cells come to the paper;
+:func:`gaps` lists the cells outside the tolerance the claims are read with.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from calibration.reporting.runs import DefaultCells, _record, _search
+from calibration.reporting.tables import ARCH_LABEL, DATASET_LABEL, IN_DIST, LOO
+from calibration.tracking import describe
+
+#: Metrics compared per cell (``test/<key>``) and their names in the paper's tables.
+METRICS = {
+    "ade": "ADE",
+    "fde": "FDE",
+    "desv_1": "dESV1",
+    "desv_2": "dESV2",
+    "desv_3": "dESV3",
+    "mean_abs_desv": "mean_abs_dESV",
+}
+#: A cell "matches" the paper within these (issue 8): ADE ±15 %, mean |ΔESV| ±0.03.
+ADE_TOLERANCE, DESV_TOLERANCE = 0.15, 0.03
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One open choice: the cell's own value (``default``) against ``variant``."""
+
+    name: str
+    question: str
+    default: str
+    variant: str
+    losses: tuple[str, ...] = ("nll", "mhd", "cdf")
+    splits: tuple[str, ...] = (IN_DIST,)
+    side: Mapping[str, str] | None = None  # the side evaluation's ``differs``
+    overrides: tuple[str, ...] = ()  # Hydra overrides of the variant's training
+    space: str | None = None  # the variant's training space
+    profile: Mapping | None = None  # profile keys the variant changes
+
+    def variant_cells(self, profile: Mapping) -> DefaultCells:
+        """The default-cell keys of the variant's trainings."""
+        return DefaultCells({**profile, **(self.profile or {})}, self.overrides)
+
+
+READINGS = (
+    Reading(
+        "epoch",
+        "which epoch is scored",
+        "best",
+        "last",
+        losses=("nll", "mhd", "cdf", "cdf_level"),
+        splits=(IN_DIST, LOO),
+        side={"ckpt": "last.ckpt"},
+    ),
+    Reading(
+        "dropout",
+        "dropout at scoring",
+        "off",
+        "on",
+        losses=("nll", "mhd", "cdf", "cdf_level"),
+        splits=(IN_DIST, LOO),
+        side={"eval_dropout": "true"},
+    ),
+    Reading(
+        "space",
+        "the NLL baselines' training space",
+        "position",
+        "displacement",
+        losses=("nll",),
+        space="displacement",
+    ),
+    Reading(
+        "pooling",
+        "the CDF loss's pooling",
+        "batch",
+        "scene",
+        losses=("cdf",),
+        overrides=("loss.pooling=scene",),
+    ),
+    Reading(
+        "budget",
+        "an epoch budget against the full epochs",
+        "budget",
+        "full",
+        losses=("nll", "mhd", "cdf", "cdf_level"),
+        splits=(IN_DIST, LOO),
+        profile={"epoch_scale": []},
+    ),
+)
+ROW_COLUMNS = [
+    "reading",
+    "variant",
+    "architecture",
+    "loss",
+    "dataset",
+    "setting",
+    "seed",
+    "run_id",
+    "budget",
+    *METRICS,
+    *(f"paper_{m}" for m in METRICS),
+]
+
+
+def profile_records(tracking_uri: str, experiment: str, profile: str) -> pd.DataFrame:
+    """Every run of ``experiment`` tagged ``profile`` (any space), one row each (see
+    :func:`calibration.reporting.runs.load_runs` for the columns)."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=tracking_uri)
+    found = client.get_experiment_by_name(experiment)
+    runs = _search(client, found.experiment_id, f"tags.profile = '{profile}'") if found else []
+    return pd.DataFrame([_record(run) for run in runs])
+
+
+def _usable(records: pd.DataFrame) -> pd.DataFrame:
+    """Finished, complete runs with every test metric, newest first."""
+    ok = (records["status"] == "FINISHED") & records[[f"test/{m}" for m in METRICS]].notna().all(
+        axis=1
+    )
+    return records[ok].sort_values("start_time", ascending=False, kind="stable")
+
+
+def _paper(paper: pd.DataFrame) -> dict[tuple, float]:
+    """(setting, dataset, arch, loss, paper metric) → the paper's number (appendix tables,
+    Table II and Table IV: the tables with ΔESV per cell)."""
+    rows = paper[paper["table"].str.startswith("appendix") | paper["table"].isin(["tp_mhd"])]
+    rows = pd.concat([rows, paper[paper["table"] == "tp_ood"]])
+    keys = zip(
+        rows["setting"],
+        rows["dataset"],
+        rows["architecture"],
+        rows["loss"],
+        rows["metric"],
+        strict=True,
+    )
+    return dict(zip(keys, rows["paper"], strict=True))
+
+
+def _row(reading: Reading, variant: str, run, paper: Mapping) -> dict:
+    setting = run["split"]
+    cell = (setting, run["dataset"], run["arch"], run["loss"])
+    return {
+        "reading": reading.name,
+        "variant": variant,
+        "architecture": run["arch"],
+        "loss": run["loss"],
+        "dataset": run["dataset"],
+        "setting": setting,
+        "seed": run["seed"],
+        "run_id": run["run_id"],
+        "budget": run.get("epoch_budget") or "full",
+        **{m: run[f"test/{m}"] for m in METRICS},
+        **{f"paper_{m}": paper.get((*cell, p), np.nan) for m, p in METRICS.items()},
+    }
+
+
+def reading_rows(
+    counted: pd.DataFrame, records: pd.DataFrame, profile: Mapping, paper: pd.DataFrame
+) -> pd.DataFrame:
+    """``ROW_COLUMNS``: each counted cell (a run of the report's ``counted`` runs, not a
+    post-hoc row) that has a reading's variant, once as itself and once as the variant."""
+    usable = _usable(records) if len(records) else records
+    paper_of = _paper(paper)
+    out = []
+    for reading in READINGS:
+        variant_cells = reading.variant_cells(profile)
+        trained = usable[usable["side_of"].isna()] if len(usable) else usable
+        for _, cell in counted.iterrows():
+            if isinstance(cell.get("side_of"), str) or cell["loss"] not in reading.losses:
+                continue
+            if cell["split"] not in reading.splits:
+                continue
+            if reading.side is not None:
+                found = usable[
+                    (usable["side_of"] == cell["run_id"])
+                    & (usable["differs"] == describe(reading.side))
+                ]
+            else:
+                row = {**cell.to_dict(), "space": reading.space or cell["space"]}
+                key = variant_cells.key(row)
+                if key is None or key == cell.get("cell_key"):  # the profile has no budgets
+                    continue
+                found = trained[
+                    (trained["cell_key"] == key)
+                    & (trained["cell_complete"] == "true")
+                    & (trained["run_id"] != cell["run_id"])
+                ]
+            if found.empty:
+                continue
+            out.append(_row(reading, reading.default, cell, paper_of))
+            variant = found.iloc[0].to_dict() | {
+                k: cell[k] for k in ("arch", "loss", "dataset", "split")
+            }
+            out.append(_row(reading, reading.variant, variant, paper_of))
+    return pd.DataFrame(out, columns=ROW_COLUMNS)
+
+
+def _near(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per row: within the ADE and the mean |ΔESV| tolerance of the paper (NaN: no paper)."""
+    ade = (rows["ade"] / rows["paper_ade"] - 1).abs()
+    desv = (rows["mean_abs_desv"] - rows["paper_mean_abs_desv"]).abs()
+    return pd.DataFrame(
+        {
+            "ade_near": (ade <= ADE_TOLERANCE).where(ade.notna()),
+            "desv_near": (desv <= DESV_TOLERANCE).where(desv.notna()),
+            "desv_gap": desv,
+            "sign_as_paper": (np.sign(rows["desv_2"]) == np.sign(rows["paper_desv_2"])).where(
+                rows["paper_desv_2"].notna()
+            ),
+        }
+    )
+
+
+def reading_summary(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per reading and variant over its cells: mean mean |ΔESV| and ADE, mean |ours − paper|
+    of mean |ΔESV|, and how many cells are within the paper's ADE ±15 % / mean |ΔESV| ±0.03,
+    and have ΔESV₂ of the paper's sign (over- or under-confident alike)."""
+    columns = [
+        "reading",
+        "variant",
+        "cells",
+        "mean_abs_desv",
+        "ade",
+        "desv_gap_to_paper",
+        "with_paper",
+        "ade_near_paper",
+        "desv_near_paper",
+        "desv2_sign_as_paper",
+    ]
+    if rows.empty:
+        return pd.DataFrame(columns=columns)
+    frame = pd.concat([rows, _near(rows)], axis=1)
+    out = []
+    for (reading, variant), g in frame.groupby(["reading", "variant"], sort=False):
+        out.append(
+            {
+                "reading": reading,
+                "variant": variant,
+                "cells": len(g),
+                "mean_abs_desv": g["mean_abs_desv"].mean(),
+                "ade": g["ade"].mean(),
+                "desv_gap_to_paper": g["desv_gap"].mean(),
+                "with_paper": int(g["desv_gap"].notna().sum()),
+                "ade_near_paper": int(g["ade_near"].fillna(False).astype(bool).sum()),
+                "desv_near_paper": int(g["desv_near"].fillna(False).astype(bool).sum()),
+                "desv2_sign_as_paper": int(g["sign_as_paper"].fillna(False).astype(bool).sum()),
+            }
+        )
+    return pd.DataFrame(out, columns=columns)
+
+
+def gaps(
+    comparison: pd.DataFrame, budgets: Mapping[tuple, str], rows: pd.DataFrame
+) -> pd.DataFrame:
+    """The cells (appendix tables, Table II, Table IV; no AVE) outside ADE ±15 % or mean
+    |ΔESV| ±0.03 of the paper, with the cell's epoch budget and every reading variant that
+    brings it within both (``budgets``: (setting, dataset, arch, loss) → the budget tag)."""
+    cols = ["setting", "dataset", "architecture", "loss"]
+    keep = comparison["table"].str.startswith("appendix") | comparison["table"].isin(
+        ["tp_mhd", "tp_ood"]
+    )
+    cells = comparison[keep & (comparison["dataset"] != "ave")]
+    wide = cells.pivot_table(
+        index=cols, columns="metric", values=["ours", "paper"], aggfunc="first"
+    )
+    out = []
+    near = pd.concat([rows, _near(rows)], axis=1) if len(rows) else rows
+    for key, r in wide.iterrows():
+        ade, p_ade = r.get(("ours", "ADE")), r.get(("paper", "ADE"))
+        desv, p_desv = r.get(("ours", "mean_abs_dESV")), r.get(("paper", "mean_abs_dESV"))
+        if any(v is None or not np.isfinite(v) for v in (ade, p_ade, desv, p_desv)):
+            continue
+        ade_off, desv_off = ade / p_ade - 1, desv - p_desv
+        if abs(ade_off) <= ADE_TOLERANCE and abs(desv_off) <= DESV_TOLERANCE:
+            continue
+        closer = []
+        if len(near):
+            mine = near[
+                (near["setting"] == key[0])
+                & (near["dataset"] == key[1])
+                & (near["architecture"] == key[2])
+                & (near["loss"] == key[3])
+            ]
+            for v in mine.itertuples():
+                if v.variant not in {x.default for x in READINGS} and v.ade_near and v.desv_near:
+                    closer.append(f"{v.reading}={v.variant}")
+        out.append(
+            {
+                "setting": key[0],
+                "dataset": key[1],
+                "architecture": key[2],
+                "loss": key[3],
+                "ade": ade,
+                "paper_ade": p_ade,
+                "ade_off_pct": 100 * ade_off,
+                "mean_abs_desv": desv,
+                "paper_mean_abs_desv": p_desv,
+                "desv_off": desv_off,
+                "budget": budgets.get(key, "full"),
+                "within_by": ", ".join(sorted(set(closer))),
+            }
+        )
+    return pd.DataFrame(out)
+
+
+def _label(arch: str, loss: str, dataset: str, setting: str) -> str:
+    loo = " (leave-one-out)" if setting == LOO else ""
+    return f"{ARCH_LABEL.get(arch, arch)} {loss.upper()} {DATASET_LABEL.get(dataset, dataset)}{loo}"
+
+
+def readings_markdown(rows: pd.DataFrame, summary: pd.DataFrame, gap: pd.DataFrame) -> list[str]:
+    """The README section's lines: per reading its summary table, then the gaps."""
+    out = [
+        "Each cell beside the same cell read another way (scored alike, in position space). "
+        f"'near' = within ADE ±{ADE_TOLERANCE:.0%} / mean |ΔESV| ±{DESV_TOLERANCE} of the "
+        "paper's cell; 'ΔESV₂ sign' = over- or under-confident as the paper's cell. "
+        "Numbers per cell: `tables/readings.csv`; this summary: `tables/readings_summary.csv`.",
+        "",
+    ]
+    if summary.empty:
+        return [*out, "No reading was measured in these runs."]
+    for reading in READINGS:
+        mine = summary[summary["reading"] == reading.name]
+        if mine.empty:
+            out += [f"**{reading.name}** ({reading.question}): not measured in these runs.", ""]
+            continue
+        out += [
+            f"**{reading.name}** ({reading.question}; the study's default: {reading.default})",
+            "",
+            "| variant | cells | mean \\|ΔESV\\| | ADE | \\|ours − paper\\| of mean \\|ΔESV\\| "
+            "| ADE near | \\|ΔESV\\| near | ΔESV₂ sign |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|",
+        ]
+        for r in mine.itertuples():
+            out.append(
+                f"| {r.variant} | {r.cells} | {r.mean_abs_desv:.3f} | {r.ade:.3f} | "
+                f"{r.desv_gap_to_paper:.3f} | {r.ade_near_paper}/{r.with_paper} | "
+                f"{r.desv_near_paper}/{r.with_paper} | {r.desv2_sign_as_paper}/{r.with_paper} |"
+            )
+        out.append("")
+    out += ["### Cells outside the paper's tolerance", ""]
+    if gap.empty:
+        return [*out, "None."]
+    out += [
+        "| cell | ADE (paper) | mean \\|ΔESV\\| (paper) | epochs | within with |",
+        "|---|---:|---:|---|---|",
+    ]
+    for g in gap.itertuples():
+        out.append(
+            f"| {_label(g.architecture, g.loss, g.dataset, g.setting)} | {g.ade:.3f} "
+            f"({g.paper_ade:.2f}, {g.ade_off_pct:+.0f} %) | {g.mean_abs_desv:.3f} "
+            f"({g.paper_mean_abs_desv:.3f}) | {g.budget} | {g.within_by or '—'} |"
+        )
+    return out

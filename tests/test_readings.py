@@ -1,0 +1,142 @@
+"""The readings: each counted cell beside its side evaluations and its variant trainings,
+through a real MLflow store; the summary's counts and the gaps list on known numbers."""
+
+from __future__ import annotations
+
+import pandas as pd
+
+from calibration.config import compose_config
+from calibration.reporting.readings import gaps, reading_rows, reading_summary, readings_markdown
+from calibration.reporting.runs import DefaultCells, load_runs
+from calibration.reporting.tables import compare, paper_values
+
+PROFILE = dict(compose_config("report").profile)
+CELLS = DefaultCells(PROFILE)
+#: The paper's VLSTM HOTEL cells (appendix): ADE, mean |ΔESV|, ΔESV₂.
+PAPER = {"nll": (0.36, 0.106, -0.182), "cdf": (0.37, 0.072, None)}
+
+
+def _metrics(ade: float, desv: float, desv_2: float) -> dict[str, float]:
+    return {
+        "test/ade": ade,
+        "test/fde": 2 * ade,
+        "test/desv_1": desv,
+        "test/desv_2": desv_2,
+        "test/desv_3": 0.0,
+        "test/mean_abs_desv": desv,
+    }
+
+
+def _run(client, exp, loss, metrics, space="position", key=None, start=0, **tags) -> str:
+    from mlflow.entities import Metric, RunTag
+
+    cell = {"arch": "vlstm", "loss": loss, "dataset": "hotel", "split": "in_distribution"}
+    cell |= {"seed": "0", "space": space, "profile": PROFILE["name"]}
+    cell["cell_key"] = key or CELLS.key(cell)
+    run = client.create_run(exp, start_time=start, tags=cell | tags)
+    client.log_batch(
+        run.info.run_id,
+        metrics=[Metric(k, v, 0, 0) for k, v in metrics.items()],
+        tags=[RunTag("cell_complete", "true")],
+    )
+    client.set_terminated(run.info.run_id, "FINISHED")
+    return run.info.run_id
+
+
+def _store(client, exp) -> dict[str, str]:
+    nll = _run(client, exp, "nll", _metrics(0.19, 0.247, 0.479), ckpt_best="b", ckpt_dir="d")
+    cdf = _run(
+        client, exp, "cdf", _metrics(0.25, 0.085, 0.01), start=1, ckpt_best="c", ckpt_dir="e"
+    )
+    last = _run(
+        client, exp, "nll", _metrics(0.20, 0.30, 0.5), side_of=nll, differs="ckpt=last.ckpt"
+    )
+    pooled = DefaultCells(PROFILE, ("loss.pooling=scene",)).key(
+        {"arch": "vlstm", "loss": "cdf", "dataset": "hotel", "split": "in_distribution"}
+        | {"seed": "0", "space": "position"}
+    )
+    scene = _run(client, exp, "cdf", _metrics(0.28, 0.083, 0.02), key=pooled, start=2)
+    disp = _run(client, exp, "nll", _metrics(0.34, 0.09, -0.15), space="displacement", start=3)
+    return {"nll": nll, "cdf": cdf, "last": last, "scene": scene, "disp": disp}
+
+
+def test_readings_pair_each_cell_with_its_variants(tracking_uri):
+    import mlflow
+
+    from calibration.reporting.readings import profile_records
+
+    client = mlflow.MlflowClient(tracking_uri)
+    exp = client.create_experiment("calibration")
+    ids = _store(client, exp)
+    counted = load_runs(tracking_uri, "calibration", PROFILE, "position").runs
+    assert sorted(counted["run_id"]) == sorted([ids["nll"], ids["cdf"]])
+    records = profile_records(tracking_uri, "calibration", PROFILE["name"])
+    rows = reading_rows(counted, records, PROFILE, paper_values())
+    pairs = {(r.reading, r.variant): r for r in rows.itertuples()}
+    assert set(pairs) == {
+        ("epoch", "best"),
+        ("epoch", "last"),
+        ("space", "position"),
+        ("space", "displacement"),
+        ("pooling", "batch"),
+        ("pooling", "scene"),
+    }  # no dropout side run, and the quick profile has no budgets
+    assert pairs["epoch", "last"].run_id == ids["last"] and pairs["epoch", "last"].ade == 0.20
+    assert pairs["space", "displacement"].run_id == ids["disp"]
+    assert pairs["pooling", "scene"].mean_abs_desv == 0.083
+    assert pairs["space", "position"].paper_ade == PAPER["nll"][0]
+    assert pairs["pooling", "batch"].paper_mean_abs_desv == PAPER["cdf"][1]
+
+    summary = reading_summary(rows).set_index(["reading", "variant"])
+    # displacement: ADE 0.34 within 15 % of 0.36, |ΔESV| 0.09 within 0.03 of 0.106, ΔESV₂ < 0
+    assert summary.loc[
+        ("space", "displacement"), ["ade_near_paper", "desv_near_paper"]
+    ].tolist() == [1, 1]
+    assert summary.loc[("space", "displacement"), "desv2_sign_as_paper"] == 1
+    assert summary.loc[("space", "position"), ["ade_near_paper", "desv_near_paper"]].tolist() == [
+        0,
+        0,
+    ]
+    assert abs(summary.loc[("space", "position"), "desv_gap_to_paper"] - (0.247 - 0.106)) < 1e-9
+
+    cells = pd.DataFrame(
+        [
+            {"table": "appendix_vlstm", "setting": "in_distribution", "dataset": "hotel"}
+            | {"architecture": "vlstm", "loss": loss, "metric": m, "mean": v}
+            for loss, run in (("nll", ids["nll"]), ("cdf", ids["cdf"]))
+            for m, v in (
+                ("ADE", counted.set_index("run_id").at[run, "test/ade"]),
+                ("mean_abs_dESV", counted.set_index("run_id").at[run, "test/mean_abs_desv"]),
+            )
+        ]
+    )
+    gap = gaps(compare(cells, paper_values()), {}, rows)
+    # NLL HOTEL is 47 % off in ADE and 0.14 off in |ΔESV|: the displacement training closes it;
+    # CDF HOTEL (ADE 0.25 against 0.37) is off in ADE, and no variant brings it within both
+    assert gap.set_index("loss")["within_by"].to_dict() == {"nll": "space=displacement", "cdf": ""}
+    lines = "\n".join(readings_markdown(rows, reading_summary(rows), gap))
+    assert "**dropout** (dropout at scoring): not measured" in lines
+    assert (
+        "| VLSTM NLL HOTEL | 0.190 (0.36, -47 %) | 0.247 (0.106) | full | space=displacement |"
+        in lines
+    )
+
+
+def test_side_evaluations_listed_once(tracking_uri):
+    import mlflow
+
+    from calibration.readings import side_evaluations
+
+    client = mlflow.MlflowClient(tracking_uri)
+    exp = client.create_experiment("calibration")
+    ids = _store(client, exp)
+    cfg = compose_config("report", [f"paths.tracking_uri={tracking_uri}"])
+    todo = sorted((run, tuple(o)) for run, o in side_evaluations(cfg))
+    # the NLL cell's last.ckpt is logged already; the rest is not
+    assert todo == sorted(
+        [
+            (ids["nll"], ("ckpt=b", "eval_dropout=true")),
+            (ids["cdf"], ("ckpt=e/last.ckpt",)),
+            (ids["cdf"], ("ckpt=c", "eval_dropout=true")),
+        ]
+    )
