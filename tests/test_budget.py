@@ -95,9 +95,9 @@ def test_a_budgeted_cell_trains_its_epochs_and_says_so():
 
     loo = ["model=dstigcn", "loss=cdf", "data=eth", "split=leave_one_out", "profile=claims"]
     cfg = compose_config("train", loo)
-    assert cell_epochs(cfg, 600) == (6, "6/600") and run_tags(cfg)["epoch_budget"] == "6/600"
-    full = compose_config("train", ["model=vlstm", "loss=cdf", "data=zara", "profile=claims"])
-    assert cell_epochs(full, 600) == (600, "full") and run_tags(full)["epoch_budget"] == "full"
+    assert cell_epochs(cfg, 600) == (3, "3/600") and run_tags(cfg)["epoch_budget"] == "3/600"
+    full = compose_config("train", ["model=vlstm", "loss=nll", "data=hotel", "profile=claims"])
+    assert cell_epochs(full, 200) == (200, "full") and run_tags(full)["epoch_budget"] == "full"
     unbudgeted = compose_config("study", [*loo, "profile.epoch_scale=[]"])
     assert cell_key(unbudgeted) != cell_key(compose_config("study", loo))
 
