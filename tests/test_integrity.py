@@ -112,7 +112,13 @@ def test_side_evaluations_never_touch_the_cell_and_leave_the_tables_unchanged(ce
     assert hotel.data.tags["dataset"] == "hotel" and hotel.info.status == "FINISHED"
     assert hotel.data.tags["mlflow.parentRunId"] == run_id
     assert Path(hotel.data.tags["predictions"]).parent.name == "dataset-hotel"
-    assert report_tables(root, uri) == before
+    after = report_tables(root, uri)
+    readings = ("readings.csv", "readings_summary.csv", "gaps.csv")  # they read side runs
+    assert {k: v for k, v in after.items() if k not in readings} == {
+        k: v for k, v in before.items() if k not in readings
+    }
+    assert len(after["readings.csv"]) == len(before["readings.csv"]) + 2  # best beside last
+    assert any(",epoch,last," in f",{line}" for line in after["readings.csv"])
     found = load_runs(uri, "calibration", "quick", "position", CELL_OVERRIDES)
     reasons = set(found.excluded["reason"])
     assert f"side evaluation of run {run_id} (dataset=hotel)" in reasons

@@ -3,6 +3,8 @@ figures, and ``write_report`` / ``python -m calibration.report`` end to end."""
 
 from __future__ import annotations
 
+import re
+
 import logging
 import math
 import shutil
@@ -513,7 +515,9 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
     assert "-- | --" in (out / "README.md").read_text()
     assert "Over the 31 Table III cells planned under both protocols: SR" in readme
     assert "No NLL / CDF twins with planned episodes." in readme  # no planner folders here
-    assert "Our verdicts resting on one seed: 2, 3, 4, 9, 10." in readme  # the others: --
+    one_seed = re.search(r"Our verdicts resting on one seed: ([\d, ]+)\.", readme).group(1)
+    assert one_seed == "1, 2, 3, 4, 5, 6, 7, 8, 9, 10"  # 1, 5-8 without the missing cell:
+    assert "missing cell(s): tp_result eth/vlstm/cdf/in_distribution SR" in readme
     assert "Every comparison rests on one seed" in readme
     assert "## The paper's open choices, measured" in readme  # no variants in this store
     assert "No reading was measured in these runs." in readme

@@ -46,6 +46,7 @@ class Values:
         seeds = frame["n_seeds"] if "n_seeds" in frame else [None] * len(keys)
         self._seeds = dict(zip(keys, seeds, strict=True))
         self.read: set[tuple] = set()
+        self.skipped: list[str] = []  # cells a claim left out for a missing number
 
     def __call__(self, table, dataset, arch, loss, metric, setting=IN_DIST) -> float:
         key = (table, setting, dataset, arch, loss, metric)
@@ -53,6 +54,28 @@ class Values:
             raise _Missing(f"{table} {dataset}/{arch}/{loss}/{setting} {metric}")
         self.read.add(key)
         return self._values[key]
+
+    def twins(self, table, arch, losses, metric, datasets=DATASETS, setting=IN_DIST) -> dict:
+        """{dataset: (value per loss)} over the datasets where every loss has ``metric``;
+        the others are noted in ``skipped`` (raises when none has them all)."""
+        out = {}
+        for d in datasets:
+            try:
+                out[d] = tuple(self(table, d, arch, loss, metric, setting) for loss in losses)
+            except _Missing as missing:
+                self.skipped.append(str(missing))
+        if not out:
+            raise _Missing(f"{table} {arch} {'/'.join(losses)} {metric} on every dataset")
+        return out
+
+    def average(self, table, arch, losses, metric, setting=IN_DIST) -> tuple[float, ...]:
+        """Each loss's AVE of ``metric``, or, where an AVE is missing, its mean over the
+        datasets every loss has (see :meth:`twins`)."""
+        try:
+            return tuple(self(table, "ave", arch, loss, metric, setting) for loss in losses)
+        except _Missing:
+            common = self.twins(table, arch, losses, metric, setting=setting)
+            return tuple(np.mean([v[i] for v in common.values()]) for i in range(len(losses)))
 
     def fewest_seeds(self) -> int | None:
         """The fewest seeds of a cell read so far (None: no cell read, or no seed counts)."""
@@ -79,19 +102,24 @@ class Claim:
 
     def check(self, values: Values, opts: Mapping) -> Verdict:
         values.read.clear()
+        values.skipped.clear()
         try:
             holds, evidence = self.test(values, opts)
+            if values.skipped:
+                evidence += f"; without {len(values.skipped)} missing cell(s): " + ", ".join(
+                    sorted(set(values.skipped))
+                )
             return Verdict(bool(holds), evidence, values.fewest_seeds())
         except _Missing as missing:
             return Verdict(None, f"no value for {missing}")
 
 
 def _pairs(v: Values, metric: str) -> list[tuple[str, str, float, float]]:
-    """(arch, dataset, nll, cdf) of ``metric`` for the 16 pairs of Table III."""
+    """(arch, dataset, nll, cdf) of ``metric`` for the 16 pairs of Table III (those with both)."""
     return [
-        (a, d, v("tp_result", d, a, "nll", metric), v("tp_result", d, a, "cdf", metric))
+        (a, d, nll, cdf)
         for a in ARCHS
-        for d in DATASETS
+        for d, (nll, cdf) in v.twins("tp_result", a, ("nll", "cdf"), metric).items()
     ]
 
 
@@ -103,13 +131,13 @@ def _cdf_lowers_esv(v, _):
     parts, wins = [], 0
     for a in ARCHS:
         t = f"appendix_{a}"
-        nll, cdf = (v(t, "ave", a, loss, "mean_abs_dESV") for loss in ("nll", "cdf"))
-        per = sum(
-            v(t, d, a, "cdf", "mean_abs_dESV") < v(t, d, a, "nll", "mean_abs_dESV")
-            for d in DATASETS
-        )
+        nll, cdf = v.average(t, a, ("nll", "cdf"), "mean_abs_dESV")
+        twins = v.twins(t, a, ("nll", "cdf"), "mean_abs_dESV")
+        per = sum(c < n for n, c in twins.values())
         wins += cdf < nll
-        parts.append(f"{ARCH_LABEL[a]} {cdf:.3f} vs {nll:.3f} (lower on {per}/4 datasets)")
+        parts.append(
+            f"{ARCH_LABEL[a]} {cdf:.3f} vs {nll:.3f} (lower on {per}/{len(twins)} datasets)"
+        )
     return wins == len(ARCHS), f"lower on average for {wins}/4 architectures: " + "; ".join(parts)
 
 
@@ -159,25 +187,25 @@ def _ade_comparable(v, opts):
     tol = opts["ade_tolerance"]
     parts, ok = [], 0
     for a in ARCHS:
-        t = f"appendix_{a}"
-        ratio = v(t, "ave", a, "cdf", "ADE") / v(t, "ave", a, "nll", "ADE")
-        ok += ratio <= 1 + tol
-        parts.append(f"{ARCH_LABEL[a]} ×{ratio:.2f}")
-    worse = _count(_pairs(v, "ADE"), lambda n, c: c > (1 + tol) * n)
+        nll, cdf = v.average(f"appendix_{a}", a, ("nll", "cdf"), "ADE")
+        ok += cdf / nll <= 1 + tol
+        parts.append(f"{ARCH_LABEL[a]} ×{cdf / nll:.2f}")
+    pairs = _pairs(v, "ADE")
+    worse = _count(pairs, lambda n, c: c > (1 + tol) * n)
     return ok == len(ARCHS), (
         f"average ADE of cdf within +{tol:.0%} of nll for {ok}/4 "
         f"architectures ({'; '.join(parts)}); more than +{tol:.0%} "
-        f"worse in {worse}/16 (architecture, dataset) pairs"
+        f"worse in {worse}/{len(pairs)} (architecture, dataset) pairs"
     )
 
 
 def _longer_paths(v, _):
-    counts = {
-        m: _count(_pairs(v, m), lambda n, c: c > n) for m in ("nav_time_mean", "path_len_mean")
-    }
-    return all(c > 8 for c in counts.values()), (
-        f"navigation time longer with cdf in {counts['nav_time_mean']}/16 pairs, path length "
-        f"in {counts['path_len_mean']}/16"
+    pairs = {m: _pairs(v, m) for m in ("nav_time_mean", "path_len_mean")}
+    counts = {m: _count(p, lambda n, c: c > n) for m, p in pairs.items()}
+    return all(counts[m] > len(p) / 2 for m, p in pairs.items()), (
+        f"navigation time longer with cdf in {counts['nav_time_mean']}/"
+        f"{len(pairs['nav_time_mean'])} pairs, path length in {counts['path_len_mean']}/"
+        f"{len(pairs['path_len_mean'])}"
     )
 
 
@@ -210,9 +238,9 @@ def _cdf_beats_scaling(v, _):
     parts, holds = [], True
     for metric, cdf_better in (("mean_abs_dESV", lambda c, s: c < s), ("SR", lambda c, s: c > s)):
         pairs = [
-            (v("tp_recal", d, a, "cdf", metric), v("tp_recal", d, a, "nll+scale", metric))
+            pair
             for a in ARCHS
-            for d in DATASETS
+            for pair in v.twins("tp_recal", a, ("cdf", "nll+scale"), metric).values()
         ]
         wins = sum(cdf_better(c, s) for c, s in pairs)
         holds &= wins > len(pairs) / 2
