@@ -3,16 +3,19 @@ read their keys, units, directions and paper columns from here.
 
 A metric's MLflow key is ``<group>/<name>``: ``test/`` from :func:`calibration.scoring.score`,
 ``plan/`` from :func:`calibration.planning.metrics.summarise` (``plan_strict/`` under the
-strict planning protocol: same names). ``direction`` says which value
-is better (``lower``, ``higher``, ``zero`` = closest to zero, ``none`` for counts and standard
-errors); ``may_be_undefined`` marks statistics that are NaN by construction when no episode
-qualifies (no success, no intrusion), which the reports print as gaps instead of refusing the
-run; ``paper`` is the metric's name in the paper's tables (``reporting/paper/*.csv``);
-``diagnostic`` metrics are logged for inspection but not read into the reports.
+strict planning protocol: same names; a prefix is ``<group>[_<variant>]``). Both emit through
+:func:`record`, so they log exactly the registered names of their group. ``direction`` says
+which value is better (``lower``, ``higher``, ``zero`` = closest to zero, ``none`` for counts
+and standard errors); ``may_be_undefined`` marks statistics that are NaN by construction when
+no episode qualifies (no success, no intrusion), which the reports print as gaps instead of
+refusing the run; ``paper`` is the metric's name in the paper's tables
+(``reporting/paper/*.csv``); ``diagnostic`` metrics are logged for inspection but not read
+into the reports.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 
@@ -92,7 +95,26 @@ def keys(group: str, reported_only: bool = False) -> tuple[str, ...]:
     )
 
 
+def record(group: str, values: Mapping[str, float], prefix: str | None = None) -> dict[str, float]:
+    """``values`` by name → ``{"<prefix>/<name>": float}`` (``prefix`` defaults to ``group``)
+    for exactly the registered names of ``group``: a name it lacks, or lacks a value for, raises."""
+    registered = names(group)
+    unknown, missing = sorted(set(values) - set(registered)), sorted(set(registered) - set(values))
+    if unknown or missing:
+        raise KeyError(
+            f"{group} metrics out of step with calibration.registry: "
+            f"unregistered {unknown}, not computed {missing}"
+        )
+    return {f"{prefix or group}/{name}": float(values[name]) for name in registered}
+
+
+def metric(key: str) -> Metric:
+    """The metric of an MLflow key ``<group>[_<variant>]/<name>`` (e.g. ``plan_strict/…``)."""
+    prefix, _, name = key.partition("/")
+    return BY_KEY[f"{prefix.partition('_')[0]}/{name}"]
+
+
 def label(key: str) -> str:
     """A short name for a key: the paper's column, else the metric's name."""
-    metric = BY_KEY[key]
-    return metric.paper or metric.name
+    found = metric(key)
+    return found.paper or found.name

@@ -1,6 +1,6 @@
 """Score a predictor on a split's scenes and collect its predictions for export.
 
-Metrics (flat keys, the ``test`` group of :mod:`calibration.registry`): ``test/ade``,
+Metrics (flat keys, exactly the ``test`` group of :mod:`calibration.registry`): ``test/ade``,
 ``test/fde`` (mean trajectory), ``test/bon_ade``, ``test/bon_fde`` (best of ``n_samples``),
 ``test/desv_{1,2,3}``, ``test/mean_abs_desv`` and ``test/nll`` (in the configured space).
 
@@ -24,6 +24,7 @@ import torch
 from torch import Tensor, nn
 from torchmetrics import MeanMetric
 
+from calibration import registry
 from calibration.data.datamodule import scene_loader
 from calibration.data.windows import SceneSet
 from calibration.gaussian import Gaussian2D
@@ -125,13 +126,16 @@ def _score(predict, scenes, space, batch_size, n_samples, seed, recalibrator):
         ):
             rows[key].append(value[m].numpy())
         rows["scene"].append(batch.scene_index[:, None].expand_as(m)[m].numpy())
-    metrics = {f"test/{k}": float(v) for k, v in esv.compute().items()}
-    metrics |= {f"test/{k}": float(v) for k, v in bon.compute().items()}
-    metrics |= {
-        "test/ade": float(ade.compute()),
-        "test/fde": float(fde.compute()),
-        "test/nll": float(nll_mean.compute()),  # per (pedestrian, step), as val/nll
-    }
+    metrics = registry.record(
+        "test",
+        {
+            **esv.compute(),
+            **bon.compute(),
+            "ade": ade.compute(),
+            "fde": fde.compute(),
+            "nll": nll_mean.compute(),  # per (pedestrian, step), as val/nll
+        },
+    )
     predictions = {k: np.concatenate(v) for k, v in rows.items()}
     predictions["scene_source"] = scenes.sources[predictions["scene"]]
     predictions["scene_start_frame"] = scenes.start_frames[predictions["scene"]]

@@ -19,8 +19,6 @@ from calibration.evaluate import evaluate
 from calibration.forecaster import CheckpointError, load_forecaster, load_predictor
 from calibration.train import train
 
-METRIC_KEYS = set(registry.keys("test"))
-
 
 def overrides(tmp_path, tracking_uri, data_dir, *extra):
     return [
@@ -61,7 +59,7 @@ def test_train_resume_evaluate(tmp_path, tracking_uri, data_dir, loss, space):
             ],
         )
     )
-    assert set(metrics) == METRIC_KEYS and all(np.isfinite(list(metrics.values())))
+    assert set(metrics) == set(registry.keys("test")) and all(np.isfinite(list(metrics.values())))
     assert json.loads((out / "metrics.json").read_text()) == metrics
     pred = np.load(out / "predictions.npz")
     n_test = build_split(data_dir, "eth", "in_distribution")["test"].num_sequences
@@ -83,7 +81,7 @@ def test_train_resume_evaluate(tmp_path, tracking_uri, data_dir, loss, space):
         "quick",
     }
     assert tags["ckpt_last"] == resumed["ckpt_last"] and "git_commit" in tags
-    assert set(run.data.metrics) >= METRIC_KEYS and "val/mean_abs_desv" in run.data.metrics
+    assert set(run.data.metrics) >= {*registry.keys("test"), "val/mean_abs_desv"}
 
     predictor = load_predictor(resumed["ckpt_best"])
     mean, cov = predictor.predict(pred["obs"][:5])

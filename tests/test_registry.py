@@ -39,8 +39,19 @@ def episodes(outcomes: list[str], intruded: bool) -> pd.DataFrame:
     )
 
 
-def test_planning_emits_exactly_the_registered_keys():
-    assert set(summarise(episodes(["success", "collision"], True))) == set(registry.keys("plan"))
+def test_planning_emits_exactly_the_registered_keys_under_its_prefix():
+    assert list(summarise(episodes(["success", "collision"], True))) == list(registry.keys("plan"))
+    strict = summarise(episodes(["success"], True), "plan_strict")
+    assert list(strict) == [f"plan_strict/{name}" for name in registry.names("plan")]
+
+
+def test_record_refuses_a_name_the_registry_lacks_or_a_registered_one_missing():
+    values = dict.fromkeys(registry.names("test"), 1)
+    assert registry.record("test", values) == dict.fromkeys(registry.keys("test"), 1.0)
+    with pytest.raises(KeyError, match=r"unregistered \['ade_typo'\], not computed \[\]"):
+        registry.record("test", values | {"ade_typo": 0.0})
+    with pytest.raises(KeyError, match=r"unregistered \[\], not computed \['nll'\]"):
+        registry.record("test", {k: v for k, v in values.items() if k != "nll"})
 
 
 def test_may_be_undefined_is_exactly_what_comes_out_nan():
@@ -65,5 +76,6 @@ def test_keys_are_unique_and_groups_known():
     assert len(keys) == len(set(keys)) and {m.group for m in registry.METRICS} == {"test", "plan"}
     assert {m.direction for m in registry.METRICS} <= {"lower", "higher", "zero", "none"}
     assert registry.label("test/mean_abs_desv") == "mean_abs_dESV"
+    assert registry.label("plan_strict/success_rate") == "SR"
     with pytest.raises(KeyError):
         registry.label("test/nope")

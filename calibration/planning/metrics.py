@@ -5,8 +5,8 @@ One outcome per episode (success / collision / timeout / predictor failure, rate
 standard error of the mean); intrusion ratio (%) averaged over all episodes; minimum
 intrusion distance averaged over the episodes that had an intrusion. Keys follow
 ``<prefix>/<name>``: ``plan/`` under the paper protocol, ``plan_strict/`` under the strict one
-(:func:`calibration.planning.config.metric_prefix`); each metric is described (unit,
-direction, paper column) in :mod:`calibration.registry`.
+(:func:`calibration.planning.config.metric_prefix`); the names are exactly the ``plan`` group
+of :mod:`calibration.registry`, which describes each (unit, direction, paper column).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import math
 import numpy as np
 import pandas as pd
 
+from calibration import registry
 from calibration.planning.simulator import OUTCOMES
 
 
@@ -33,33 +34,31 @@ def summarise(episodes: pd.DataFrame, prefix: str = "plan") -> dict[str, float]:
     n = len(episodes)
     if n == 0:
         raise ValueError("no episodes to summarise; did the scenario list come out empty?")
-    out: dict[str, float] = {"plan/episodes": float(n)}
+    out: dict[str, float] = {"episodes": float(n)}
     for outcome in OUTCOMES:
-        out[f"plan/{outcome}_rate"] = float((episodes["outcome"] == outcome).mean())
+        out[f"{outcome}_rate"] = float((episodes["outcome"] == outcome).mean())
     success = episodes[episodes["outcome"] == "success"]
     for column, key in [
         ("nav_time_s", "nav_time_s"),
         ("steps", "nav_steps"),
         ("path_length_m", "path_length_m"),
     ]:
-        out[f"plan/{key}_mean"], out[f"plan/{key}_se"] = _mean_se(success[column])
-    out["plan/intrusion_ratio_pct_mean"], out["plan/intrusion_ratio_pct_se"] = _mean_se(
+        out[f"{key}_mean"], out[f"{key}_se"] = _mean_se(success[column])
+    out["intrusion_ratio_pct_mean"], out["intrusion_ratio_pct_se"] = _mean_se(
         100.0 * episodes["intrusion_ratio"]
     )
-    out["plan/min_intrusion_m_mean"], out["plan/min_intrusion_m_se"] = _mean_se(
-        episodes["min_intrusion_m"]
-    )
-    out["plan/min_distance_m_mean"], _ = _mean_se(episodes["min_distance_m"])
-    out["plan/goal_distance_m_mean"], _ = _mean_se(episodes["goal_distance_m"])
+    out["min_intrusion_m_mean"], out["min_intrusion_m_se"] = _mean_se(episodes["min_intrusion_m"])
+    out["min_distance_m_mean"], _ = _mean_se(episodes["min_distance_m"])
+    out["goal_distance_m_mean"], _ = _mean_se(episodes["goal_distance_m"])
     steps = max(int(episodes["steps"].sum()), 1)
-    out["plan/solver_failures"] = float(episodes["solver_failures"].sum())
-    out["plan/solver_failure_step_share"] = float(episodes["solver_failures"].sum() / steps)
-    out["plan/failed_solves"] = float(episodes["failed_solves"].sum())
-    out["plan/solves_per_step"] = float(episodes["solves"].sum() / steps)
-    out["plan/median_solve_ms"] = float(episodes["median_solve_ms"].median())
+    out["solver_failures"] = float(episodes["solver_failures"].sum())
+    out["solver_failure_step_share"] = float(episodes["solver_failures"].sum() / steps)
+    out["failed_solves"] = float(episodes["failed_solves"].sum())
+    out["solves_per_step"] = float(episodes["solves"].sum() / steps)
+    out["median_solve_ms"] = float(episodes["median_solve_ms"].median())
     total = int(episodes["kappa_total"].sum())
-    out["plan/kappa_zero_share"] = float(episodes["kappa_zero"].sum() / total) if total else 0.0
-    out["plan/freeze_count"] = float(episodes["frozen"].sum())
+    out["kappa_zero_share"] = float(episodes["kappa_zero"].sum() / total) if total else 0.0
+    out["freeze_count"] = float(episodes["frozen"].sum())
     crashed = (episodes["error"] != "") & (episodes["outcome"] != "predictor_failure")
-    out["plan/errors"] = float(crashed.sum())
-    return {f"{prefix}/{key.removeprefix('plan/')}": value for key, value in out.items()}
+    out["errors"] = float(crashed.sum())
+    return registry.record("plan", out, prefix)

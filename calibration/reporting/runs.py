@@ -30,12 +30,13 @@ from calibration.planning.config import PROTOCOLS, metric_prefix
 from calibration.reporting.provenance import Provenance
 from calibration.tracking import RUN_TAGS, git_commit
 
-TEST_METRICS = registry.names("test")
-PLAN_METRICS = registry.names("plan", reported_only=True)
 #: planning metrics per protocol: ``plan/`` (paper, Table III) and ``plan_strict/``
 PLAN_PREFIXES = tuple(metric_prefix(protocol) for protocol in PROTOCOLS)
-METRIC_KEYS = tuple(f"test/{m}" for m in TEST_METRICS) + tuple(
-    f"{prefix}/{m}" for prefix in PLAN_PREFIXES for m in PLAN_METRICS
+#: the report's metrics: every ``test/`` key and the reported planning keys of each protocol
+METRIC_KEYS = registry.keys("test") + tuple(
+    f"{prefix}/{name}"
+    for prefix in PLAN_PREFIXES
+    for name in registry.names("plan", reported_only=True)
 )
 CELL_TAGS = ("arch", "loss", "dataset", "split", "seed")
 TAGS = (
@@ -77,15 +78,6 @@ def cell_name(row) -> str:
     """``arch/loss/dataset/split seed s`` of a run row (``?`` for a missing tag)."""
     tag = {t: row.get(t) if isinstance(row.get(t), str) else "?" for t in CELL_TAGS}
     return f"{tag['arch']}/{tag['loss']}/{tag['dataset']}/{tag['split']} seed {tag['seed']}"
-
-
-#: Planning statistics that are NaN by definition when no episode qualifies.
-MAY_BE_UNDEFINED = frozenset(
-    f"{prefix}/{m.name}"
-    for prefix in PLAN_PREFIXES
-    for m in registry.METRICS
-    if m.group == "plan" and m.may_be_undefined
-)
 
 
 #: The parts of a study config that make its cell (see ``calibration.study.cell_key``).
@@ -183,7 +175,7 @@ def _record(run) -> dict:
         "nan_metrics": tuple(
             k
             for k in METRIC_KEYS
-            if k in metrics and math.isnan(metrics[k]) and k not in MAY_BE_UNDEFINED
+            if k in metrics and math.isnan(metrics[k]) and not registry.metric(k).may_be_undefined
         ),
     }
 

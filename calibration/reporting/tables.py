@@ -22,6 +22,7 @@ import pandas as pd
 
 from calibration import registry
 from calibration.budget import FULL as FULL_BUDGET
+from calibration.planning.config import metric_prefix
 
 PAPER_DIR = Path(__file__).resolve().parent / "paper"
 IN_DIST, LOO = "in_distribution", "leave_one_out"
@@ -55,9 +56,10 @@ MISSING = "--"
 #: the paper's metric name → the MLflow key it is read from (``calibration.registry``)
 METRICS = {name: metric.key for name, metric in registry.BY_PAPER.items()}
 #: The planning metrics under the strict protocol: ``strict_<name>`` from ``plan_strict/…``.
-PLANNING_METRICS = [m for m, key in METRICS.items() if key.startswith("plan/")]
+PLANNING_METRICS = [m for m, metric in registry.BY_PAPER.items() if metric.group == "plan"]
 METRICS |= {
-    f"strict_{m}": "plan_strict/" + METRICS[m].removeprefix("plan/") for m in PLANNING_METRICS
+    f"strict_{m}": f"{metric_prefix('strict')}/{registry.BY_PAPER[m].name}"
+    for m in PLANNING_METRICS
 }
 STANDARD_ERRORS = {m for m in METRICS if m.endswith("_pm")}
 
@@ -327,12 +329,7 @@ def _lookup(cells: pd.DataFrame) -> dict[tuple, tuple[float, float]]:
 
 #: Planning statistics undefined by construction (no successful / no intruding episode):
 #: printed as gaps, never a reason to refuse a table whose run exists.
-UNDEFINED_OK = frozenset(
-    f"{protocol}{name}"
-    for protocol in ("", "strict_")
-    for name, metric in registry.BY_PAPER.items()
-    if metric.may_be_undefined
-)
+UNDEFINED_OK = frozenset(m for m, key in METRICS.items() if registry.metric(key).may_be_undefined)
 
 
 def missing_cells(cells: pd.DataFrame, spec: TableSpec) -> list[str]:
