@@ -267,6 +267,7 @@ def test_study_adds_the_post_hoc_rows_once(tmp_path, tracking_uri, data_dir):
             "model.net.hidden_size=16",
             "model.net.embedding_size=8",
             "profile.plan_max_scenarios=1",
+            "planning.sim.max_time_s=2",  # 5 steps per episode: the plumbing, not the planner
             "planning.figures.pairs=[bottom_top]",
             "study.plan=true",
             "study.recalibrations=[scale]",

@@ -20,6 +20,7 @@ TINY = [
     "model.net.hidden_size=16",
     "model.net.embedding_size=8",
     "profile.plan_max_scenarios=1",
+    "planning.sim.max_time_s=2",  # 5 steps per episode: the plumbing, not the planner
     "planning.figures.pairs=[bottom_top]",
 ]
 
@@ -104,7 +105,8 @@ def test_two_job_sweep_then_report(tmp_path, tracking_uri, data_dir):
     runs = client.search_runs([exp.experiment_id], "tags.cell_complete = 'true'")
     assert sorted(r.data.tags["loss"] for r in runs) == ["cdf", "nll"]
 
-    again = subprocess.run(args, capture_output=True, text=True)
+    # the skip needs no second worker process (each imports the whole stack)
+    again = subprocess.run([*args, "hydra.launcher.n_jobs=1"], capture_output=True, text=True)
     assert again.returncode == 0 and again.stdout.count("skip ") == 2
 
     written = write_report(
