@@ -23,18 +23,15 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from calibration import registry
 from calibration.reporting.runs import DefaultCells, _record, _search
 from calibration.reporting.tables import ARCH_LABEL, DATASET_LABEL, IN_DIST, LOO
 from calibration.tracking import describe
 
 #: Metrics compared per cell (``test/<key>``) and their names in the paper's tables.
 METRICS = {
-    "ade": "ADE",
-    "fde": "FDE",
-    "desv_1": "dESV1",
-    "desv_2": "dESV2",
-    "desv_3": "dESV3",
-    "mean_abs_desv": "mean_abs_dESV",
+    name: registry.BY_KEY[f"test/{name}"].paper
+    for name in ("ade", "fde", "desv_1", "desv_2", "desv_3", "mean_abs_desv")
 }
 #: A cell "matches" the paper within these (issue 8): ADE ±15 %, mean |ΔESV| ±0.03.
 ADE_TOLERANCE, DESV_TOLERANCE = 0.15, 0.03
