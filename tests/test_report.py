@@ -3,10 +3,9 @@ figures, and ``write_report`` / ``python -m calibration.report`` end to end."""
 
 from __future__ import annotations
 
-import re
-
 import logging
 import math
+import re
 import shutil
 import subprocess
 import sys
