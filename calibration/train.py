@@ -259,8 +259,12 @@ def train(cfg: DictConfig, extra_tags: dict[str, str] | None = None) -> dict[str
             monitor=cfg.monitor,
             mode="min",
             save_top_k=1,
-            save_last=True,
             enable_version_counter=False,
+        )
+        # every epoch's end (Lightning's save_last only copies a top-k save, so it would stay
+        # at the best epoch): what a resume continues from and the last-epoch reading scores
+        latest = ModelCheckpoint(
+            dirpath=ckpt_dir, filename="last", save_top_k=1, enable_version_counter=False
         )
         trainer = L.Trainer(
             max_epochs=cell_epochs(cfg, optim["epochs"])[0],
@@ -272,7 +276,7 @@ def train(cfg: DictConfig, extra_tags: dict[str, str] | None = None) -> dict[str
             devices=cfg.trainer.devices,
             precision=cfg.trainer.precision,
             logger=logger,
-            callbacks=[divergence, checkpoint, epoch_timer(), model_summary()],
+            callbacks=[divergence, checkpoint, latest, epoch_timer(), model_summary()],
             default_root_dir=cfg.paths.runs_dir,
             deterministic=True,
             log_every_n_steps=10,

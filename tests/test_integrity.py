@@ -20,7 +20,7 @@ import torch
 
 from calibration.config import compose_config
 from calibration.evaluate import evaluate
-from calibration.forecaster import load_forecaster
+from calibration.forecaster import load_forecaster, read_checkpoint
 from calibration.reporting import write_report
 from calibration.reporting.runs import load_runs
 from calibration.study import cell_key, run_cell
@@ -195,6 +195,19 @@ def test_a_cell_trained_on_after_its_evaluation_is_scored_again(tmp_path, tracki
 
 def _tiny_train(tmp_path, uri, data_dir, *extra):
     return compose_config("train", [*paths(tmp_path, uri, data_dir), *TINY, *extra])
+
+
+def test_last_ckpt_is_the_last_epoch_even_when_best_is_earlier(tmp_path, tracking_uri, data_dir):
+    """lr ≈ 0: the validation loss never improves, so best.ckpt stays at epoch 0; last.ckpt
+    must still be the third epoch (resume and the epoch reading read it)."""
+    out = train(
+        _tiny_train(
+            tmp_path, tracking_uri, data_dir, "profile.max_epochs=3", "model.train.nll.lr=1e-30"
+        )
+    )
+    best, last = (read_checkpoint(out[k]) for k in ("ckpt_best", "ckpt_last"))
+    assert (best["epoch"], last["epoch"]) == (0, 2)
+    assert last["global_step"] == 3 * best["global_step"]
 
 
 def test_resume_is_exact(tmp_path, tracking_uri, data_dir):
