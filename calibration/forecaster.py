@@ -97,6 +97,15 @@ class Forecaster(L.LightningModule):
         disp, pos, observed = self.distributions(batch)
         gauss, target = self.in_space(batch, disp, pos)
         step_mask = batch.step_mask
+        if stage != "train":
+            finite = torch.isfinite(gauss.mean).all(-1) & torch.isfinite(gauss.cov).flatten(-2).all(
+                -1
+            )
+            if not finite[step_mask.bool()].all():
+                raise Diverged(
+                    f"diverged: non-finite predictions in validation at epoch "
+                    f"{self.current_epoch}; {DivergenceCheck.HINT}."
+                )
         loss = self.criterion(gauss.mean, gauss.cov, target, step_mask)
         if stage == "train" and observed.shape[2]:  # horizon and observation steps weigh alike
             steps = observed.shape[2]

@@ -187,6 +187,24 @@ def test_every_architecture_and_loss_takes_an_optimiser_step(data_dir, arch, los
     assert changed > 0
 
 
+def test_non_finite_validation_predictions_are_a_divergence(data_dir):
+    """A model that blew up mid-training (NaN weights) is named diverged in validation, so
+    the study refuses to repeat it, instead of failing inside the ΔESV metric."""
+    from calibration.data.datamodule import SceneDataset, collate_scenes
+    from calibration.data.splits import build_split
+    from calibration.forecaster import Diverged, Forecaster
+    from calibration.train import module_options
+
+    module = Forecaster(**module_options(compose_config("train", ["model=vlstm", "data=zara"])))
+    scenes = build_split(data_dir, "zara", "in_distribution")["val"]
+    batch = collate_scenes([SceneDataset(scenes)[i] for i in range(2)])
+    module.eval().validation_step(batch, 0)  # finite: no error
+    with torch.no_grad():
+        next(module.parameters()).fill_(float("nan"))
+    with pytest.raises(Diverged, match="diverged: non-finite predictions in validation"):
+        module.validation_step(batch, 0)
+
+
 @pytest.mark.parametrize("arch", ["vlstm", "slstm"])
 def test_lstms_can_also_score_the_observed_transitions(data_dir, arch):
     from calibration.data.datamodule import SceneDataset, collate_scenes
