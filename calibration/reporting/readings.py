@@ -45,8 +45,8 @@ class Reading:
     question: str
     default: str
     variant: str
-    losses: tuple[str, ...] = ("nll", "mhd", "cdf")
-    splits: tuple[str, ...] = (IN_DIST,)
+    losses: tuple[str, ...] = ("nll", "mhd", "cdf", "cdf_level")
+    splits: tuple[str, ...] = (IN_DIST, LOO)
     side: Mapping[str, str] | None = None  # the side evaluation's ``differs``
     overrides: tuple[str, ...] = ()  # Hydra overrides of the variant's training
     space: str | None = None  # the variant's training space
@@ -63,8 +63,6 @@ READINGS = (
         "which epoch is scored",
         "best",
         "last",
-        losses=("nll", "mhd", "cdf", "cdf_level"),
-        splits=(IN_DIST, LOO),
         side={"ckpt": "last.ckpt"},
     ),
     Reading(
@@ -72,8 +70,6 @@ READINGS = (
         "dropout at scoring",
         "off",
         "on",
-        losses=("nll", "mhd", "cdf", "cdf_level"),
-        splits=(IN_DIST, LOO),
         side={"eval_dropout": "true"},
     ),
     Reading(
@@ -82,6 +78,7 @@ READINGS = (
         "position",
         "displacement",
         losses=("nll",),
+        splits=(IN_DIST,),
         space="displacement",
     ),
     Reading(
@@ -90,6 +87,7 @@ READINGS = (
         "batch",
         "scene",
         losses=("cdf",),
+        splits=(IN_DIST,),
         overrides=("loss.pooling=scene",),
     ),
     Reading(
@@ -97,8 +95,6 @@ READINGS = (
         "an epoch budget against the full epochs",
         "budget",
         "full",
-        losses=("nll", "mhd", "cdf", "cdf_level"),
-        splits=(IN_DIST, LOO),
         profile={"epoch_scale": []},
     ),
 )
@@ -136,11 +132,17 @@ def _usable(records: pd.DataFrame) -> pd.DataFrame:
     return records[ok].sort_values("start_time", ascending=False, kind="stable")
 
 
+def per_cell_tables(frame: pd.DataFrame) -> pd.Series:
+    """Rows of the tables that print ADE and mean |ΔESV| per cell: the appendix tables,
+    Table II and Table IV."""
+    return frame["table"].str.startswith("appendix") | frame["table"].isin(["tp_mhd", "tp_ood"])
+
+
 def _paper(paper: pd.DataFrame) -> dict[tuple, float]:
     """(setting, dataset, arch, loss, paper metric) → the paper's number (appendix tables,
     Table II and Table IV: the tables with ΔESV per cell)."""
-    rows = paper[paper["table"].str.startswith("appendix") | paper["table"].isin(["tp_mhd"])]
-    rows = pd.concat([rows, paper[paper["table"] == "tp_ood"]])
+    rows = paper[per_cell_tables(paper)]  # Table IV last: its number wins where the paper
+    rows = rows.sort_values("table", key=lambda t: t.eq("tp_ood"), kind="stable")  # prints two
     keys = zip(
         rows["setting"],
         rows["dataset"],
@@ -272,10 +274,7 @@ def gaps(
     |ΔESV| ±0.03 of the paper, with the cell's epoch budget and every reading variant that
     brings it within both (``budgets``: (setting, dataset, arch, loss) → the budget tag)."""
     cols = ["setting", "dataset", "architecture", "loss"]
-    keep = comparison["table"].str.startswith("appendix") | comparison["table"].isin(
-        ["tp_mhd", "tp_ood"]
-    )
-    cells = comparison[keep & (comparison["dataset"] != "ave")]
+    cells = comparison[per_cell_tables(comparison) & (comparison["dataset"] != "ave")]
     wide = cells.pivot_table(
         index=cols, columns="metric", values=["ours", "paper"], aggfunc="first"
     )
