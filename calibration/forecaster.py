@@ -38,8 +38,9 @@ class Forecaster(L.LightningModule):
 
     ``optim``: ``optimizer`` (adam | sgd | rmsprop), ``lr``, ``weight_decay``, ``momentum``
     and ``scheduler`` (null | ``{name: step, step_size, gamma}`` |
-    ``{name: multistep, milestones, gamma}``). ``space``: where losses and calibration
-    metrics are computed (position: cumulated Gaussians; displacement: per-step Gaussians).
+    ``{name: multistep, milestones, gamma}``). ``space``: where the loss (and ``val/loss``) is
+    computed (position: cumulated Gaussians; displacement: per-step Gaussians); the other
+    validation metrics are in position space, as the test metrics, whichever space trains.
     ``meta`` carries run facts (dataset, split, data options) for evaluation and tracking.
     """
 
@@ -115,9 +116,10 @@ class Forecaster(L.LightningModule):
         n_scenes = batch.obs.shape[0]
         self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=n_scenes)
         if stage != "train":
-            nll = self.nll(gauss.mean, gauss.cov, target, step_mask)
+            fut = batch.fut  # position space, as test/ (whichever space trains)
+            nll = self.nll(pos.mean, pos.cov, fut, step_mask)
             self.val_nll.update(nll, weight=step_mask.sum())  # per (pedestrian, step), as test/
-            self.val_esv.update(gauss.mean, gauss.cov, target, step_mask)
+            self.val_esv.update(pos.mean, pos.cov, fut, step_mask)
             self.val_ade.update(pos.mean, batch.fut, batch.mask)
             self.val_fde.update(pos.mean, batch.fut, batch.mask)
         return loss

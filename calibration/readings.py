@@ -34,7 +34,6 @@ def side_evaluations(cfg: DictConfig) -> list[tuple[str, list[str]]]:
         uri,
         cfg.paths.mlflow_experiment,
         dict(cfg.profile),
-        cfg.space,
         list(cfg.get("cell_overrides") or ()),
     ).runs
     client = MlflowClient(tracking_uri=uri)

@@ -50,8 +50,10 @@ def cell_epochs(cfg: DictConfig, model_epochs: int) -> tuple[int, str]:
 
 def module_options(cfg: DictConfig) -> dict:
     """Plain-container arguments of ``Forecaster`` from a composed train config."""
-    loss = {
-        k: v for k, v in OmegaConf.to_container(cfg.loss, resolve=True).items() if k != "regime"
+    loss = {  # regime and space are the config's, not the loss's (space: cfg.space)
+        k: v
+        for k, v in OmegaConf.to_container(cfg.loss, resolve=True).items()
+        if k not in ("regime", "space")
     }
     return dict(
         model={"name": cfg.model.name, **OmegaConf.to_container(cfg.model.net, resolve=True)},

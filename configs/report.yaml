@@ -1,11 +1,10 @@
 # python -m calibration.report [profile=quick] [allow_missing=false] [out_dir=reports] [paths.mlflow_experiment=calibration]
-# Reads MLflow only: the runs tagged profile=<profile.name> and space=<space>.
+# Reads MLflow only: the runs tagged profile=<profile.name>.
 defaults:
   - paths: default
   - profile: quick
   - _self_
 
-space: position
 # A table counts the runs of each cell's default configuration (configs/study.yaml with the
 # cell's model / loss / data / split / seed, this profile as given) plus these Hydra overrides
 # applied to every cell, e.g. [model.train.cdf.lr=3e-4]; other runs are listed as left out.

@@ -10,7 +10,7 @@ defaults:
   - _self_
 
 seed: 0
-space: position          # position | displacement: where losses and calibration metrics live
+space: ${loss.space}     # position | displacement: where the loss lives (default: the loss's own)
 ckpt_path: null          # .../last.ckpt resumes that training (same MLflow run)
 windows:
   min_peds: 2            # a window needs this many pedestrians present in all 20 frames

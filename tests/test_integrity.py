@@ -119,7 +119,7 @@ def test_side_evaluations_never_touch_the_cell_and_leave_the_tables_unchanged(ce
     }
     assert len(after["readings.csv"]) == len(before["readings.csv"]) + 2  # best beside last
     assert any(",epoch,last," in f",{line}" for line in after["readings.csv"])
-    found = load_runs(uri, "calibration", "quick", "position", CELL_OVERRIDES)
+    found = load_runs(uri, "calibration", "quick", CELL_OVERRIDES)
     reasons = set(found.excluded["reason"])
     assert f"side evaluation of run {run_id} (dataset=hotel)" in reasons
 
@@ -180,7 +180,7 @@ def test_a_cell_trained_on_after_its_evaluation_is_scored_again(tmp_path, tracki
     train(compose_config("train", [*paths(tmp_path, tracking_uri, data_dir), *TINY, *more]))
     tags = client.get_run(run_id).data.tags
     assert tags["eval_step"] != tags["best_step"]  # test/* describe the older best.ckpt
-    found = load_runs(tracking_uri, "calibration", "quick", "position", CELL_OVERRIDES)
+    found = load_runs(tracking_uri, "calibration", "quick", CELL_OVERRIDES)
     assert (
         "training resumed after evaluation"
         in found.excluded.set_index("run_id").at[run_id, "reason"]
@@ -242,7 +242,7 @@ def test_divergence_fails_the_run_and_the_report_says_why(tmp_path, tracking_uri
     last = Path(run.data.tags["ckpt_dir"]) / "last.ckpt"
     with pytest.raises(Diverged, match="resuming would only repeat it"):
         train(compose_config("train", [*extra, f"ckpt_path={last}"]))
-    found = load_runs(tracking_uri, "calibration", "quick", "position")
+    found = load_runs(tracking_uri, "calibration", "quick")
     (reason,) = found.excluded["reason"]
     assert reason.startswith("status FAILED (diverged: val ADE")
     assert runs(tracking_uri)[0].info.status == "FAILED"
@@ -402,7 +402,7 @@ def test_report_counts_only_the_default_configuration(tracking_uri):
         )
         client.set_terminated(run.info.run_id)
         ids[name] = run.info.run_id
-    found = load_runs(tracking_uri, "calibration", "quick", "position")
+    found = load_runs(tracking_uri, "calibration", "quick")
     assert found.runs["run_id"].tolist() == [ids["default"]]
     (reason,) = found.excluded["reason"]
     assert reason == "not part of this table: model.train.cdf.lr=1 (default 0.001)"

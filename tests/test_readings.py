@@ -27,11 +27,11 @@ def _metrics(ade: float, desv: float, desv_2: float) -> dict[str, float]:
     }
 
 
-def _run(client, exp, loss, metrics, space="position", key=None, start=0, **tags) -> str:
+def _run(client, exp, loss, metrics, key=None, start=0, **tags) -> str:
     from mlflow.entities import Metric, RunTag
 
     cell = {"arch": "vlstm", "loss": loss, "dataset": "hotel", "split": "in_distribution"}
-    cell |= {"seed": "0", "space": space, "profile": PROFILE["name"]}
+    cell |= {"seed": "0", "profile": PROFILE["name"]}
     cell["cell_key"] = key or CELLS.key(cell)
     run = client.create_run(exp, start_time=start, tags=cell | tags)
     client.log_batch(
@@ -51,13 +51,12 @@ def _store(client, exp) -> dict[str, str]:
     last = _run(
         client, exp, "nll", _metrics(0.20, 0.30, 0.5), side_of=nll, differs="ckpt=last.ckpt"
     )
-    pooled = DefaultCells(PROFILE, ("loss.pooling=scene",)).key(
-        {"arch": "vlstm", "loss": "cdf", "dataset": "hotel", "split": "in_distribution"}
-        | {"seed": "0", "space": "position"}
-    )
+    cell = {"arch": "vlstm", "dataset": "hotel", "split": "in_distribution", "seed": "0"}
+    pooled = DefaultCells(PROFILE, ("loss.pooling=scene",)).key(cell | {"loss": "cdf"})
     scene = _run(client, exp, "cdf", _metrics(0.28, 0.083, 0.02), key=pooled, start=2)
-    disp = _run(client, exp, "nll", _metrics(0.34, 0.09, -0.15), space="displacement", start=3)
-    return {"nll": nll, "cdf": cdf, "last": last, "scene": scene, "disp": disp}
+    position = DefaultCells(PROFILE, ("space=position",)).key(cell | {"loss": "nll"})
+    pos = _run(client, exp, "nll", _metrics(0.34, 0.09, -0.15), key=position, start=3)
+    return {"nll": nll, "cdf": cdf, "last": last, "scene": scene, "pos": pos}
 
 
 def test_readings_pair_each_cell_with_its_variants(tracking_uri):
@@ -68,7 +67,7 @@ def test_readings_pair_each_cell_with_its_variants(tracking_uri):
     client = mlflow.MlflowClient(tracking_uri)
     exp = client.create_experiment("calibration")
     ids = _store(client, exp)
-    counted = load_runs(tracking_uri, "calibration", PROFILE, "position").runs
+    counted = load_runs(tracking_uri, "calibration", PROFILE).runs
     assert sorted(counted["run_id"]) == sorted([ids["nll"], ids["cdf"]])
     records = profile_records(tracking_uri, "calibration", PROFILE["name"])
     rows = reading_rows(counted, records, PROFILE, paper_values())
@@ -82,22 +81,19 @@ def test_readings_pair_each_cell_with_its_variants(tracking_uri):
         ("pooling", "scene"),
     }  # no dropout side run, and the quick profile has no budgets
     assert pairs["epoch", "last"].run_id == ids["last"] and pairs["epoch", "last"].ade == 0.20
-    assert pairs["space", "displacement"].run_id == ids["disp"]
+    assert pairs["space", "position"].run_id == ids["pos"]
     assert pairs["pooling", "scene"].mean_abs_desv == 0.083
-    assert pairs["space", "position"].paper_ade == PAPER["nll"][0]
+    assert pairs["space", "displacement"].paper_ade == PAPER["nll"][0]
     assert pairs["pooling", "batch"].paper_mean_abs_desv == PAPER["cdf"][1]
 
     summary = reading_summary(rows).set_index(["reading", "variant"])
-    # displacement: ADE 0.34 within 15 % of 0.36, |ΔESV| 0.09 within 0.03 of 0.106, ΔESV₂ < 0
-    assert summary.loc[
-        ("space", "displacement"), ["ade_near_paper", "desv_near_paper"]
-    ].tolist() == [1, 1]
-    assert summary.loc[("space", "displacement"), "desv2_sign_as_paper"] == 1
-    assert summary.loc[("space", "position"), ["ade_near_paper", "desv_near_paper"]].tolist() == [
-        0,
-        0,
-    ]
-    assert abs(summary.loc[("space", "position"), "desv_gap_to_paper"] - (0.247 - 0.106)) < 1e-9
+    # the variant: ADE 0.34 within 15 % of 0.36, |ΔESV| 0.09 within 0.03 of 0.106, ΔESV₂ < 0
+    near = ["ade_near_paper", "desv_near_paper"]
+    assert summary.loc[("space", "position"), near].tolist() == [1, 1]
+    assert summary.loc[("space", "position"), "desv2_sign_as_paper"] == 1
+    assert summary.loc[("space", "displacement"), near].tolist() == [0, 0]
+    gap = summary.loc[("space", "displacement"), "desv_gap_to_paper"]
+    assert abs(gap - (0.247 - 0.106)) < 1e-9
 
     cells = pd.DataFrame(
         [
@@ -111,14 +107,13 @@ def test_readings_pair_each_cell_with_its_variants(tracking_uri):
         ]
     )
     gap = gaps(compare(cells, paper_values()), {}, rows)
-    # NLL HOTEL is 47 % off in ADE and 0.14 off in |ΔESV|: the displacement training closes it;
+    # NLL HOTEL is 47 % off in ADE and 0.14 off in |ΔESV|: the variant training closes it;
     # CDF HOTEL (ADE 0.25 against 0.37) is off in ADE, and no variant brings it within both
-    assert gap.set_index("loss")["within_by"].to_dict() == {"nll": "space=displacement", "cdf": ""}
+    assert gap.set_index("loss")["within_by"].to_dict() == {"nll": "space=position", "cdf": ""}
     lines = "\n".join(readings_markdown(rows, reading_summary(rows), gap))
     assert "**dropout** (dropout at scoring): not measured" in lines
     assert (
-        "| VLSTM NLL HOTEL | 0.190 (0.36, -47 %) | 0.247 (0.106) | full | space=displacement |"
-        in lines
+        "| VLSTM NLL HOTEL | 0.190 (0.36, -47 %) | 0.247 (0.106) | full | space=position |" in lines
     )
 
 

@@ -290,7 +290,7 @@ def test_study_adds_the_post_hoc_rows_once(tmp_path, tracking_uri, data_dir):
     assert run_cell(cfg) == cell
     assert len(client.search_runs([side.info.experiment_id])) == 2
     net = ["model.net.hidden_size=16", "model.net.embedding_size=8"]
-    found = load_runs(tracking_uri, "calibration", dict(cfg.profile), "position", net)
+    found = load_runs(tracking_uri, "calibration", dict(cfg.profile), net)
     rows = dict(zip(found.runs["loss"], found.runs["run_id"], strict=True))
     assert rows == {"nll": cell, "nll+scale": side.info.run_id}
 

@@ -406,7 +406,7 @@ def test_exclusions_by_name_through_mlflow(tracking_uri):
     nan = _log(client, exp, _tags("vlstm", "cdf", "univ"), {**ok, "test/ade": math.nan}, start=6)
     _log(client, exp, _tags("vlstm", "cdf", "univ", profile="paper"), ok, start=7)
 
-    found = load_runs(tracking_uri, "calibration", "quick", "position")
+    found = load_runs(tracking_uri, "calibration", "quick")
     assert found.runs["run_id"].tolist() == [good]
     assert found.runs.loc[0, "test/ade"] == 0.5 and math.isnan(found.runs.loc[0, "test/nll"])
     reasons = dict(zip(found.excluded["run_id"], found.excluded["reason"], strict=True))
@@ -421,9 +421,9 @@ def test_exclusions_by_name_through_mlflow(tracking_uri):
     assert cells[failed] == "vlstm/cdf/eth/in_distribution seed 0"
     prov = found.provenance
     assert (prov.matched, prov.used) == (6, 1) and prov.run_commits == ("abc123",)
-    assert prov.query == "tags.profile = 'quick' AND tags.space = 'position'"
+    assert prov.query == "tags.profile = 'quick'"
     with pytest.raises(NoRunsError, match="make reproduce"):
-        load_runs(tracking_uri, "calibration", "nope", "position")
+        load_runs(tracking_uri, "calibration", "nope")
 
 
 def test_a_recalibrated_row_counts_only_as_a_side_run_of_the_counted_run(tracking_uri):
@@ -446,7 +446,7 @@ def test_a_recalibrated_row_counts_only_as_a_side_run_of_the_counted_run(trackin
     wider = recalibrated(good, 4, "eval_dropout=true, recalibration=scale")
     unfinished = recalibrated(good, 5, complete=False)
     row = recalibrated(good, 6)
-    found = load_runs(tracking_uri, "calibration", "quick", "position")
+    found = load_runs(tracking_uri, "calibration", "quick")
     runs = found.runs.set_index("run_id")
     assert sorted(runs.index) == sorted([good, row])
     assert runs.at[row, "loss"] == "nll+scale" and runs.at[good, "loss"] == "nll"
@@ -590,7 +590,7 @@ def test_val_history_figure_from_a_store(tracking_uri, tmp_path):
     loo = _log(client, exp, _tags("vlstm", "nll", "zara", "leave_one_out"), ok, start=9)
     _history(client, loo, [0.9, 0.8])  # leave-one-out: not drawn
 
-    runs = load_runs(tracking_uri, "calibration", "quick", "position").runs
+    runs = load_runs(tracking_uri, "calibration", "quick").runs
     history = val_history(tracking_uri, runs).sort_values(["loss", "seed", "epoch"])
     got = list(history[["loss", "seed", "epoch", "value"]].itertuples(index=False, name=None))
     assert got == [

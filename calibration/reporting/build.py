@@ -84,7 +84,6 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
         str(cfg["paths"]["tracking_uri"]),
         cfg["paths"]["mlflow_experiment"],
         dict(cfg["profile"]),
-        cfg["space"],
         list(cfg.get("cell_overrides") or ()),
     )
     prov = runset.provenance
@@ -122,7 +121,7 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     for claim, ours, _ in claims:
         log.info("claim %r: %s (%s)", claim.text, ours.word, ours.evidence)
     summary = (
-        f"Profile `{cfg['profile']['name']}`, space `{cfg['space']}`: {prov.used} of "
+        f"Profile `{cfg['profile']['name']}`: {prov.used} of "
         f"{prov.matched} runs matched by `{prov.query}` in experiment "
         f"`{prov.experiment}` ({prov.tracking_uri}); report code at {prov.git_commit}."
     )

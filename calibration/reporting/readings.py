@@ -5,9 +5,9 @@ A *reading* is a choice the paper leaves open. Its variant of a cell is either
 - a side evaluation of the cell's run (tag ``side_of``; ``differs`` says what changed): the
   last epoch instead of the best by validation, dropout active at scoring; or
 - another training of the cell: the cell's default configuration with ``overrides`` (e.g. the
-  CDF loss pooled per scene), another training ``space`` (NLL baselines fitted as per-step
-  displacement Gaussians, as the originals), or the profile without its epoch budgets (the
-  budget checks of ``reproduce.budget_checks``).
+  CDF loss pooled per scene, or the NLL baselines fitted as cumulated position Gaussians
+  instead of the originals' per-step displacement ones), or the profile without its epoch
+  budgets (the budget checks of ``reproduce.budget_checks``).
 
 Every variant is scored like the cell itself: in position space, on the same test windows.
 :func:`reading_rows` pairs them (one row per cell and variant, the paper's number beside);
@@ -49,7 +49,6 @@ class Reading:
     splits: tuple[str, ...] = (IN_DIST, LOO)
     side: Mapping[str, str] | None = None  # the side evaluation's ``differs``
     overrides: tuple[str, ...] = ()  # Hydra overrides of the variant's training
-    space: str | None = None  # the variant's training space
     profile: Mapping | None = None  # profile keys the variant changes
 
     def variant_cells(self, profile: Mapping) -> DefaultCells:
@@ -75,11 +74,11 @@ READINGS = (
     Reading(
         "space",
         "the NLL baselines' training space",
-        "position",
         "displacement",
+        "position",
         losses=("nll",),
         splits=(IN_DIST,),
-        space="displacement",
+        overrides=("space=position",),
     ),
     Reading(
         "pooling",
@@ -194,8 +193,7 @@ def reading_rows(
                     & (usable["differs"] == describe(reading.side))
                 ]
             else:
-                row = {**cell.to_dict(), "space": reading.space or cell["space"]}
-                key = variant_cells.key(row)
+                key = variant_cells.key(cell)
                 if key is None or key == cell.get("cell_key"):  # the profile has no budgets
                     continue
                 found = trained[

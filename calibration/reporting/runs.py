@@ -69,9 +69,9 @@ class RunSet:
     provenance: Provenance
 
 
-def run_filter(profile: str, space: str) -> str:
-    """The ``search_runs`` filter of a report (status is checked afterwards, by name)."""
-    return f"tags.profile = '{profile}' AND tags.space = '{space}'"
+def run_filter(profile: str) -> str:
+    """The ``search_runs`` filter of a report (status and cell are checked afterwards)."""
+    return f"tags.profile = '{profile}'"
 
 
 def cell_name(row) -> str:
@@ -103,10 +103,11 @@ def _study_config(arch: str, loss: str, split: str, overrides: tuple[str, ...]):
 class DefaultCells:
     """Cell tags → the cell key of that cell's default configuration and its identity options.
 
-    The configuration is ``configs/study.yaml`` with the cell's model, loss, dataset, split,
-    seed and space, the report's ``profile`` (as given, overrides included) and the Hydra
-    ``overrides`` the report applies to every cell. A cell that composes to no configuration
-    (an unknown architecture or loss) has no default.
+    The configuration is ``configs/study.yaml`` with the cell's model, loss, dataset, split and
+    seed, the report's ``profile`` (as given, overrides included) and the Hydra ``overrides``
+    the report applies to every cell; its training space is the loss's default (or an
+    override's), so a run trained in another space is not a default cell. A cell that
+    composes to no configuration (an unknown architecture or loss) has no default.
     """
 
     def __init__(self, profile: Mapping, overrides: Sequence[str] = ()) -> None:
@@ -119,21 +120,21 @@ class DefaultCells:
 
     def config(self, row: Mapping):
         """The composed default configuration of the row's cell, or None."""
-        tags = [row.get(t) for t in ("arch", "loss", "dataset", "split", "seed", "space")]
+        tags = [row.get(t) for t in CELL_TAGS]
         if not all(isinstance(t, str) for t in tags) or not tags[4].lstrip("-").isdigit():
             return None
-        arch, loss, dataset, split, seed, space = tags
+        arch, loss, dataset, split, seed = tags
         base = self._base(arch, loss, split)
         if base is None:
             return None
         cfg = base.copy()
-        cfg.data.name, cfg.seed, cfg.space, cfg.profile = dataset, int(seed), space, self.profile
+        cfg.data.name, cfg.seed, cfg.profile = dataset, int(seed), self.profile
         return cfg
 
     def key(self, row: Mapping) -> str | None:
         from calibration.study import cell_key
 
-        tags = tuple(row.get(t) for t in ("arch", "loss", "dataset", "split", "seed", "space"))
+        tags = tuple(row.get(t) for t in CELL_TAGS)
         if tags not in self._keys:
             cfg = self.config(row)
             self._keys[tags] = cell_key(cfg) if cfg is not None else None
@@ -283,10 +284,9 @@ def load_runs(
     tracking_uri: str,
     experiment: str,
     profile: str | Mapping,
-    space: str,
     cell_overrides: Sequence[str] = (),
 ) -> RunSet:
-    """Every run of ``experiment`` with tags ``profile`` and ``space``, checked (see module).
+    """Every run of ``experiment`` tagged ``profile``, checked (see module).
 
     ``profile``: the profile config (its ``name`` is the tag; the whole of it enters the
     default cell keys), or the name of one in ``configs/profile/``."""
@@ -301,7 +301,7 @@ def load_runs(
         )
     cells = DefaultCells(profile, cell_overrides)
     profile = profile["name"]
-    query = run_filter(profile, space)
+    query = run_filter(profile)
     make = "make them with `make reproduce`"
     store = tracking_uri.removeprefix("sqlite:///")
     if tracking_uri.startswith("sqlite:///") and not Path(store).expanduser().is_file():
@@ -317,7 +317,7 @@ def load_runs(
     if not records:
         raise NoRunsError(
             f"no runs in MLflow experiment '{experiment}' at {tracking_uri} match "
-            f'"{query}"; {make} (or choose profile=, space=, paths.mlflow_experiment=).'
+            f'"{query}"; {make} (or choose profile=, paths.mlflow_experiment=).'
         )
     runs, excluded = select_runs(pd.DataFrame(records), cells)
     commits = tuple(sorted({c for c in runs["git_commit"] if isinstance(c, str)}))

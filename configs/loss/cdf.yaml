@@ -1,6 +1,7 @@
 # The paper's loss: beta · |KDE CDF of squared Mahalanobis distances − χ²₂ CDF| + mean term.
 name: cdf
 regime: cdf
+space: position    # the paper's loss is on position errors
 beta: ${model.beta}
 grid: paper        # paper (bins even in d², below) | level (confidence levels 1 − exp(−d²/2))
 bin_step: 0.01

@@ -27,7 +27,7 @@ reproduce:
     - [model=social_stgcnn, loss=cdf, data=univ]
     - [model=dstigcn, loss=nll, data=univ, split=leave_one_out]
   readings:                 # the trainings behind the report's readings (calibration.readings)
-    - ["model=vlstm,social_stgcnn", loss=nll, "data=zara,hotel", space=displacement]
+    - ["model=vlstm,social_stgcnn", loss=nll, "data=zara,hotel", space=position]
     - ["model=vlstm,slstm,social_stgcnn,dstigcn", loss=cdf, "data=eth,hotel", loss.pooling=scene]
     - ["model=social_stgcnn,dstigcn", loss=cdf, data=zara, loss.pooling=scene]
   side_readings: true       # last.ckpt and dropout side evaluations of every cell

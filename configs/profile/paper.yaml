@@ -12,7 +12,7 @@ divergence:               # not part of the cell: it judges a run, it does not c
 reproduce:
   budget_checks: []
   readings:                # training sweeps behind the report's readings (calibration.readings)
-    - ["model=vlstm,social_stgcnn", loss=nll, "data=zara,hotel", space=displacement]
+    - ["model=vlstm,social_stgcnn", loss=nll, "data=zara,hotel", space=position]
     - ["model=vlstm,slstm,social_stgcnn,dstigcn", loss=cdf, "data=eth,hotel,univ,zara", loss.pooling=scene]
   side_readings: true      # last.ckpt and dropout side evaluations of every cell
   seeds: "0,1,2"          # make reproduce's default seeds
