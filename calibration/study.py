@@ -26,6 +26,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from calibration.config import compose_config, refuse, training_errors, user_errors_exit
 from calibration.console import route_logging, say, study_cell
 from calibration.planning.config import metric_prefix
+from calibration.sweep import follow_sweep, leave_if_orphaned
 from calibration.tracking import prepare_experiment, prepare_tracking_uri
 from calibration.train import module_options
 
@@ -217,14 +218,18 @@ def main(cfg: DictConfig) -> None:
     """One cell; a failure is reported and leaves the cell incomplete, so the rest of a sweep
     goes on and a re-run picks the cell up again."""
     route_logging(cfg)
+    follow_sweep()  # a worker stops (its run KILLED) once its sweep's process is gone
     name = f"{cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/{cfg.split.name}/seed {cfg.seed}"
-    with user_errors_exit(), study_cell(cfg, name) as cell:  # SIGTERM / SIGINT: non-zero
-        try:
-            cell.done(run_cell(cfg))
-        except Exception as err:  # noqa: BLE001 - any failure of one cell must not stop the sweep
-            cell.failed(err)
-            if not cfg.study.keep_going:
-                sys.exit(1)
+    try:
+        with user_errors_exit(), study_cell(cfg, name) as cell:  # SIGTERM / SIGINT: non-zero
+            try:
+                cell.done(run_cell(cfg))
+            except Exception as err:  # noqa: BLE001 - a failed cell must not stop the sweep
+                cell.failed(err)
+                if not cfg.study.keep_going:
+                    sys.exit(1)
+    finally:
+        leave_if_orphaned()
 
 
 if __name__ == "__main__":

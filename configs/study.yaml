@@ -29,6 +29,8 @@ hydra:
       _target_: calibration.console.SweepProgress
     tracking_store:
       _target_: calibration.study.PrepareTrackingStore
+    stop_together:            # SIGTERM / SIGINT stop the sweep and its workers (runs KILLED)
+      _target_: calibration.sweep.StopTogether
   sweep:
     dir: ${paths.runs_dir}/hydra/study
     subdir: ${hydra.job.override_dirname}
