@@ -28,6 +28,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from calibration.registry import label
+from calibration.sweep import SWEEP_PID, mark_launcher
 
 LIBRARY_LOGGERS = ("lightning", "lightning.pytorch", "lightning.fabric", "mlflow")
 #: Metrics shown in a cell's end line, with their digits.
@@ -38,7 +39,12 @@ KEY_METRICS = {
     "plan/success_rate": ".2f",
     "plan/collision_rate": ".2f",
 }
-PROGRESS_FILE = "progress.jsonl"
+
+
+def progress_file(sweep_dir: str | Path) -> Path:
+    """The progress file of the sweep whose launcher this process is, or works for: one per
+    launcher, so sweeps sharing a folder (``runs/hydra/study``) count their own cells."""
+    return Path(sweep_dir) / f"progress-{os.environ.get(SWEEP_PID, os.getpid())}.jsonl"
 
 # Hydra's own log level (``hydra.hydra_logging`` in configs/study.yaml): its launcher lists
 # every job at INFO, which only ``verbose=true`` shows.
@@ -115,7 +121,7 @@ def _progress(seconds: float, cell: str) -> str:
 
     if not HydraConfig.initialized() or HydraConfig.get().mode != RunMode.MULTIRUN:
         return ""
-    path = Path(HydraConfig.get().sweep.dir) / PROGRESS_FILE
+    path = progress_file(HydraConfig.get().sweep.dir)
     if not path.is_file():
         return ""
     with path.open("a") as handle:  # one short O_APPEND write: safe beside parallel jobs
@@ -205,7 +211,8 @@ class SweepProgress(Callback):
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         os.environ["MLFLOW_CONFIGURE_LOGGING"] = "false"  # store migrations: log, not console
         total = count_jobs(config)
-        path = Path(config.hydra.sweep.dir) / PROGRESS_FILE
+        mark_launcher()
+        path = progress_file(config.hydra.sweep.dir)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({"total": total, "start": time.time()}) + "\n")
         say(f"{total} cells; their output goes to {config.hydra.sweep.dir}/<cell>/")

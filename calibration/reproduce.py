@@ -122,7 +122,7 @@ def run_sweeps(sweeps: list[list[str]], common: list[str]) -> None:
     procs = []
     for i, sweep in enumerate(sweeps):
         cmd = [sys.executable, "-m", "calibration.study", "-m", *sweep, *common]
-        if len(sweeps) > 1:  # a sweep folder each: its progress file is its own
+        if len(sweeps) > 1:  # a sweep folder each: its cells' output apart
             cmd.append(f"hydra.sweep.dir=${{paths.runs_dir}}/hydra/study/side-by-side-{i}")
         print(f"== {' '.join(cmd[2:])}", flush=True)
         procs.append((sweep, subprocess.Popen(cmd)))

@@ -54,12 +54,17 @@ def leave_if_orphaned() -> None:
         _exit()
 
 
+def mark_launcher() -> None:
+    """Name this process as the sweep's launcher to the workers it starts."""
+    os.environ[SWEEP_PID] = str(os.getpid())
+
+
 class StopTogether(Callback):
     """Hydra callback (the launcher process): one line and a non-zero exit on SIGTERM /
     SIGINT, and the launcher's pid in the environment its workers inherit."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        os.environ[SWEEP_PID] = str(os.getpid())
+        mark_launcher()
         # after a stop, joblib's resource tracker would list the semaphores it cleans up
         rules = [os.environ.get("PYTHONWARNINGS"), QUIET_TRACKER]
         os.environ["PYTHONWARNINGS"] = ",".join(r for r in rules if r)

@@ -56,3 +56,27 @@ def test_reproduce_passes_verbose_to_every_sweep():
         "0,1,2",
         ["verbose=true", "trainer=gpu"],
     )
+
+
+def test_sweeps_sharing_a_folder_keep_their_own_progress(tmp_path, monkeypatch):
+    """Two launchers (pids 111, 222) start sweeps of 2 and 6 cells in one folder: each writes,
+    and its workers (which inherit its pid) read, a progress file of its own."""
+    import json
+    import os
+
+    from calibration.console import SweepProgress, progress_file
+    from calibration.sweep import SWEEP_PID
+
+    files = {}
+    for pid, task in ((111, ["model=vlstm,slstm"]), (222, ["model=vlstm,slstm", "seed=0,1,2"])):
+        monkeypatch.setattr(os, "getpid", lambda pid=pid: pid)
+        sweep = {"sweeper": {"params": None}, "overrides": {"task": task}}
+        config = OmegaConf.create({"hydra": sweep | {"sweep": {"dir": str(tmp_path)}}})
+        SweepProgress().on_multirun_start(config)
+        assert os.environ[SWEEP_PID] == str(pid)  # what its workers inherit
+        files[pid] = progress_file(tmp_path)
+    assert files[111] != files[222]
+    totals = {
+        pid: json.loads(path.read_text().splitlines()[0])["total"] for pid, path in files.items()
+    }
+    assert totals == {111: 2, 222: 6}
