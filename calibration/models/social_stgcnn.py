@@ -25,6 +25,7 @@ scene's output therefore equals the original's on that scene alone, in both mode
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from calibration import OBS_LEN, PRED_LEN
@@ -78,14 +79,12 @@ class MaskedBatchNorm2d(nn.BatchNorm2d):
 
 
 class GraphConv(nn.Module):
-    """1×1 conv then the graph product per step: ``[B, C_in, T, N]`` → ``[B, C_out, T, N]``."""
+    """The 1×1 conv 2→5 before the graph product per step (the original's module names);
+    :class:`STGCNBlock` applies both."""
 
     def __init__(self, in_channels: int, out_channels: int) -> None:
         super().__init__()
         self.conv = nn.Conv2d(in_channels, out_channels, 1)
-
-    def forward(self, x: Tensor, graph: Tensor) -> Tensor:
-        return torch.einsum("bctv,btvw->bctw", self.conv(x), graph)
 
 
 class STGCNBlock(nn.Module):
@@ -109,10 +108,22 @@ class STGCNBlock(nn.Module):
         self.prelu = nn.PReLU()
 
     def forward(self, x: Tensor, graph: Tensor, keep: Tensor) -> Tensor:
-        res = self.residual[1](self.residual[0](x), keep)
+        """The two 1×1 convs of ``x`` (graph conv, residual) as one product over channels and
+        the (k, 1) conv as one over k shifted copies (mkldnn's backward of such tiny convs
+        costs more than the products); the arithmetic is the convs'."""
+        gcn, residual = self.gcn.conv, self.residual[0]
+        weight = torch.cat((gcn.weight, residual.weight)).flatten(1)  # [2 C_out, C_in]
+        bias = torch.cat((gcn.bias, residual.bias))[:, None, None]
+        g, r = (torch.einsum("oc,bctn->botn", weight, x) + bias).split(gcn.out_channels, 1)
+        res = self.residual[1](r, keep)
         bn1, act, conv, bn2, drop = self.tcn
-        h = drop(bn2(conv(act(bn1(self.gcn(x, graph), keep))), keep))
-        return self.prelu(h + res) * keep
+        h = act(bn1(torch.einsum("bctv,btvw->bctw", g, graph), keep))
+        k, t = conv.kernel_size[0], h.shape[2]
+        padded = F.pad(h, (0, 0, k // 2, k // 2))
+        shifted = torch.cat([padded[:, :, i : i + t] for i in range(k)], 1)  # [B, k C, T, N]
+        kernel = conv.weight[..., 0].transpose(1, 2).flatten(1)  # [C_out, k C], (k, C) order
+        h = torch.einsum("ok,bktn->botn", kernel, shifted) + conv.bias[:, None, None]
+        return self.prelu(drop(bn2(h, keep)) + res) * keep
 
 
 class SocialSTGCNN(nn.Module):
