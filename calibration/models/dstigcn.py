@@ -132,13 +132,14 @@ class DeformableInteraction(nn.Module):
         ramps = torch.meshgrid(*[torch.arange(n, device=x.device) for n in dims], indexing="ij")
         ramps = torch.stack(ramps).view(3, 1, -1).to(x.dtype)  # [3, 1, P]
         own, dim = _OWN.to(x.device), _D.to(x.device)
-        base = ramps[dim, 0] + torch.where(own == 1, _K.to(x.device), 1)[:, None]  # [27, P]
-        p = base + offsets  # positions in conv j's coordinates (padded along dim j only)
-        if self.integer_offsets:
-            outside = (p < own[:, None]) | (p > (sizes[:, dim] + own - 1)[:, :, None])
+        # Positions in the coordinates of `padded` (conv j's, shifted by 1 along its other dims)
+        base = ramps[dim, 0] + torch.where(own == 1, _K.to(x.device), 2)[:, None]  # [27, P]
+        p = base + offsets
+        if self.integer_offsets:  # outside conv j's valid range [own, size + own − 1], shifted
+            outside = (p < 1) | (p > sizes[:, dim, None])
             p = torch.where(outside, p.floor(), p)
-        p = p.clamp(torch.zeros_like(offsets[:1, :, :1]), (sizes[:, dim] + 2 * own - 1)[:, :, None])
-        p = p.view(b, 9, 3, -1) + (1 - own).view(9, 3, 1)  # in the coordinates of `padded`
+        p = p.clamp((1 - own)[:, None].to(x.dtype), (sizes[:, dim] + own)[:, :, None])
+        p = p.view(b, 9, 3, -1)
         if self.integer_offsets:
             q = p.round().long()
             flat = (q[:, :, 0] * extents[1] + q[:, :, 1]) * extents[2] + q[:, :, 2]
@@ -147,9 +148,10 @@ class DeformableInteraction(nn.Module):
             sy, sx = 2 / (extents[0] * extents[1] - 1), 2 / (extents[2] - 1)
             p0, p1, p2 = p.unbind(2)  # [B, 9, P] each
             low = p0.detach().floor().clamp_max(extents[0] - 2)
-            rows = (p1 + low * extents[1]) * sy - 1  # in slice `low`; the next one a block lower
-            rows = rows[:, None] + rows.new_tensor([0, extents[1] * sy]).view(2, 1, 1)
-            grid = torch.stack(((p2 * sx - 1)[:, None].expand_as(rows), rows), -1)
+            # (x, row) in slice `low`, then in the next slice (a block of rows lower), scaled
+            at = torch.stack((p2, torch.add(p1, low, alpha=extents[1])), -1)  # [B, 9, P, 2]
+            shift = at.new_tensor([[-1.0, -1.0], [-1.0, extents[1] * sy - 1]]).view(2, 1, 1, 2)
+            grid = torch.addcmul(shift, at[:, None], at.new_tensor([sx, sy]))
             slices = F.grid_sample(
                 padded.view(b, c, extents[0] * extents[1], extents[2]),
                 grid.view(b, 18, -1, 2),
