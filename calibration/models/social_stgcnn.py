@@ -61,9 +61,10 @@ class MaskedBatchNorm2d(nn.BatchNorm2d):
             return super().forward(x)
         count = keep.sum((2, 3), keepdim=True) * x.shape[2]  # [B, 1, 1, 1]
         mean = (x * keep).sum((2, 3), keepdim=True) / count  # [B, C, 1, 1]
-        var = ((x - mean) ** 2 * keep).sum((2, 3), keepdim=True) / count
-        y = (x - mean) * torch.rsqrt(var + self.eps)
-        y = y * self.weight[:, None, None] + self.bias[:, None, None]
+        centred = x - mean
+        var = (centred.square() * keep).sum((2, 3), keepdim=True) / count
+        scale = torch.rsqrt(var + self.eps) * self.weight[:, None, None]
+        y = torch.addcmul(self.bias[:, None, None], centred, scale)
         with torch.no_grad():
             m, b = self.momentum, x.shape[0]
             decay = (1 - m) ** torch.arange(b - 1, -1, -1, device=x.device, dtype=x.dtype)
