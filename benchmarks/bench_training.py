@@ -34,12 +34,13 @@ ANCHORS = {
 DSTIGCN_BEFORE = (1123.0, 0.501)
 PAPER_TARGET_H = 12.0  # job-hours per seed of the paper profile (issue 8)
 #: VLSTM / SLSTM / Social-STGCNN as trained (the paper's scenes per step), before the LSTMs'
-#: fused recurrence (commit 349c58d), two interleaved runs of this table on ZARA, 1 thread,
-#: CPU seconds, shared 2-core machine: (seq/s range, ms per optimiser step range, goal).
+#: fused recurrence (commit 349c58d; for Social-STGCNN also before its ST-GCN block's convs
+#: became products), two interleaved runs of this table on ZARA, 1 thread, CPU seconds, shared
+#: 2-core machine: (seq/s low, high), (ms per optimiser step low, high), goal (× or seq/s).
 AS_TRAINED_BEFORE = {
-    "vlstm": ("3,400–3,790", "12.8–14.2", "≥ 2×"),
-    "slstm": ("1,070–1,100", "46–48", "≥ 3×"),
-    "social_stgcnn": ("26,000–32,800", "17–22", "≥ 65,000 seq/s"),
+    "vlstm": ((3400, 3790), (12.8, 14.2), "≥ 2×"),
+    "slstm": ((1070, 1100), (46.0, 48.0), "≥ 3×"),
+    "social_stgcnn": ((26000, 32800), (17.0, 22.0), "≥ 65,000 seq/s"),
 }
 
 
@@ -223,11 +224,17 @@ def main() -> None:
         "best of 3 windows)"
     )
     print(
-        f"  {'model':14s} {'seq/s':>10s} {'ms/step':>9s}   before (349c58d): seq/s, ms/step; goal"
+        f"  {'model':14s} {'seq/s':>10s} {'ms/step':>9s}   before (349c58d): seq/s, ms/step; "
+        "speed-up per step against the before range's midpoint; goal"
     )
-    for name, (seq_before, step_before, goal) in AS_TRAINED_BEFORE.items():
+    for name, ((seq_lo, seq_hi), (ms_lo, ms_hi), goal) in AS_TRAINED_BEFORE.items():
         seq_s, step_s = as_trained(scenes, args.seconds, name=name)
-        before = f"{seq_before}, {step_before}; {goal}" if args.dataset == "zara" else ""
+        before = (
+            f"{seq_lo:,}–{seq_hi:,}, {ms_lo:g}–{ms_hi:g}; "
+            f"{(ms_lo + ms_hi) / 2e3 / step_s:.2f}×; {goal}"
+            if args.dataset == "zara"
+            else ""
+        )
         print(f"  {name:14s} {seq_s:10,.0f} {step_s * 1e3:9.1f}   {before}")
     projection(all_parts, args.project_batches)
 
