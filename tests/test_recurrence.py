@@ -169,6 +169,32 @@ def test_recurrence_matches_reference_loop(name, score_observed, mode, monkeypat
         torch.testing.assert_close(model(obs, mask)[mask], reference(model, obs, mask, None)[mask])
 
 
+@pytest.mark.parametrize("name", ["vlstm", "slstm"])
+def test_recurrence_reads_no_uninitialised_memory(name, monkeypatch):
+    """The recurrence leaves buffers that every step overwrites unfilled: with uninitialised
+    memory filled with NaN, outputs and gradients are unchanged (and finite)."""
+    obs, mask = scenes([4, 1, 6, 3], 7, seed=1)
+    obs = torch.nan_to_num(obs)
+
+    def run():
+        torch.manual_seed(0)
+        model = build_model(name).train()
+        out = model(obs, mask)
+        grads = torch.autograd.grad(out[mask].square().sum(), list(model.parameters()))
+        return [out[mask], *grads]
+
+    plain = run()
+    monkeypatch.setattr(torch.utils.deterministic, "fill_uninitialized_memory", True)
+    torch.use_deterministic_algorithms(True)
+    try:
+        poisoned = run()
+    finally:
+        torch.use_deterministic_algorithms(False)
+    for a, b in zip(plain, poisoned, strict=True):
+        assert torch.isfinite(b).all()
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
 def test_occupancy_matches_pair_loop():
     """The one-hot grid reproduces the original's social tensor, pair by pair, including
     neighbours on the square's edges (−L/2 inside, +L/2 outside) and padded slots."""

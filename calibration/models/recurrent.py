@@ -52,10 +52,12 @@ def _run(ctx, gx, w_h, b_h, w_e, b_e, w_in, w_s, b_s, w_sin, m_in, m_s, n_fed, s
     """The cell steps; with ``ctx`` (an autograd context) it keeps what backward needs."""
     n_obs, rows, four = gx.shape
     hid, emb, steps = four // 4, w_in.shape[1], n_obs + n_fed
-    hs, cs = gx.new_zeros(steps + 1, rows, hid), gx.new_zeros(steps + 1, rows, hid)
+    # Buffers every step overwrites are left unfilled; only the initial states are zeroed.
+    hs, cs = gx.new_empty(steps + 1, rows, hid), gx.new_empty(steps + 1, rows, hid)
+    hs[0].zero_(), cs[0].zero_()
     act, tcs = gx.new_empty(steps, rows, four), gx.new_empty(steps, rows, hid)
     pre_in, es = gx.new_empty(n_fed, rows, emb), gx.new_empty(n_fed, rows, emb)
-    pre_s, ss = gx.new_zeros(steps, rows, emb), gx.new_zeros(steps, rows, emb)
+    pre_s, ss = gx.new_empty(steps, rows, emb), gx.new_empty(steps, rows, emb)  # SLSTM only
     # Per-step views, taken once (indexing a tensor every step costs as much as an op).
     h_t, c_t, act_t, tc_t = hs.unbind(), cs.unbind(), act.unbind(), tcs.unbind()
     gx_t, pre_t, e_t, pre_st, s_t = (
@@ -151,12 +153,14 @@ class Recurrence(torch.autograd.Function):
         # One product per step for the gates' input-side gradients: [e | s | h].
         w_cat = torch.cat((w_in, w_sin, w_hh), 1) if social else torch.cat((w_in, w_hh), 1)
         w_obs = w_cat[:, emb:] if social else w_hh  # observed steps: no fed-back input
-        dz = grad.new_zeros(steps, rows, w_h.shape[0])  # ∂/∂ (gates, fed-back displacement)
+        dz = grad.new_empty(steps, rows, w_h.shape[0])  # ∂/∂ (gates, fed-back displacement)
+        dz[:n_obs, :, four:] = 0  # observed steps feed nothing back; the rest is written below
         da = grad.new_empty(steps - n_obs, rows, emb)
         dz_t, da_t, grad_t = dz.unbind(), da.unbind(), grad.unbind()
         if social:
             mult_s = _relu_mult(pre_s, m_s).unbind()
-            ds, dp = grad.new_empty(steps, rows, emb), grad.new_zeros(steps, rows, w_s.shape[0])
+            ds, dp = grad.new_empty(steps, rows, emb), grad.new_empty(steps, rows, w_s.shape[0])
+            dp[0] = 0  # step 0 pools nothing (h = 0); the others are written below
             ds_t, dp_t = ds.unbind(), dp.unbind()
         dh, dc = grad_t[-1], None
         for t in range(steps - 1, -1, -1):  # step by step: the small tensors stay in cache
