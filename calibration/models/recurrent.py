@@ -54,7 +54,7 @@ def _run(ctx, gx, w_h, b_h, w_e, b_e, w_in, w_s, b_s, w_sin, m_in, m_s, n_fed, s
     hid, emb, steps = four // 4, w_in.shape[1], n_obs + n_fed
     # Buffers every step overwrites are left unfilled; only the initial states are zeroed.
     hs, cs = gx.new_empty(steps + 1, rows, hid), gx.new_empty(steps + 1, rows, hid)
-    hs[0].zero_(), cs[0].zero_()
+    hs[0], cs[0] = 0, 0
     act, tcs = gx.new_empty(steps, rows, four), gx.new_empty(steps, rows, hid)
     pre_in, es = gx.new_empty(n_fed, rows, emb), gx.new_empty(n_fed, rows, emb)
     pre_s, ss = gx.new_empty(steps, rows, emb), gx.new_empty(steps, rows, emb)  # SLSTM only
