@@ -183,11 +183,14 @@ def close_run(client, run_id: str, error: BaseException, was: str | None) -> str
     return f"run {run_id} marked {status}"
 
 
-def train(cfg: DictConfig, extra_tags: dict[str, str] | None = None) -> dict[str, str]:
+def train(
+    cfg: DictConfig, extra_tags: dict[str, str] | None = None, callbacks: list | None = None
+) -> dict[str, str]:
     """Train one model; returns the MLflow run id and checkpoint paths.
 
     Config, checkpoint and data are checked before a run is opened or touched. ``extra_tags``
-    are added to the run (the study driver's cell key).
+    are added to the run (the study driver's cell key); ``callbacks`` are more Lightning
+    callbacks (a benchmark's timer).
     """
     import lightning as L
     import torch
@@ -278,7 +281,8 @@ def train(cfg: DictConfig, extra_tags: dict[str, str] | None = None) -> dict[str
             devices=cfg.trainer.devices,
             precision=cfg.trainer.precision,
             logger=logger,
-            callbacks=[divergence, checkpoint, latest, epoch_timer(), model_summary()],
+            callbacks=[divergence, checkpoint, latest, epoch_timer(), model_summary()]
+            + list(callbacks or ()),
             default_root_dir=cfg.paths.runs_dir,
             deterministic=True,
             log_every_n_steps=10,
