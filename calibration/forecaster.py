@@ -25,6 +25,15 @@ from calibration.models import build_model
 
 SPACES = ("position", "displacement")
 OPTIMIZERS = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD, "rmsprop": torch.optim.RMSprop}
+#: How torch runs the optimiser's update (``trainer.optimizer_impl``): ``foreach`` (multi-tensor
+#: kernels, bit-identical to ``loop``, torch's per-parameter loop and its CPU default), or
+#: ``fused`` (one kernel: fastest, but float rounding differs, ~1e-7 after 300 steps; adam and
+#: sgd only).
+OPTIMIZER_IMPLS = {
+    "foreach": {"foreach": True},
+    "loop": {"foreach": False},
+    "fused": {"fused": True},
+}
 
 
 def check_space(space: str) -> str:
@@ -42,6 +51,8 @@ class Forecaster(L.LightningModule):
     computed (position: cumulated Gaussians; displacement: per-step Gaussians); the other
     validation metrics are in position space, as the test metrics, whichever space trains.
     ``meta`` carries run facts (dataset, split, data options) for evaluation and tracking.
+    ``optimizer_impl``: how torch runs the update (:data:`OPTIMIZER_IMPLS`); not part of what
+    is trained except under ``fused``.
     """
 
     def __init__(
@@ -51,6 +62,7 @@ class Forecaster(L.LightningModule):
         optim: dict,
         space: str = "position",
         meta: dict | None = None,
+        optimizer_impl: str = "foreach",
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -64,6 +76,8 @@ class Forecaster(L.LightningModule):
         self.val_nll = MeanMetric()
         self.val_ade = ADE()
         self.val_fde = FDE()
+        self.train_loss_sum: Tensor | None = None  # train/loss of the running epoch
+        self.train_loss_scenes = 0
 
     def forward(self, obs: Tensor, mask: Tensor) -> Gaussian2D:
         """Per-step displacement Gaussians of the horizon, leading shape ``[B, N, 12]``."""
@@ -114,7 +128,7 @@ class Forecaster(L.LightningModule):
                 PRED_LEN + steps
             )
         n_scenes = batch.obs.shape[0]
-        self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=n_scenes)
+        self.log_loss(stage, loss, n_scenes)
         if stage != "train":
             fut = batch.fut  # position space, as test/ (whichever space trains)
             nll = self.nll(pos.mean, pos.cov, fut, step_mask)
@@ -123,6 +137,26 @@ class Forecaster(L.LightningModule):
             self.val_ade.update(pos.mean, batch.fut, batch.mask)
             self.val_fde.update(pos.mean, batch.fut, batch.mask)
         return loss
+
+    def log_loss(self, stage: str, loss: Tensor, n_scenes: int) -> None:
+        """``val/loss`` through ``self.log``; ``train/loss`` as the epoch's mean over scenes,
+        logged once at the epoch's end: a ``self.log`` per training step costs about as much
+        as a small model's optimiser step (Lightning's per-call bookkeeping)."""
+        if stage != "train":
+            self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=n_scenes)
+            return
+        if self.train_loss_sum is None:
+            self.train_loss_sum = loss.new_zeros((), dtype=torch.float64)
+        self.train_loss_sum += loss.detach() * n_scenes
+        self.train_loss_scenes += n_scenes
+
+    def on_train_epoch_start(self) -> None:
+        self.train_loss_sum, self.train_loss_scenes = None, 0
+
+    def on_train_epoch_end(self) -> None:
+        if self.train_loss_scenes:
+            mean = (self.train_loss_sum / self.train_loss_scenes).float()
+            self.log("train/loss", mean, prog_bar=True)
 
     def training_step(self, batch: SceneBatch, batch_idx: int) -> Tensor:
         return self._shared_step(batch, "train")
@@ -147,9 +181,16 @@ class Forecaster(L.LightningModule):
                 f"unknown optimizer {name!r}; choose one of {sorted(OPTIMIZERS)} "
                 "(model.train.<regime>.optimizer)."
             )
+        impl = self.hparams.get("optimizer_impl", "foreach")
+        if impl not in OPTIMIZER_IMPLS or (impl == "fused" and name == "rmsprop"):
+            raise ValueError(
+                f"trainer.optimizer_impl={impl} does not apply to {name}; choose one of "
+                f"{[k for k in OPTIMIZER_IMPLS if k != 'fused' or name != 'rmsprop']}."
+            )
         kwargs = {"lr": optim["lr"], "weight_decay": optim.get("weight_decay", 0.0)}
         if name in ("sgd", "rmsprop"):
             kwargs["momentum"] = optim.get("momentum", 0.0)
+        kwargs |= OPTIMIZER_IMPLS[impl]
         optimizer = OPTIMIZERS[name](self.parameters(), **kwargs)
         sched = optim.get("scheduler")
         if not sched:

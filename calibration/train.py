@@ -60,6 +60,7 @@ def module_options(cfg: DictConfig) -> dict:
         loss=loss,
         optim=training_settings(cfg),
         space=cfg.space,
+        optimizer_impl=cfg.trainer.get("optimizer_impl", "foreach"),
         meta={
             "dataset": cfg.data.name,
             "split": cfg.split.name,
