@@ -9,7 +9,12 @@ import torch
 
 from calibration.gaussian import Gaussian2D
 from calibration.losses import CDFLoss, MHDLoss, NLLLoss, build_loss, estimated_cdf
-from calibration.losses.cdf import TAIL_LOGIT, cdf_error, window_half_width
+from calibration.losses.cdf import (
+    TAIL_LOGIT,
+    KernelDensity,
+    cdf_error,
+    window_half_width,
+)
 
 
 def make_inputs(B=3, N=5, T=4, seed=0, dtype=torch.float64, p_valid=0.7):
@@ -173,6 +178,22 @@ def test_window_drops_only_logits_below_tail():
         if w > 0:
             assert ((w - 0.5) * bin_step) ** 2 / temperature < TAIL_LOGIT
     assert window_half_width(0.01, 0.005) == 45
+
+
+def test_kernel_density_backward_is_the_softmax_gradient():
+    """The closed-form backward against autograd's numerical Jacobian, windows clipped on
+    either side (bin_step 0.1, temperature 0.05: W = 5 slots each side, 11 bins)."""
+    gen = torch.Generator().manual_seed(3)
+    resid = ((torch.rand(6, generator=gen, dtype=torch.float64) - 0.5) * 0.1).requires_grad_()
+    lo = torch.tensor([0, 3, 0, 5, 0, 2])
+    hi = torch.tensor([10, 10, 6, 5, 10, 8])
+    base = torch.tensor([0, -3, 2, -5, 1, 0])
+    weights = torch.rand(11, generator=gen, dtype=torch.float64)  # a loss on the bins
+
+    def loss(r):
+        return KernelDensity.apply(r, lo, hi, base, 11, 0.1, 0.05) @ weights
+
+    assert torch.autograd.gradcheck(loss, (resid,))
 
 
 def test_estimated_cdf_agrees_with_empirical_cdf():

@@ -30,7 +30,9 @@ Cost
 A kernel weight more than W bins from a distance's nearest bin has logit below −40
 (exp(−40) ≈ 4e-18), so each distance's softmax is evaluated on its 2W + 1 nearest bins only
 (91 for the defaults), clipped to the grid — the same normalisation over existing bins as the
-dense computation, which it matches to ~1e-17 relative.
+dense computation, which it matches to ~1e-17 relative. The windows' weights are one autograd
+node (:class:`KernelDensity`) whose backward is the softmax's gradient in closed form: the
+loss's [distances, 2W + 1] arrays are read about a third as often as autograd's chain would.
 
 Only bins inside some window carry density, so only those are materialised: the windows of
 all steps, laid on one flat axis (the per-step grids end to end), are merged into disjoint
@@ -111,26 +113,76 @@ def grid_bins(d2: Tensor, group: Tensor, n_groups: int, bin_step: float) -> Tens
     return torch.tensor(bins, device=d2.device)
 
 
+class KernelWindows(NamedTuple):
+    """Each distance's kernel window on its group's grid: the window's slots k = 0 … 2W cover
+    bins ``nearest − W + k``; ``first`` and ``last [M]`` are the window's first and last bin
+    inside the grid (slots beyond the grid carry weight 0); ``resid [M]`` = D − c_nearest,
+    float64, carrying the gradient."""
+
+    nearest: Tensor
+    first: Tensor
+    last: Tensor
+    resid: Tensor
+
+
 def kernel_windows(
     d2: Tensor, group: Tensor, bins: Tensor, bin_step: float, temperature: float
-) -> tuple[Tensor, Tensor]:
-    """Each distance's kernel window on its group's grid (``bins [S]`` bins per group).
-
-    Returns bin indices ``j [M, 2W+1]`` within the group and float64 softmax weights
-    ``[M, 2W+1]`` (unit sum per row). Slots beyond the grid are clamped onto its edge bins with
-    weight 0, so row i covers exactly the bins ``j[i, 0] … j[i, -1]``.
-    """
+) -> KernelWindows:
+    """The windows of distances ``d2 [M]`` of groups ``group [M]`` (``bins [S]`` per group)."""
     half = window_half_width(bin_step, temperature)
-    offsets = torch.arange(-half, half + 1, device=d2.device)  # [2W+1]
     d2 = d2.double()
-    last = (bins[group] - 1)[:, None]  # [M, 1]
-    nearest = torch.round(d2.detach() / bin_step).long().clamp_min(0)
-    nearest = torch.minimum(nearest, last[:, 0])
-    resid = d2 - nearest.double() * bin_step  # D − c_nearest, carries the gradient
-    j = nearest[:, None] + offsets
-    logits = -(((offsets.double() * bin_step)[None] - resid[:, None]) ** 2) / temperature
-    logits = logits.masked_fill((j < 0) | (j > last), -math.inf)
-    return torch.minimum(j.clamp_min(0), last), torch.softmax(logits, dim=1)
+    top = bins[group] - 1  # [M] the grid's last bin
+    nearest = torch.minimum(torch.round(d2.detach() / bin_step).long().clamp_min(0), top)
+    first = (nearest - half).clamp_min(0)
+    last = torch.minimum(nearest + half, top)
+    return KernelWindows(nearest, first, last, d2 - nearest.double() * bin_step)
+
+
+class KernelDensity(torch.autograd.Function):
+    """Every distance's kernel weights ``w_ik = softmax_k(−(o_k · bin_step − r_i)² / T)`` over
+    the slots o_k = −W … W of its window that lie on its grid, summed into bins.
+
+    Inputs: ``resid [M]`` (r_i, float64), ``lo`` and ``hi [M]`` (the first and last slot on the
+    grid), ``base [M]`` (the output bin of slot 0; slots off the grid add their weight 0 to a
+    clamped bin), ``n_bins``, ``bin_step``, ``temperature``. Returns float64 ``[n_bins]``.
+
+    Its backward is the softmax's in closed form, with Σ_k w_ik = 1:
+    ∂L/∂r_i = (2 / T) · (Σ_k w_ik g_ik o_k·bin_step − (Σ_k w_ik g_ik)(Σ_k w_ik o_k·bin_step)),
+    g_ik the output gradient at slot k's bin: three passes over the [M, 2W+1] weights where
+    autograd's chain of the same expression takes about ten.
+    """
+
+    @staticmethod
+    def forward(ctx, resid, lo, hi, base, n_bins, bin_step, temperature):
+        half = window_half_width(bin_step, temperature)
+        slots = torch.arange(2 * half + 1, device=resid.device)
+        offsets = (slots - half).double() * bin_step  # [2W+1]
+        logits = (offsets[None] - resid[:, None]).square_().div_(-temperature)  # [M, 2W+1]
+        logits.masked_fill_((slots < lo[:, None]) | (slots > hi[:, None]), -math.inf)
+        weights = torch.softmax(logits, dim=1)
+        bin_of = (base[:, None] + slots).clamp_(0, n_bins - 1)
+        density = weights.new_zeros(n_bins).index_add_(0, bin_of.flatten(), weights.flatten())
+        ctx.save_for_backward(weights, bin_of, offsets)
+        ctx.temperature = temperature
+        return density
+
+    @staticmethod
+    def backward(ctx, grad):
+        weights, bin_of, offsets = ctx.saved_tensors
+        wg = grad[bin_of].mul_(weights)  # [M, 2W+1]
+        moments = wg @ torch.stack([torch.ones_like(offsets), offsets], dim=1)  # [M, 2]
+        spread = weights @ offsets  # [M]
+        d_resid = (moments[:, 1] - moments[:, 0] * spread) * (2 / ctx.temperature)
+        return d_resid, None, None, None, None, None, None
+
+
+def window_density(
+    windows: KernelWindows, base: Tensor, n_bins: int, bin_step: float, temperature: float
+) -> Tensor:
+    """:class:`KernelDensity` of ``windows``, slot 0 of window i landing in bin ``base[i]``."""
+    shift = window_half_width(bin_step, temperature) - windows.nearest  # bin → slot
+    lo, hi = windows.first + shift, windows.last + shift
+    return KernelDensity.apply(windows.resid, lo, hi, base, n_bins, bin_step, temperature)
 
 
 def gap_error_sum(first: Tensor, last: Tensor, level: Tensor, bin_step: float) -> Tensor:
@@ -163,11 +215,11 @@ def cdf_error(
     """
     n_groups, device = count.numel(), d2.device
     bins = grid_bins(d2, group, n_groups, bin_step)
-    j, weights = kernel_windows(d2, group, bins, bin_step, temperature)
+    win = kernel_windows(d2, group, bins, bin_step, temperature)
     start = bins.cumsum(0) - bins  # group s owns the flat bins start[s] … start[s] + k_s − 1
 
     # Merge the windows, sorted along the flat axis, into segments (never across groups).
-    lo, hi = start[group] + j[:, 0], start[group] + j[:, -1]
+    lo, hi = start[group] + win.first, start[group] + win.last
     order = torch.argsort(lo)
     lo, hi, grp = lo[order], hi[order], group[order]
     reach = torch.cummax(hi, 0).values
@@ -192,17 +244,16 @@ def cdf_error(
     level_below = below.double() / count[seg_grp]
     level_above = (below + windows).double() / count[seg_grp]
 
-    # Materialised bins: scatter the kernel weights, cumulate within each segment.
-    slot = offset[seg, None] + start[group, None] + j - seg_lo[seg, None]
-    density = weights.new_zeros(n_compact).index_add(
-        0, slot.flatten(), (weights / count[group, None]).flatten()
-    )
+    # Materialised bins: the kernel weights summed per bin, cumulated within each segment.
     seg_c = torch.repeat_interleave(
         torch.arange(n_seg, device=device), length, output_size=n_compact
     )
+    grp_c = seg_grp[seg_c]
+    half = window_half_width(bin_step, temperature)
+    base = offset[seg] + start[group] + win.nearest - half - seg_lo[seg]  # slot 0's bin
+    density = window_density(win, base, n_compact, bin_step, temperature) / count[grp_c]
     running = density.cumsum(0)
     cdf = level_below[seg_c] + running - (running - density)[offset][seg_c]
-    grp_c = seg_grp[seg_c]
     local = seg_lo[seg_c] - start[grp_c] + torch.arange(n_compact, device=device) - offset[seg_c]
     err = (cdf + torch.expm1(-local.double() * bin_step / 2)).abs()  # |F̂ − (1 − e^{−c/2})|
     total = err.new_zeros(n_groups).index_add(0, grp_c, err)
@@ -248,9 +299,10 @@ def estimated_cdf(
         raise ValueError(f"estimated_cdf needs a non-empty 1-D tensor, got {tuple(d2.shape)}")
     group = torch.zeros(d2.numel(), dtype=torch.long, device=d2.device)
     bins = grid_bins(d2, group, 1, bin_step)
-    j, weights = kernel_windows(d2, group, bins, bin_step, temperature)
+    windows = kernel_windows(d2, group, bins, bin_step, temperature)
     k = int(bins[0])
-    density = weights.new_zeros(k).index_add(0, j.flatten(), weights.flatten()) / d2.numel()
+    base = windows.nearest - window_half_width(bin_step, temperature)
+    density = window_density(windows, base, k, bin_step, temperature) / d2.numel()
     centres = torch.arange(k, dtype=torch.float64, device=d2.device) * bin_step
     return centres.to(d2.dtype), density.cumsum(0).to(d2.dtype)
 
