@@ -91,3 +91,21 @@ def test_a_training_logs_train_loss_once_per_epoch(tmp_path, tracking_uri, data_
     history = mlflow.MlflowClient(tracking_uri).get_metric_history(run["run_id"], "train/loss")
     assert len(history) == 2
     assert all(torch.isfinite(torch.tensor(m.value)) for m in history)
+
+
+def test_scene_batches_are_the_padded_scenes(data_dir):
+    """Each batch the loader gathers in one pass holds its scenes' rows, slot by slot, and
+    zeros / False / −1 in the padding; the epoch covers every scene once."""
+    scenes = build_split(data_dir, "eth", "in_distribution")["train"]
+    seen = []
+    for batch in scene_loader(scenes, 5, shuffle=True, seed=3):
+        for b, s in enumerate(batch.scene_index.tolist()):
+            positions, ids = scenes.scene(s)
+            n = len(ids)
+            assert torch.equal(batch.obs[b, :n], torch.from_numpy(positions[:, :8]))
+            assert torch.equal(batch.fut[b, :n], torch.from_numpy(positions[:, 8:]))
+            assert batch.mask[b, :n].all() and not batch.mask[b, n:].any()
+            assert batch.ped_ids[b, :n].tolist() == ids.tolist()
+            assert (batch.ped_ids[b, n:] == -1).all() and (batch.obs[b, n:] == 0).all()
+            seen.append(s)
+    assert sorted(seen) == list(range(len(scenes)))

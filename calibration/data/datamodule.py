@@ -55,23 +55,53 @@ class SceneDataset(Dataset):
         return s, positions, ped_ids
 
 
+class SceneBatches(SceneDataset):
+    """:class:`SceneDataset` whose batches (the DataLoader's ``__getitems__``) come padded, as
+    one :class:`SceneBatch`, gathered in one indexing pass over the flat SceneSet instead of
+    item by item."""
+
+    def __getitems__(self, batch: list[int]) -> SceneBatch:
+        index = np.asarray(batch, dtype=np.int64)
+        lo = self.scenes.ptr[index]
+        sizes = self.scenes.ptr[index + 1] - lo
+        rows = np.repeat(lo - (np.cumsum(sizes) - sizes), sizes) + np.arange(sizes.sum())
+        return padded(self.scenes.positions[rows], self.scenes.ped_ids[rows], sizes, index)
+
+
+def already_collated(batch: SceneBatch) -> SceneBatch:
+    """The DataLoader's ``collate_fn`` for :class:`SceneBatches` (a module-level function, so
+    that worker processes can pickle it)."""
+    return batch
+
+
 def collate_scenes(items: list[tuple[int, np.ndarray, np.ndarray]]) -> SceneBatch:
-    """Pad scenes to the largest one in the batch."""
-    n_max = max(len(p) for _, p, _ in items)
-    seq_len = items[0][1].shape[1]
-    positions = torch.zeros(len(items), n_max, seq_len, 2)
-    mask = torch.zeros(len(items), n_max, dtype=torch.bool)
-    ped_ids = torch.full((len(items), n_max), -1, dtype=torch.long)
-    for b, (_, pos, ids) in enumerate(items):
-        positions[b, : len(pos)] = torch.from_numpy(pos)
-        mask[b, : len(pos)] = True
-        ped_ids[b, : len(pos)] = torch.from_numpy(ids)
+    """Pad :class:`SceneDataset` items to the largest scene."""
+    return padded(
+        np.concatenate([p for _, p, _ in items]),
+        np.concatenate([i for _, _, i in items]),
+        np.array([len(p) for _, p, _ in items]),
+        np.array([s for s, _, _ in items], dtype=np.int64),
+    )
+
+
+def padded(positions: np.ndarray, ped_ids: np.ndarray, sizes: np.ndarray, scene_index):
+    """The :class:`SceneBatch` of B scenes of ``sizes [B]`` pedestrians whose rows
+    ``positions [P, 20, 2]`` and ``ped_ids [P]`` lie scene after scene (P = Σ sizes)."""
+    n_scenes, n_max = len(sizes), int(sizes.max())
+    scene = np.repeat(np.arange(n_scenes), sizes)
+    slot = np.arange(len(scene)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    out = torch.zeros(n_scenes, n_max, *positions.shape[1:])
+    out[scene, slot] = torch.from_numpy(np.ascontiguousarray(positions, dtype=np.float32))
+    mask = torch.zeros(n_scenes, n_max, dtype=torch.bool)
+    mask[scene, slot] = True
+    ids = torch.full((n_scenes, n_max), -1, dtype=torch.long)
+    ids[scene, slot] = torch.from_numpy(ped_ids.astype(np.int64))
     return SceneBatch(
-        obs=positions[:, :, :OBS_LEN],
-        fut=positions[:, :, OBS_LEN:],
+        obs=out[:, :, :OBS_LEN],
+        fut=out[:, :, OBS_LEN:],
         mask=mask,
-        ped_ids=ped_ids,
-        scene_index=torch.tensor([s for s, _, _ in items]),
+        ped_ids=ids,
+        scene_index=torch.from_numpy(np.asarray(scene_index, dtype=np.int64)),
     )
 
 
@@ -145,9 +175,9 @@ def scene_loader(
     """Batches of whole scenes, bucketed by size (see :class:`SizeBucketSampler`)."""
     sampler = SizeBucketSampler(np.diff(scenes.ptr), batch_size, shuffle, seed, pool)
     return DataLoader(
-        SceneDataset(scenes),
+        SceneBatches(scenes),
         batch_sampler=sampler,
-        collate_fn=collate_scenes,
+        collate_fn=already_collated,
         num_workers=num_workers,
     )
 
