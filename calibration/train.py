@@ -149,12 +149,39 @@ def resume_point(cfg: DictConfig, options: dict) -> dict:
     return dict(ckpt.get("tracking") or {})
 
 
+#: Seconds between a training's metric writes (each an MLflow commit, ~8 ms of CPU on sqlite).
+METRIC_FLUSH_S = 10.0
+
+
 def run_logger(cfg: DictConfig, tags: dict[str, str], run_id: str | None):
-    """Lightning's MLflow logger that leaves a failed run's status to :func:`train`."""
+    """Lightning's MLflow logger that buffers metrics (one write at most every
+    :data:`METRIC_FLUSH_S` seconds and when the fit ends, however it ends: each entry keeps
+    its own step and timestamp) and leaves a failed run's status to :func:`train`."""
+    import time
+
     from lightning.pytorch.loggers import MLFlowLogger
+    from mlflow.entities import Metric
 
     class RunLogger(MLFlowLogger):
+        pending: list = []
+        flushed = 0.0
+
+        def log_metrics(self, metrics, step: int | None = None) -> None:
+            stamp = int(time.time() * 1000)
+            self.pending = self.pending + [
+                Metric(key=k, value=float(v), timestamp=stamp, step=step or 0)
+                for k, v in metrics.items()
+            ]
+            if time.monotonic() - self.flushed >= METRIC_FLUSH_S:
+                self.flush()
+
+        def flush(self) -> None:
+            for i in range(0, len(self.pending), 1000):  # MLflow's most metrics per batch
+                self.experiment.log_batch(run_id=self.run_id, metrics=self.pending[i : i + 1000])
+            self.pending, self.flushed = [], time.monotonic()
+
         def finalize(self, status: str = "success") -> None:
+            self.flush()
             if status == "success":
                 super().finalize(status)
 

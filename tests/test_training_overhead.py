@@ -73,7 +73,7 @@ def test_train_loss_is_the_scene_weighted_epoch_mean_logged_once(monkeypatch):
     assert logged[1][1].item() == pytest.approx((10 * 1.0 + 2 * 4.0 - 4 * 2.0) / 16)
 
 
-def test_a_training_logs_train_loss_once_per_epoch(tmp_path, tracking_uri, data_dir):
+def test_train_loss_once_per_epoch_and_every_metric_flushed(tmp_path, tracking_uri, data_dir):
     run = train(
         compose_config(
             "train",
@@ -88,9 +88,16 @@ def test_a_training_logs_train_loss_once_per_epoch(tmp_path, tracking_uri, data_
             ],
         )
     )
-    history = mlflow.MlflowClient(tracking_uri).get_metric_history(run["run_id"], "train/loss")
+    client = mlflow.MlflowClient(tracking_uri)
+    history = client.get_metric_history(run["run_id"], "train/loss")
     assert len(history) == 2
     assert all(torch.isfinite(torch.tensor(m.value)) for m in history)
+    # the logger's buffer reached the store, every epoch's entry at its own step
+    for key in ("val/ade", "time/epoch_s"):
+        steps = [m.step for m in client.get_metric_history(run["run_id"], key)]
+        assert len(steps) == 2 and steps[0] < steps[1]
+    epochs = client.get_metric_history(run["run_id"], "epoch")  # one per write Lightning made
+    assert {(m.step, m.value) for m in epochs} == {(steps[0], 0), (steps[1], 1)}
 
 
 def test_scene_batches_are_the_padded_scenes(data_dir):
