@@ -32,11 +32,12 @@ from calibration.forecaster import Forecaster
 from calibration.train import data_options, module_options, train, training_settings
 
 CELLS = ("vlstm:nll:hotel", "vlstm:cdf:hotel", "social_stgcnn:nll:zara", "social_stgcnn:cdf:zara")
-#: Real epoch ÷ bare epoch (CPU time) at the base commit 1342f74, before this benchmark's
-#: overhead cuts, measured with this script (1 thread, shared 2-core machine).
+#: Real epoch ÷ bare epoch (CPU time) at commit 1342f74, before the overhead cuts, measured
+#: with this script (``--epochs 5``, 1 thread, run beside the new code on the shared 2-core
+#: machine).
 REAL_OVER_BARE_BEFORE = {
-    "vlstm:nll:hotel": None,
-    "vlstm:cdf:hotel": None,
+    "vlstm:nll:hotel": 1.51,
+    "vlstm:cdf:hotel": 1.43,
     "social_stgcnn:nll:zara": None,
     "social_stgcnn:cdf:zara": None,
 }
