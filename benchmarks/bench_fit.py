@@ -85,6 +85,7 @@ def cell_config(cell: str, epochs: int, scratch: str):
             f"model.train.{regime}.epochs={epochs}",
             f"paths.runs_dir={scratch}",
             f"paths.tracking_uri=sqlite:///{scratch}/mlflow.db",
+            "divergence.max_ade_ratio=1e9",  # a few epochs are far from trained
         ],
     )
 
