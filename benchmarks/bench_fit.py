@@ -33,13 +33,13 @@ from calibration.train import data_options, module_options, train, training_sett
 
 CELLS = ("vlstm:nll:hotel", "vlstm:cdf:hotel", "social_stgcnn:nll:zara", "social_stgcnn:cdf:zara")
 #: Real epoch ÷ bare epoch (CPU time) at commit 1342f74, before the overhead cuts, measured
-#: with this script (``--epochs 5``, 1 thread, run beside the new code on the shared 2-core
-#: machine).
+#: with this script (``--epochs 5``, Social-STGCNN 3; 1 thread, run beside the new code on the
+#: shared 2-core machine).
 REAL_OVER_BARE_BEFORE = {
     "vlstm:nll:hotel": 1.51,
     "vlstm:cdf:hotel": 1.43,
-    "social_stgcnn:nll:zara": None,
-    "social_stgcnn:cdf:zara": None,
+    "social_stgcnn:nll:zara": 1.58,
+    "social_stgcnn:cdf:zara": 1.11,  # the CDF loss's own cost since cut: see the README
 }
 
 
