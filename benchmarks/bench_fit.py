@@ -94,7 +94,8 @@ def bare_stepper(cfg):
     """(a function timing one bare epoch: (CPU, wall) seconds, its micro-batches): a separate
     model and optimiser stepped over one epoch's batches, collated beforehand."""
     torch.manual_seed(cfg.seed)
-    module = Forecaster(**module_options(cfg)).train()
+    module = Forecaster(**module_options(cfg), optimizer_impl=cfg.trainer.optimizer_impl)
+    module.train()
     optim = configured = module.configure_optimizers()
     if isinstance(configured, dict):
         optim = configured["optimizer"]

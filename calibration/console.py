@@ -46,6 +46,7 @@ def progress_file(sweep_dir: str | Path) -> Path:
     launcher, so sweeps sharing a folder (``runs/hydra/study``) count their own cells."""
     return Path(sweep_dir) / f"progress-{os.environ.get(SWEEP_PID, os.getpid())}.jsonl"
 
+
 # Hydra's own log level (``hydra.hydra_logging`` in configs/study.yaml): its launcher lists
 # every job at INFO, which only ``verbose=true`` shows.
 OmegaConf.register_new_resolver(

@@ -60,7 +60,6 @@ def module_options(cfg: DictConfig) -> dict:
         loss=loss,
         optim=training_settings(cfg),
         space=cfg.space,
-        optimizer_impl=cfg.trainer.get("optimizer_impl", "foreach"),
         meta={
             "dataset": cfg.data.name,
             "split": cfg.split.name,
@@ -242,7 +241,9 @@ def train(
         torch.set_num_threads(cfg.trainer.threads)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     optim = options["optim"]
-    module = Forecaster(**options)  # bad model / loss options fail here, before any run
+    # bad model / loss options fail here, before any run; trainer.optimizer_impl is how the
+    # update runs, not part of the cell (module_options, hence cell_key, leave it out)
+    module = Forecaster(**options, optimizer_impl=cfg.trainer.get("optimizer_impl", "foreach"))
     module.configure_optimizers()
     datamodule = TrajectoryDataModule(
         data_dir=str(cfg.paths.data_dir),

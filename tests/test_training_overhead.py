@@ -23,11 +23,10 @@ OPTIMIZERS = {
 
 def trained_parameters(data_dir, optimizer: str, impl: str, steps: int = 6) -> list[torch.Tensor]:
     """VLSTM's parameters after ``steps`` optimiser steps from the same start and batches."""
-    cfg = compose_config(
-        "train", [*SMALL, *OPTIMIZERS[optimizer], f"trainer.optimizer_impl={impl}"]
-    )
+    cfg = compose_config("train", [*SMALL, *OPTIMIZERS[optimizer]])
     torch.manual_seed(0)
-    module = Forecaster(**module_options(cfg)).eval()  # eval: no dropout draws to align
+    module = Forecaster(**module_options(cfg), optimizer_impl=impl)
+    module.eval()  # no dropout draws to align
     opt = module.configure_optimizers()
     opt = opt["optimizer"] if isinstance(opt, dict) else opt
     scenes = build_split(data_dir, "eth", "in_distribution")["train"]
@@ -55,9 +54,17 @@ def test_foreach_updates_bit_for_bit_as_the_loop_and_fused_within_1e6(data_dir, 
 
 
 def test_unknown_optimizer_impl_is_one_clear_error():
-    cfg = compose_config("train", ["trainer.optimizer_impl=turbo"])
+    options = module_options(compose_config("train"))
     with pytest.raises(ValueError, match="trainer.optimizer_impl=turbo .* choose one of"):
-        Forecaster(**module_options(cfg)).configure_optimizers()
+        Forecaster(**options, optimizer_impl="turbo").configure_optimizers()
+
+
+def test_optimizer_impl_is_not_part_of_the_cell():
+    """Completed study cells keep their keys: the update's implementation is not the cell."""
+    from calibration.study import cell_key
+
+    cells = [compose_config("train", [f"trainer.optimizer_impl={i}"]) for i in ("loop", "fused")]
+    assert cell_key(cells[0]) == cell_key(cells[1])
 
 
 def test_train_loss_is_the_scene_weighted_epoch_mean_logged_once(monkeypatch):
