@@ -170,3 +170,22 @@ def test_whole_epoch_buckets_pad_least(real_data):
     assert cost(None, epoch=1)[1] != batches
     with pytest.raises(ValueError, match="bucket_pool must be"):
         SizeBucketSampler(sizes, 32, shuffle=True, pool=0)
+
+
+def test_the_loader_reshuffles_every_epoch_as_lightning_sets_it(data_dir):
+    """Lightning's own epoch setter reaches the sampler: a new order each epoch, every scene
+    once, and the same order again for the same epoch (a resumed run)."""
+    from lightning.fabric.utilities.data import _set_sampler_epoch
+
+    from calibration.data.datamodule import scene_loader
+
+    scenes = build_split(data_dir, "zara", "in_distribution")["train"]
+    loader = scene_loader(scenes, 4, shuffle=True, seed=0)
+
+    def order(epoch: int) -> list[list[int]]:
+        _set_sampler_epoch(loader, epoch)
+        return [batch.scene_index.tolist() for batch in loader]
+
+    first = order(0)
+    assert len(first) == len(loader) and sorted(sum(first, [])) == list(range(len(scenes)))
+    assert order(1) != first and order(0) == first

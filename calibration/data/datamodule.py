@@ -56,11 +56,11 @@ class SceneDataset(Dataset):
 
 
 class SceneBatches(SceneDataset):
-    """:class:`SceneDataset` whose batches (the DataLoader's ``__getitems__``) come padded, as
-    one :class:`SceneBatch`, gathered in one indexing pass over the flat SceneSet instead of
-    item by item."""
+    """:class:`SceneDataset` indexed by whole batches (a list of scene indices, as
+    :class:`SizeBucketSampler` yields them): one padded :class:`SceneBatch`, gathered in one
+    indexing pass over the flat SceneSet instead of item by item."""
 
-    def __getitems__(self, batch: list[int]) -> SceneBatch:
+    def __getitem__(self, batch: list[int]) -> SceneBatch:
         index = np.asarray(batch, dtype=np.int64)
         lo = self.scenes.ptr[index]
         sizes = self.scenes.ptr[index + 1] - lo
@@ -108,8 +108,10 @@ def padded(positions: np.ndarray, ped_ids: np.ndarray, sizes: np.ndarray, scene_
 class SizeBucketSampler(Sampler[list[int]]):
     """Batches of scenes with similar pedestrian counts, so little compute goes to padding.
 
-    Shuffling: a permutation seeded by (seed, epoch) — Lightning calls :meth:`set_epoch`, so a
-    resumed run sees the same batches — cut into pools of ``pool`` batches (``None``: one
+    Shuffling: a permutation seeded by (seed, epoch) — Lightning calls :meth:`set_epoch` on a
+    DataLoader's ``sampler`` (so :func:`scene_loader` passes it as that, not as
+    ``batch_sampler``, whose epoch Lightning never sets), and a resumed run sees the same
+    batches — cut into pools of ``pool`` batches (``None``: one
     pool, the whole epoch), each pool sorted by scene size (ties in random order) and split
     into batches, the batches then shuffled. Larger pools pad less: what matters for models
     whose cost grows with N² per scene (DSTIGCN's interaction maps). Without shuffling: scenes
@@ -172,11 +174,13 @@ def scene_loader(
     num_workers: int = 0,
     pool: int | None = 20,
 ) -> DataLoader:
-    """Batches of whole scenes, bucketed by size (see :class:`SizeBucketSampler`)."""
+    """Batches of whole scenes, bucketed by size (see :class:`SizeBucketSampler`), reshuffled
+    every epoch."""
     sampler = SizeBucketSampler(np.diff(scenes.ptr), batch_size, shuffle, seed, pool)
-    return DataLoader(
+    return DataLoader(  # batch_size=None: the sampler's items are whole batches
         SceneBatches(scenes),
-        batch_sampler=sampler,
+        sampler=sampler,
+        batch_size=None,
         collate_fn=already_collated,
         num_workers=num_workers,
     )
