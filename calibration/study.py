@@ -26,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from calibration.config import compose_config, refuse, training_errors, user_errors_exit
 from calibration.console import route_logging, say, study_cell
 from calibration.planning.config import metric_prefix
-from calibration.sweep import follow_sweep, leave_if_orphaned
+from calibration.sweep import follow_sweep, leave_if_stopped
 from calibration.tracking import prepare_experiment, prepare_tracking_uri
 from calibration.train import module_options
 
@@ -220,16 +220,20 @@ def main(cfg: DictConfig) -> None:
     route_logging(cfg)
     follow_sweep()  # a worker stops (its run KILLED) once its sweep's process is gone
     name = f"{cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/{cfg.split.name}/seed {cfg.seed}"
+    stopped = None
     try:
-        with user_errors_exit(), study_cell(cfg, name) as cell:  # SIGTERM / SIGINT: non-zero
+        with user_errors_exit(), study_cell(cfg, name) as cell:  # SIGTERM / SIGINT: 128 + n
             try:
                 cell.done(run_cell(cfg))
             except Exception as err:  # noqa: BLE001 - a failed cell must not stop the sweep
                 cell.failed(err)
                 if not cfg.study.keep_going:
                     sys.exit(1)
+    except SystemExit as end:
+        stopped = end.code if isinstance(end.code, int) and end.code >= 128 else None
+        raise
     finally:
-        leave_if_orphaned()
+        leave_if_stopped(stopped)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ report to. Now:
 - each worker (:func:`follow_sweep`) watches that process; once it is gone, however it ended,
   the worker sends itself SIGTERM, so its cell's run is marked KILLED (``user_errors_exit``)
   and the same command resumes it from ``last.ckpt``; then it exits
-  (:func:`leave_if_orphaned` as the cell ends, or after ``grace_s`` at the latest), where
+  (:func:`leave_if_stopped` as the cell ends, or after ``grace_s`` at the latest), where
   joblib would keep it waiting for work.
 """
 
@@ -43,15 +43,19 @@ def _stop(signum: int, frame) -> None:
     os._exit(128 + signum)  # workers notice this process is gone (follow_sweep)
 
 
-def _exit() -> None:
+def _exit(code: int = 128 + signal.SIGTERM) -> None:
     sys.stderr.flush()
-    os._exit(128 + signal.SIGTERM)
+    os._exit(code)
 
 
-def leave_if_orphaned() -> None:
-    """End this worker now if its sweep is gone (call it as a cell ends, however it ends)."""
-    if _orphaned.is_set():
-        _exit()
+def leave_if_stopped(stopped: int | None = None) -> None:
+    """Call it as a cell ends, however it ends; ``stopped``: the exit code if a signal stopped
+    the cell. End this process now if its sweep is gone (a worker), or if a signal stopped a
+    cell that ran in the launcher itself (one job at a time), where Hydra would go on with the
+    next cell."""
+    in_launcher = os.environ.get(SWEEP_PID) == str(os.getpid())
+    if _orphaned.is_set() or (stopped and in_launcher):
+        _exit(stopped or 128 + signal.SIGTERM)
 
 
 def mark_launcher() -> None:
@@ -89,7 +93,7 @@ def follow_sweep(poll_s: float = 1.0, grace_s: float = 120.0) -> bool:
             time.sleep(poll_s)
         _orphaned.set()
         os.kill(os.getpid(), signal.SIGTERM)
-        time.sleep(grace_s)  # meanwhile the cell marks its run KILLED (leave_if_orphaned)
+        time.sleep(grace_s)  # meanwhile the cell marks its run KILLED (leave_if_stopped)
         _exit()
 
     threading.Thread(target=watch, name="follow-sweep", daemon=True).start()

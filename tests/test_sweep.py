@@ -19,7 +19,7 @@ pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 #: kept waiting for work after its cell, as joblib keeps its workers.
 WORKER = """
 from calibration.config import user_errors_exit
-from calibration.sweep import follow_sweep, leave_if_orphaned
+from calibration.sweep import follow_sweep, leave_if_stopped
 import sys, time
 assert follow_sweep(poll_s=0.05)
 open(sys.argv[1], "w").close()  # ready: inside its handlers
@@ -28,7 +28,7 @@ try:
         with user_errors_exit():
             time.sleep(60)
     finally:
-        leave_if_orphaned()
+        leave_if_stopped()
 except SystemExit:
     time.sleep(60)
 """
@@ -98,3 +98,20 @@ def test_the_sweep_answers_sigterm_with_one_line_and_143():
         "error: study stopped by SIGTERM; its running cells stop too (their runs marked "
         "KILLED) and the same command resumes them."
     ]
+
+
+def test_a_cell_stopped_in_the_launcher_itself_ends_the_sweep(monkeypatch):
+    """One job at a time, a cell runs in the launcher: a signal that stopped it must end the
+    process (Hydra would go on with the next cell); a cell that just ended must not."""
+    from calibration import sweep
+
+    ended = []
+    monkeypatch.setattr(sweep, "_exit", ended.append)
+    monkeypatch.setenv(SWEEP_PID, str(os.getpid()))
+    sweep.leave_if_stopped(None)
+    assert ended == []
+    sweep.leave_if_stopped(128 + signal.SIGINT)
+    assert ended == [130]
+    monkeypatch.setenv(SWEEP_PID, str(os.getpid() + 1))  # a worker of a live sweep
+    sweep.leave_if_stopped(143)
+    assert ended == [130]
