@@ -142,6 +142,26 @@ def outputs_and_gradients(model, obs, mask):
     return out[mask], obs.grad, grads
 
 
+def assert_same_outputs_and_gradients(model, obs, mask, monkeypatch, cls, reference, unused):
+    """``model``'s outputs and gradients (inputs, every parameter) equal those with
+    ``cls.forward`` replaced by ``reference``, within float32 / float64 rounding; a parameter
+    without a gradient there must lack one here too, and satisfy ``unused(name)``."""
+    ours = outputs_and_gradients(model, obs, mask)
+    model.zero_grad()
+    monkeypatch.setattr(cls, "forward", reference)
+    theirs = outputs_and_gradients(model, obs, mask)
+    small = 1e-5 if obs.dtype == torch.float32 else 1e-10
+    tol = dict(rtol=small, atol=small)
+    torch.testing.assert_close(ours[0], theirs[0], **tol)
+    torch.testing.assert_close(ours[1].nan_to_num(), theirs[1].nan_to_num(), **tol)
+    assert ours[2].keys() == theirs[2].keys()
+    for name, grad in theirs[2].items():
+        if grad is None:
+            assert unused(name) and ours[2][name] is None, name
+            continue
+        torch.testing.assert_close(ours[2][name], grad, **tol, msg=name)
+
+
 @MODES
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_model_matches_grid_sample_reference(integer, dtype, monkeypatch):
@@ -150,17 +170,12 @@ def test_model_matches_grid_sample_reference(integer, dtype, monkeypatch):
     fast = DSTIGCN(integer_offsets=integer, dropout=0.0).to(dtype).train()
     exaggerate_offsets(fast, 6)
     obs, mask, _ = pad([walk(4, 3), walk(1, 4), walk(7, 5), walk(2, 6)], 9)
-    obs = obs.to(dtype)
-    ours = outputs_and_gradients(fast, obs, mask)
-    fast.zero_grad()
-    monkeypatch.setattr(DeformableInteraction, "forward", reference_layer)
-    theirs = outputs_and_gradients(fast, obs, mask)
-    tol = dict(rtol=1e-5, atol=1e-5) if dtype == torch.float32 else dict(rtol=1e-10, atol=1e-10)
-    torch.testing.assert_close(ours[0], theirs[0], **tol)
-    torch.testing.assert_close(ours[1].nan_to_num(), theirs[1].nan_to_num(), **tol)
-    assert ours[2].keys() == theirs[2].keys()
-    for name, grad in theirs[2].items():
-        if grad is None:  # integer offsets: the offset convs get no gradient, as before
-            assert integer and "offset_conv_kernel" in name and ours[2][name] is None
-            continue
-        torch.testing.assert_close(ours[2][name], grad, **tol, msg=name)
+    assert_same_outputs_and_gradients(  # integer offsets: offset convs get no gradient, as before
+        fast,
+        obs.to(dtype),
+        mask,
+        monkeypatch,
+        DeformableInteraction,
+        reference_layer,
+        unused=lambda name: integer and "offset_conv_kernel" in name,
+    )

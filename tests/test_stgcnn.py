@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from test_dstigcn import outputs_and_gradients
+from test_dstigcn import assert_same_outputs_and_gradients
 from test_models import pad, walk
 
 from calibration.models.social_stgcnn import SocialSTGCNN, STGCNBlock
@@ -38,17 +38,12 @@ def test_model_matches_conv_reference(train, dtype, monkeypatch):
             if name.endswith(("running_mean", "running_var")):
                 buf.uniform_(0.5, 1.5)
     obs, mask, _ = pad([walk(4, 3), walk(1, 4), walk(7, 5), walk(2, 6)], 9)
-    obs = obs.to(dtype)
-    ours = outputs_and_gradients(model, obs, mask)
-    model.zero_grad()
-    monkeypatch.setattr(STGCNBlock, "forward", conv_block)
-    theirs = outputs_and_gradients(model, obs, mask)
-    tol = dict(rtol=1e-5, atol=1e-5) if dtype == torch.float32 else dict(rtol=1e-10, atol=1e-10)
-    torch.testing.assert_close(ours[0], theirs[0], **tol)
-    torch.testing.assert_close(ours[1].nan_to_num(), theirs[1].nan_to_num(), **tol)
-    assert ours[2].keys() == theirs[2].keys()
-    for name, grad in theirs[2].items():
-        if grad is None:  # tpcnns.4 / prelus.4: registered, unused, as the original
-            assert ours[2][name] is None, name
-            continue
-        torch.testing.assert_close(ours[2][name], grad, **tol, msg=name)
+    assert_same_outputs_and_gradients(  # tpcnns.4 / prelus.4: registered, unused, as the original
+        model,
+        obs.to(dtype),
+        mask,
+        monkeypatch,
+        STGCNBlock,
+        conv_block,
+        unused=lambda name: name.startswith(("tpcnns.4", "prelus.4")),
+    )
