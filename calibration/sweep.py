@@ -38,9 +38,8 @@ def _stop(signum: int, frame) -> None:
         f"error: study stopped by {name}; its running cells stop too (their runs marked KILLED) "
         "and the same command resumes them.",
         file=sys.stderr,
-        flush=True,
     )
-    os._exit(128 + signum)  # workers notice this process is gone (follow_sweep)
+    _exit(128 + signum)  # workers notice this process is gone (follow_sweep)
 
 
 def _exit(code: int = 128 + signal.SIGTERM) -> None:
