@@ -3,7 +3,8 @@
 ``python -m calibration.reproduce [profile=quick|paper] [seeds=0|0,1,2] [-v] [<override> ...]``
 runs the experiment sweeps in order (Table III first: it plans; the later tables reuse its
 cells), the profile's budget checks (``reproduce.budget_checks``: budgeted cells again at their
-full epochs, side by side), the trainings of its readings (``reproduce.readings``) and their
+full epochs) and the trainings of its readings (``reproduce.readings``), one cell at a time on
+each of ``CALIBRATION_JOBS`` (2) slots in the order listed (longest first pays), the readings'
 side evaluations (``reproduce.side_readings``: ``python -m calibration.readings``), then
 ``python -m calibration.report``, and prints the projected wall time of the
 ``paper`` profile on this machine from the measured per-batch training times. Re-running
@@ -18,6 +19,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 
 EXPERIMENTS = ("table3", "table2", "table4", "appendix")
 
@@ -116,23 +118,64 @@ def projected_paper_hours(tracking_uri: str, experiment: str, profile: str) -> s
     )
 
 
-def run_sweeps(sweeps: list[list[str]], common: list[str]) -> None:
-    """Run the study sweeps side by side (each with the overrides ``common``); exit when one
-    fails."""
-    procs = []
-    for i, sweep in enumerate(sweeps):
-        cmd = [sys.executable, "-m", "calibration.study", "-m", *sweep, *common]
-        if len(sweeps) > 1:  # a sweep folder each: its cells' output apart
-            cmd.append(f"hydra.sweep.dir=${{paths.runs_dir}}/hydra/study/side-by-side-{i}")
-        print(f"== {' '.join(cmd[2:])}", flush=True)
-        procs.append((sweep, subprocess.Popen(cmd)))
-    for sweep, proc in procs:
-        if proc.wait() != 0:
-            print(
-                f"error: the sweep {' '.join(sweep)} failed; re-run `make reproduce` to resume it.",
-                file=sys.stderr,
-            )
-            sys.exit(1)
+def run_sweep(sweep: list[str], common: list[str]) -> None:
+    """Run one study sweep (with the overrides ``common``); exit when it fails."""
+    cmd = [sys.executable, "-m", "calibration.study", "-m", *sweep, *common]
+    print(f"== {' '.join(cmd[2:])}", flush=True)
+    if subprocess.run(cmd).returncode != 0:
+        print(f"error: the sweep {' '.join(sweep)} failed; {RESUME}", file=sys.stderr)
+        sys.exit(1)
+
+
+RESUME = "re-run `make reproduce` to resume it."
+
+
+def cells_of(sweep: list[str]) -> list[list[str]]:
+    """The single cells of a sweep's overrides, its comma-separated values expanded as Hydra
+    reads them (``["model=a,b", "loss=cdf"]`` → ``[["model=a", "loss=cdf"], ["model=b", ...]]``)."""
+    from itertools import product
+
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    choices = [
+        [f"{o.get_key_element()}={v}" for v in o.sweep_string_iterator()]
+        if o.is_sweep_override()
+        else [o.input_line]
+        for o in OverridesParser.create().parse_overrides(sweep)
+    ]
+    return [list(cell) for cell in product(*choices)]
+
+
+def run_pool(sweeps: list[list[str]], common: list[str], jobs: int) -> None:
+    """Run sweeps as one-job sweeps, at most ``jobs`` at a time in the order given (a slot takes
+    the next as soon as it is free, so one long cell does not hold the others back); after a
+    failure start no more, let the running ones end, and exit."""
+    queue, running, failed = list(sweeps), {}, []
+    while running or (queue and not failed):
+        for slot in range(jobs):
+            if slot in running or not queue or failed:
+                continue
+            sweep = queue.pop(0)
+            cmd = [sys.executable, "-m", "calibration.study", "-m", *sweep, *common]
+            cmd += ["hydra.launcher.n_jobs=1", f"hydra.sweep.dir={SLOT_DIR}-{slot}"]
+            print(f"== {' '.join(cmd[2:])}", flush=True)
+            running[slot] = (sweep, subprocess.Popen(cmd))
+        time.sleep(POLL_S)
+        for slot, (sweep, proc) in list(running.items()):
+            if proc.poll() is not None:
+                del running[slot]
+                if proc.returncode != 0:
+                    failed.append(sweep)
+    if failed:
+        names = "; ".join(" ".join(sweep) for sweep in failed)
+        print(f"error: the sweeps {names} failed; {RESUME}", file=sys.stderr)
+        sys.exit(1)
+
+
+POLL_S = 1.0  # how often the pool looks for a free slot
+
+#: Each pool slot's sweep folder: its cells' output apart from the other slot's.
+SLOT_DIR = "${paths.runs_dir}/hydra/study/slot"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -147,14 +190,12 @@ def main(argv: list[str] | None = None) -> None:
     experiments = [[f"experiment={experiment}"] for experiment in EXPERIMENTS]
     checks = [[*check, "profile.epoch_scale=[]"] for check in plan["budget_checks"]]
     common = [f"profile={profile}", f"seed={seeds}", *rest]
-    for sweep in experiments:
-        run_sweeps([sweep], common)
-    # the checks are one cell each: run them side by side, as the launcher runs a sweep's jobs
+    run_sweep(experiments[0], common)  # Table III: its cells are the later tables' too
+    # then one-job sweeps on a pool of the launcher's jobs: each check and reading cell alone,
+    # the later tables whole (their new cells are few)
+    readings = [cell for sweep in plan["readings"] for cell in cells_of(sweep)]
     jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
-    for i in range(0, len(checks), jobs):
-        run_sweeps(checks[i : i + jobs], common)
-    for sweep in plan["readings"]:
-        run_sweeps([sweep], common)
+    run_pool([*checks, *experiments[1:], *readings], common, jobs)
     if plan["side_readings"]:
         readings = [sys.executable, "-m", "calibration.readings", f"profile={profile}"]
         if subprocess.run(readings).returncode != 0:

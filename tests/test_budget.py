@@ -66,12 +66,10 @@ def test_reproduce_takes_each_profiles_seeds_and_refuses_unknown_ones():
 
 
 def test_every_profile_rule_is_well_formed_and_budget_checks_compose():
-    from itertools import product
-
     from omegaconf import OmegaConf
 
     from calibration.config import compose_config, training_errors
-    from calibration.reproduce import profile_file
+    from calibration.reproduce import cells_of, profile_file
 
     for name in ("quick", "paper", "claims"):
         profile = profile_file(name)
@@ -80,11 +78,7 @@ def test_every_profile_rule_is_well_formed_and_budget_checks_compose():
             cfg = compose_config("study", [*check, f"profile={name}", "profile.epoch_scale=[]"])
             assert OmegaConf.to_container(cfg.profile.epoch_scale) == []
         for sweep in profile["reproduce"]["readings"]:  # every cell of each reading's sweep
-            grid = [
-                [f"{k}={v}" for v in vs.split(",")]
-                for k, _, vs in (o.partition("=") for o in sweep)
-            ]
-            for cell in product(*grid):
+            for cell in cells_of(sweep):
                 assert not training_errors(compose_config("study", [*cell, f"profile={name}"]))
 
 

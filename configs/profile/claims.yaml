@@ -21,13 +21,15 @@ divergence:
   max_ade_ratio: 20.0       # a cell of 1-3 epochs is far from trained, not diverged
 reproduce:
   seeds: "0"
+  # The checks and readings train one cell at a time on each of the machine's two jobs, in the
+  # order listed (calibration/reproduce.py): the longest first, so none is left alone at the end.
   budget_checks:            # a cell of each budgeted kind, also trained at its full epochs
-    - [model=vlstm, loss=cdf, data=hotel]
+    - [model=social_stgcnn, loss=cdf, data=univ]                      # ~42 min
+    - [model=dstigcn, loss=nll, data=univ, split=leave_one_out]       # ~22 min
     - [model=social_stgcnn, loss=cdf, data=zara]
-    - [model=social_stgcnn, loss=cdf, data=univ]
-    - [model=dstigcn, loss=nll, data=univ, split=leave_one_out]
+    - [model=vlstm, loss=cdf, data=hotel]
   readings:                 # the trainings behind the report's readings (calibration.readings)
+    - ["model=slstm,vlstm,dstigcn,social_stgcnn", loss=cdf, "data=hotel,eth", loss.pooling=scene]
+    - ["model=dstigcn,social_stgcnn", loss=cdf, data=zara, loss.pooling=scene]
     - ["model=vlstm,social_stgcnn", loss=nll, "data=zara,hotel", space=position]
-    - ["model=vlstm,slstm,social_stgcnn,dstigcn", loss=cdf, "data=eth,hotel", loss.pooling=scene]
-    - ["model=social_stgcnn,dstigcn", loss=cdf, data=zara, loss.pooling=scene]
   side_readings: true       # last.ckpt and dropout side evaluations of every cell

@@ -1,0 +1,71 @@
+"""``make reproduce``'s pool: the checks' and readings' cells one at a time on each job slot."""
+
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+
+from calibration import reproduce
+
+
+def test_a_sweep_splits_into_its_cells_as_hydra_reads_it():
+    cells = reproduce.cells_of(["model=a,b", "loss=cdf", "data=x,y", "profile.epoch_scale=[]"])
+    assert cells == [
+        ["model=a", "loss=cdf", "data=x", "profile.epoch_scale=[]"],
+        ["model=a", "loss=cdf", "data=y", "profile.epoch_scale=[]"],
+        ["model=b", "loss=cdf", "data=x", "profile.epoch_scale=[]"],
+        ["model=b", "loss=cdf", "data=y", "profile.epoch_scale=[]"],
+    ]
+    assert reproduce.cells_of(["data=[x,y]", "+extra=1"]) == [["data=[x,y]", "+extra=1"]]
+
+
+class FakeCell:
+    """A sweep process that ends after ``polls[cell]`` polls (exit status 1 for ``fail=...``)."""
+
+    log: list[tuple[str, str, int]] = []  # (event, cell, running count)
+    polls: dict[str, int] = {}
+    running = 0
+
+    def __init__(self, cmd: list[str]) -> None:
+        self.cell = next(a for a in cmd if a.startswith(("cell=", "fail=")))
+        self.left = self.polls[self.cell]
+        self.returncode = None
+        FakeCell.running += 1
+        self.log.append(("start", self.cell, FakeCell.running))
+
+    def poll(self):
+        self.left -= 1
+        if self.left <= 0 and self.returncode is None:
+            self.returncode = 1 if self.cell.startswith("fail=") else 0
+            FakeCell.running -= 1
+            self.log.append(("end", self.cell, FakeCell.running))
+        return self.returncode
+
+
+@pytest.fixture
+def fake_cells(monkeypatch):
+    monkeypatch.setattr(subprocess, "Popen", FakeCell)
+    monkeypatch.setattr(reproduce, "POLL_S", 0.0)
+    FakeCell.log, FakeCell.running = [], 0
+    return FakeCell
+
+
+def test_a_free_slot_takes_the_next_cell_while_a_long_one_runs(fake_cells):
+    fake_cells.polls = {"cell=long": 10, "cell=a": 2, "cell=b": 2, "cell=c": 2}
+    reproduce.run_pool([[c] for c in fake_cells.polls], ["profile=claims"], jobs=2)
+    starts = [cell for event, cell, _ in fake_cells.log if event == "start"]
+    assert starts == ["cell=long", "cell=a", "cell=b", "cell=c"]
+    assert max(n for _, _, n in fake_cells.log) == 2  # never more than the slots
+    ends = [cell for event, cell, _ in fake_cells.log if event == "end"]
+    assert ends[-1] == "cell=long"  # a, b and c ran one after another beside it
+
+
+def test_after_a_failure_the_pool_starts_no_more_and_exits(fake_cells, capsys):
+    fake_cells.polls = {"cell=long": 5, "fail=x": 1, "cell=later": 1}
+    with pytest.raises(SystemExit) as stop:
+        reproduce.run_pool([[c] for c in fake_cells.polls], [], jobs=2)
+    assert stop.value.code == 1
+    events = [(event, cell) for event, cell, _ in fake_cells.log]
+    assert ("start", "cell=later") not in events and ("end", "cell=long") in events
+    assert "the sweeps fail=x failed; re-run `make reproduce`" in capsys.readouterr().err
