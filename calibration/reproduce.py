@@ -178,6 +178,23 @@ POLL_S = 1.0  # how often the pool looks for a free slot
 SLOT_DIR = "${paths.runs_dir}/hydra/study/slot"
 
 
+class Laps:
+    """The wall time of each stage of a run, for the line ``reproduce`` ends with."""
+
+    def __init__(self) -> None:
+        self.start = self.last = time.monotonic()
+        self.laps: list[tuple[str, float]] = []
+
+    def lap(self, stage: str) -> None:
+        now = time.monotonic()
+        self.laps.append((stage, now - self.last))
+        self.last = now
+
+    def __str__(self) -> str:
+        laps = [f"{stage} {seconds / 60:.0f} min" for stage, seconds in self.laps]
+        return f"{', '.join(laps)}; {(self.last - self.start) / 60:.0f} min in all"
+
+
 def main(argv: list[str] | None = None) -> None:
     from calibration.config import compose_config
 
@@ -190,12 +207,15 @@ def main(argv: list[str] | None = None) -> None:
     experiments = [[f"experiment={experiment}"] for experiment in EXPERIMENTS]
     checks = [[*check, "profile.epoch_scale=[]"] for check in plan["budget_checks"]]
     common = [f"profile={profile}", f"seed={seeds}", *rest]
+    laps = Laps()
     run_sweep(experiments[0], common)  # Table III: its cells are the later tables' too
+    laps.lap("Table III")
     # then one-job sweeps on a pool of the launcher's jobs: each check and reading cell alone,
     # the later tables whole (their new cells are few)
     readings = [cell for sweep in plan["readings"] for cell in cells_of(sweep)]
     jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
     run_pool([*checks, *experiments[1:], *readings], common, jobs)
+    laps.lap("Tables II, IV, appendix, checks and readings")
     if plan["side_readings"]:
         readings = [sys.executable, "-m", "calibration.readings", f"profile={profile}"]
         if subprocess.run(readings).returncode != 0:
@@ -203,12 +223,15 @@ def main(argv: list[str] | None = None) -> None:
                 "error: the readings' side evaluations failed; re-run to resume.", file=sys.stderr
             )
             sys.exit(1)
+        laps.lap("side evaluations")
     report = subprocess.run([sys.executable, "-m", "calibration.report", f"profile={profile}"])
+    laps.lap("report")
     cfg = compose_config("study", [f"profile={profile}"])
     print(
         f"projected paper profile on this machine: "
         f"{projected_paper_hours(cfg.paths.tracking_uri, cfg.paths.mlflow_experiment, profile)}"
     )
+    print(f"wall time: {laps}")
     sys.exit(report.returncode)
 
 

@@ -69,3 +69,12 @@ def test_after_a_failure_the_pool_starts_no_more_and_exits(fake_cells, capsys):
     events = [(event, cell) for event, cell, _ in fake_cells.log]
     assert ("start", "cell=later") not in events and ("end", "cell=long") in events
     assert "the sweeps fail=x failed; re-run `make reproduce`" in capsys.readouterr().err
+
+
+def test_the_closing_line_gives_each_stage_and_the_total(monkeypatch):
+    clock = iter([0.0, 90.0, 4290.0])
+    monkeypatch.setattr(reproduce.time, "monotonic", lambda: next(clock))
+    laps = reproduce.Laps()
+    laps.lap("Table III")
+    laps.lap("report")
+    assert str(laps) == "Table III 2 min, report 70 min; 72 min in all"
