@@ -11,6 +11,7 @@ import pandas as pd
 
 from calibration.config import compose_config
 from calibration.reporting.build import write_report
+from calibration.reproduce import run_pool
 from calibration.study import cell_key, run_cell
 
 TINY = [
@@ -76,19 +77,15 @@ def test_interrupted_training_resumes_in_the_same_run(tmp_path, tracking_uri, da
     assert run.info.status == "FINISHED" and run.data.tags["cell_complete"] == "true"
 
 
-def test_two_job_sweep_then_report(tmp_path, tracking_uri, data_dir):
-    args = [
-        sys.executable,
-        "-m",
-        "calibration.study",
-        "-m",
+def test_two_job_sweep_then_report(tmp_path, tracking_uri, data_dir, capfd):
+    common = [
         "model=vlstm",
-        "loss=nll,cdf",
         f"paths.runs_dir={tmp_path}/runs",
         f"paths.tracking_uri={tracking_uri}",
         f"paths.data_dir={data_dir}",
         *TINY,
     ]
+    args = [sys.executable, "-m", "calibration.study", "-m", "loss=nll,cdf", *common]
     proc = subprocess.run(args, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
     # the console: per cell a start line and an end line with metrics and progress
@@ -105,9 +102,15 @@ def test_two_job_sweep_then_report(tmp_path, tracking_uri, data_dir):
     runs = client.search_runs([exp.experiment_id], "tags.cell_complete = 'true'")
     assert sorted(r.data.tags["loss"] for r in runs) == ["cdf", "nll"]
 
-    # the skip needs no second worker process (each imports the whole stack)
-    again = subprocess.run([*args, "hydra.launcher.n_jobs=1"], capture_output=True, text=True)
-    assert again.returncode == 0 and again.stdout.count("skip ") == 2
+    # again through reproduce's pool (one-job sweeps, a folder per slot): both cells skipped
+    capfd.readouterr()
+    run_pool([["loss=nll"], ["loss=cdf"]], common, jobs=2)
+    assert capfd.readouterr().out.count("skip vlstm/") == 2
+    logs = (tmp_path / "runs" / "hydra" / "study").rglob("study.log")
+    assert {part for log in logs for part in log.parts if part.startswith("slot-")} == {
+        "slot-0",
+        "slot-1",
+    }
 
     written = write_report(
         compose_config(
