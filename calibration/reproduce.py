@@ -89,7 +89,8 @@ def cell_training_seconds(arch: str, loss: str, batch_s: float, epoch_batches: i
 
 
 def projected_paper_hours(tracking_uri: str, experiment: str, profile: str) -> str:
-    """Project the ``paper`` profile's training time from this profile's measured batch times."""
+    """Project the ``paper`` profile's training time from this profile's measured batch times,
+    one run per paper cell (:func:`paper_cells`)."""
     import mlflow
 
     client = mlflow.MlflowClient(tracking_uri=tracking_uri)
@@ -97,17 +98,18 @@ def projected_paper_hours(tracking_uri: str, experiment: str, profile: str) -> s
     if exp is None:
         return "no runs to project from"
     runs = client.search_runs([exp.experiment_id], filter_string=f"tags.profile = '{profile}'")
-    total_s, counted = 0.0, 0
-    for run in runs:
+    paper, timed = set(paper_cells()), {}
+    for run in runs:  # one run per paper cell: variants and checks of a cell cost the same
         m, tags = run.data.metrics, run.data.tags
         if "time/batch_s" not in m or "cell_key" not in tags:
             continue
-        total_s += cell_training_seconds(
-            tags["arch"], tags["loss"], m["time/batch_s"], m["time/full_epoch_batches"]
-        )
-        counted += 1
+        cell = (tags["arch"], tags["loss"], tags["dataset"], tags["split"])
+        if cell in paper:
+            timed.setdefault(cell, (m["time/batch_s"], m["time/full_epoch_batches"]))
+    counted = len(timed)
     if not counted:
         return "no timed runs to project from"
+    total_s = sum(cell_training_seconds(c[0], c[1], *t) for c, t in timed.items())
     seeds = len(str(profile_file("paper")["reproduce"]["seeds"]).split(","))
     jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
     hours = total_s * seeds / 3600

@@ -78,3 +78,18 @@ def test_the_closing_line_gives_each_stage_and_the_total(monkeypatch):
     laps.lap("Table III")
     laps.lap("report")
     assert str(laps) == "Table III 2 min, report 70 min; 72 min in all"
+
+
+def test_the_projection_counts_each_paper_cell_once(tracking_uri):
+    import mlflow
+
+    client = mlflow.MlflowClient(tracking_uri)
+    exp = client.create_experiment("projection")
+    cell = {"arch": "vlstm", "loss": "nll", "dataset": "hotel", "split": "in_distribution"}
+    for tags in (cell, {**cell, "differs": "space=position"}, {**cell, "arch": "unknown"}):
+        run = client.create_run(exp, tags={**tags, "profile": "claims", "cell_key": "k"})
+        client.log_metric(run.info.run_id, "time/batch_s", 0.01)
+        client.log_metric(run.info.run_id, "time/full_epoch_batches", 20)
+    line = reproduce.projected_paper_hours(tracking_uri, "projection", "claims")
+    hours = reproduce.cell_training_seconds("vlstm", "nll", 0.01, 20) * 3 / 3600
+    assert "1 cells × 3 seeds" in line and f"({hours:,.0f} job-hours)" in line

@@ -24,8 +24,8 @@ reproduce:
   # The checks and readings train one cell at a time on each of the machine's two jobs, in the
   # order listed (calibration/reproduce.py): the longest first, so none is left alone at the end.
   budget_checks:            # a cell of each budgeted kind, also trained at its full epochs
-    - [model=social_stgcnn, loss=cdf, data=univ]                      # ~42 min
-    - [model=dstigcn, loss=nll, data=univ, split=leave_one_out]       # ~22 min
+    - [model=social_stgcnn, loss=cdf, data=univ]                      # 16 min
+    - [model=dstigcn, loss=nll, data=univ, split=leave_one_out]       # 12 min
     - [model=social_stgcnn, loss=cdf, data=zara]
     - [model=vlstm, loss=cdf, data=hotel]
   readings:                 # the trainings behind the report's readings (calibration.readings)
