@@ -147,6 +147,19 @@ def projection(parts: dict, per_set: int) -> None:
     )
 
 
+def gate_product_gflops(rows: int = 50, repeats: int = 200) -> tuple[float, float]:
+    """(ms, GFLOP/s) of one float32 product of the LSTM gates' shape, ``[rows, 192] × [192,
+    512]`` (embedding 64 + hidden 128 → 4 × 128 gates; ~50 pedestrians in 10 scenes), CPU time:
+    the floor under the LSTMs' steps that no kernel removes."""
+    a, b = torch.randn(rows, 192), torch.randn(192, 512)
+    a @ b
+    start = time.process_time()
+    for _ in range(repeats):
+        a @ b
+    ms = (time.process_time() - start) / repeats * 1e3
+    return ms, 2 * rows * 192 * 512 / ms / 1e6
+
+
 def throughput(name: str, batches: list, seconds: float) -> tuple[float, float]:
     torch.manual_seed(0)
     model = build_model(name).train()
@@ -236,6 +249,11 @@ def main() -> None:
             else ""
         )
         print(f"  {name:14s} {seq_s:10,.0f} {step_s * 1e3:9.1f}   {before}")
+    ms, gflops = gate_product_gflops()
+    print(
+        f"  LSTM gate product [50, 192] × [192, 512]: {ms:.3f} ms ({gflops:.0f} GFLOP/s); a "
+        f"VLSTM step makes 60 (20 steps, forward + backward): {60 * ms:.1f} ms"
+    )
     projection(all_parts, args.project_batches)
 
 

@@ -22,6 +22,10 @@ import sys
 import time
 
 EXPERIMENTS = ("table3", "table2", "table4", "appendix")
+RESUME = "re-run `make reproduce` to resume it."
+POLL_S = 1.0  # how often the pool looks for a free slot
+#: Each pool slot's sweep folder: its cells' output apart from the other slot's.
+SLOT_DIR = "${paths.runs_dir}/hydra/study/slot"
 
 
 def profile_file(name: str) -> dict:
@@ -120,16 +124,18 @@ def projected_paper_hours(tracking_uri: str, experiment: str, profile: str) -> s
     )
 
 
+def study_command(sweep: list[str], common: list[str], *hydra: str) -> list[str]:
+    """The command of one study sweep (printed as it starts)."""
+    cmd = [sys.executable, "-m", "calibration.study", "-m", *sweep, *common, *hydra]
+    print(f"== {' '.join(cmd[2:])}", flush=True)
+    return cmd
+
+
 def run_sweep(sweep: list[str], common: list[str]) -> None:
     """Run one study sweep (with the overrides ``common``); exit when it fails."""
-    cmd = [sys.executable, "-m", "calibration.study", "-m", *sweep, *common]
-    print(f"== {' '.join(cmd[2:])}", flush=True)
-    if subprocess.run(cmd).returncode != 0:
+    if subprocess.run(study_command(sweep, common)).returncode != 0:
         print(f"error: the sweep {' '.join(sweep)} failed; {RESUME}", file=sys.stderr)
         sys.exit(1)
-
-
-RESUME = "re-run `make reproduce` to resume it."
 
 
 def cells_of(sweep: list[str]) -> list[list[str]]:
@@ -158,10 +164,8 @@ def run_pool(sweeps: list[list[str]], common: list[str], jobs: int) -> None:
             if slot in running or not queue or failed:
                 continue
             sweep = queue.pop(0)
-            cmd = [sys.executable, "-m", "calibration.study", "-m", *sweep, *common]
-            cmd += ["hydra.launcher.n_jobs=1", f"hydra.sweep.dir={SLOT_DIR}-{slot}"]
-            print(f"== {' '.join(cmd[2:])}", flush=True)
-            running[slot] = (sweep, subprocess.Popen(cmd))
+            one_job = ["hydra.launcher.n_jobs=1", f"hydra.sweep.dir={SLOT_DIR}-{slot}"]
+            running[slot] = (sweep, subprocess.Popen(study_command(sweep, common, *one_job)))
         time.sleep(POLL_S)
         for slot, (sweep, proc) in list(running.items()):
             if proc.poll() is not None:
@@ -172,12 +176,6 @@ def run_pool(sweeps: list[list[str]], common: list[str], jobs: int) -> None:
         names = "; ".join(" ".join(sweep) for sweep in failed)
         print(f"error: the sweeps {names} failed; {RESUME}", file=sys.stderr)
         sys.exit(1)
-
-
-POLL_S = 1.0  # how often the pool looks for a free slot
-
-#: Each pool slot's sweep folder: its cells' output apart from the other slot's.
-SLOT_DIR = "${paths.runs_dir}/hydra/study/slot"
 
 
 class Laps:
@@ -214,9 +212,9 @@ def main(argv: list[str] | None = None) -> None:
     laps.lap("Table III")
     # then one-job sweeps on a pool of the launcher's jobs: each check and reading cell alone,
     # the later tables whole (their new cells are few)
-    readings = [cell for sweep in plan["readings"] for cell in cells_of(sweep)]
+    reading_cells = [cell for sweep in plan["readings"] for cell in cells_of(sweep)]
     jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
-    run_pool([*checks, *experiments[1:], *readings], common, jobs)
+    run_pool([*checks, *experiments[1:], *reading_cells], common, jobs)
     laps.lap("Tables II, IV, appendix, checks and readings")
     if plan["side_readings"]:
         readings = [sys.executable, "-m", "calibration.readings", f"profile={profile}"]
