@@ -11,8 +11,6 @@ loss's pooling, full epochs) are study sweeps: ``reproduce.readings`` and
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import hydra
 from omegaconf import DictConfig
 
@@ -23,11 +21,8 @@ from calibration.console import route_logging, say
 def side_evaluations(cfg: DictConfig) -> list[tuple[str, list[str]]]:
     """(run id, ``evaluate`` overrides) of each reading's side evaluation not yet logged, for
     the cells the report ``cfg`` (``configs/report.yaml``) counts."""
-    from mlflow.tracking import MlflowClient
-
-    from calibration.reporting.readings import READINGS
+    from calibration.reporting.readings import pending_side_evaluations
     from calibration.reporting.runs import load_runs
-    from calibration.tracking import find_side_run
 
     uri = str(cfg.paths.tracking_uri)
     counted = load_runs(
@@ -36,23 +31,11 @@ def side_evaluations(cfg: DictConfig) -> list[tuple[str, list[str]]]:
         dict(cfg.profile),
         list(cfg.get("cell_overrides") or ()),
     ).runs
-    client = MlflowClient(tracking_uri=uri)
     todo = []
     for cell in counted.itertuples():
         if isinstance(cell.side_of, str):  # a post-hoc row
             continue
-        tags = client.get_run(cell.run_id).data.tags
-        for reading in (r for r in READINGS if r.side is not None):
-            if cell.loss not in reading.losses or cell.split not in reading.splits:
-                continue
-            side = find_side_run(uri, cell.run_id, reading.side)
-            if side is not None and "test/mean_abs_desv" in client.get_run(side).data.metrics:
-                continue
-            ckpt = Path(tags["ckpt_best"])
-            if "ckpt" in reading.side:
-                ckpt = Path(tags["ckpt_dir"]) / reading.side["ckpt"]
-            flags = [f"{k}={v}" for k, v in reading.side.items() if k != "ckpt"]
-            todo.append((cell.run_id, [f"ckpt={ckpt}", *flags]))
+        todo += pending_side_evaluations(uri, cell.run_id, cell.loss, cell.split)
     return todo
 
 

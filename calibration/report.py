@@ -2,8 +2,10 @@
 [paths.mlflow_experiment=calibration]``: the paper's tables and figures regenerated from
 MLflow runs.
 
-Reads MLflow only (see ``configs/report.yaml``); writes ``<out_dir>/README.md`` with the
-tables, the paper's claims checked, the left-out runs, and the files it lists.
+Reads MLflow (see ``configs/report.yaml``), after importing the profile's results record
+(``results/<profile>``, :mod:`calibration.records`) into the store; writes
+``<out_dir>/README.md`` with the tables, the paper's claims checked, the left-out runs,
+and the files it lists.
 """
 
 from __future__ import annotations
@@ -18,9 +20,12 @@ from calibration.config import user_errors_exit
 
 @hydra.main(config_path="../configs", config_name="report", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    from calibration.records import load_into_store
     from calibration.reporting import write_report
 
     with user_errors_exit():
+        for line in load_into_store(cfg):  # the committed results record, if any
+            print(line)
         paths = write_report(cfg)
     print(f"wrote {len(paths)} files; start at {Path(cfg.out_dir) / 'README.md'}")
 

@@ -197,6 +197,7 @@ class Laps:
 
 def main(argv: list[str] | None = None) -> None:
     from calibration.config import compose_config
+    from calibration.records import export_profile, load_into_store, results_dir
 
     try:
         profile, seeds, rest = parse(sys.argv[1:] if argv is None else argv)
@@ -204,18 +205,32 @@ def main(argv: list[str] | None = None) -> None:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
     plan = profile_file(profile)["reproduce"]
-    experiments = [[f"experiment={experiment}"] for experiment in EXPERIMENTS]
+    cfg = compose_config("study", [f"profile={profile}"])
+    for line in load_into_store(cfg):  # the committed results record first
+        print(line, flush=True)
+    experiments = [[f"experiment={e}"] for e in plan.get("experiments", EXPERIMENTS)]
     checks = [[*check, "profile.epoch_scale=[]"] for check in plan["budget_checks"]]
-    common = [f"profile={profile}", f"seed={seeds}", *rest]
+    common = [f"profile={profile}", *rest]
+    every_seed = [f"seed={seeds}"]
     laps = Laps()
-    run_sweep(experiments[0], common)  # Table III: its cells are the later tables' too
-    laps.lap("Table III")
+    if experiments:
+        run_sweep([*experiments[0], *every_seed], common)  # Table III: the later tables' cells
+        laps.lap(" ".join(experiments[0]))
     # then one-job sweeps on a pool of the launcher's jobs: each check and reading cell alone,
-    # the later tables whole (their new cells are few)
+    # the later tables whole (their new cells are few), the profile's own cells seed by seed
     reading_cells = [cell for sweep in plan["readings"] for cell in cells_of(sweep)]
+    own_cells = [
+        [*cell, f"seed={seed}"]
+        for group in plan.get("cells", [])
+        for seed in seeds.split(",")
+        for cell in cells_of(group)
+    ]
     jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
-    run_pool([*checks, *experiments[1:], *reading_cells], common, jobs)
-    laps.lap("Tables II, IV, appendix, checks and readings")
+    pool = [
+        [*sweep, *every_seed] for sweep in [*checks, *experiments[1:], *reading_cells]
+    ] + own_cells
+    run_pool(pool, common, jobs)
+    laps.lap("the pool (the later tables, checks, readings and cells)")
     if plan["side_readings"]:
         readings = [sys.executable, "-m", "calibration.readings", f"profile={profile}"]
         if subprocess.run(readings).returncode != 0:
@@ -224,9 +239,11 @@ def main(argv: list[str] | None = None) -> None:
             )
             sys.exit(1)
         laps.lap("side evaluations")
+    out = results_dir(cfg, profile)
+    written = export_profile(cfg.paths.tracking_uri, cfg.paths.mlflow_experiment, profile, out)
+    print(f"results record {out}: {len(written)} cell(s) written", flush=True)
     report = subprocess.run([sys.executable, "-m", "calibration.report", f"profile={profile}"])
     laps.lap("report")
-    cfg = compose_config("study", [f"profile={profile}"])
     print(
         f"projected paper profile on this machine: "
         f"{projected_paper_hours(cfg.paths.tracking_uri, cfg.paths.mlflow_experiment, profile)}"

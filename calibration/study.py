@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import sys
+import time
 from pathlib import Path
 
 import hydra
@@ -105,6 +106,7 @@ def run_cell(cfg: DictConfig) -> str:
     from calibration.train import train
 
     refuse(training_errors(cfg))
+    started = time.monotonic()
     key = cell_key(cfg)
     uri = prepare_tracking_uri(cfg.paths.tracking_uri)
     client = mlflow.MlflowClient(tracking_uri=uri)
@@ -127,6 +129,7 @@ def run_cell(cfg: DictConfig) -> str:
     if run is not None and done(run):
         say(f"skip {cell}: finished in run {run.info.run_id}")
         recalibrated_rows(cfg, run.data.tags["ckpt_best"])
+        write_record(cfg, uri, client.get_run(run.info.run_id), only_if_missing=True)
         return run.info.run_id
     if run is not None and run.data.tags.get("failure", "").startswith("diverged"):
         raise ValueError(
@@ -147,7 +150,8 @@ def run_cell(cfg: DictConfig) -> str:
         train_cfg = cfg.copy()
         OmegaConf.update(train_cfg, "ckpt_path", resume)
         say(f"{'resume' if resume else 'train'} {cell}")
-        run_id = train(train_cfg, extra_tags={"cell_key": key})["run_id"]
+        identity = {"cell_key": key, "cell_overrides": json.dumps(job_cell_overrides(cfg))}
+        run_id = train(train_cfg, extra_tags=identity)["run_id"]
         run = client.get_run(run_id)
     else:
         say(f"finish {cell}: evaluate / plan run {run.info.run_id}")
@@ -164,7 +168,63 @@ def run_cell(cfg: DictConfig) -> str:
     client.set_tag(run_id, "cell_complete", "true")
     client.update_run(run_id, status="FINISHED")
     recalibrated_rows(cfg, tags["ckpt_best"])
+    if cfg.study.readings:
+        side_readings(cfg, uri, run_id)
+    spent = float(client.get_run(run_id).data.tags.get("cell_wall_s", 0))  # earlier tries
+    client.set_tag(run_id, "cell_wall_s", f"{spent + time.monotonic() - started:.1f}")
+    write_record(cfg, uri, client.get_run(run_id))
     return run_id
+
+
+def side_readings(cfg: DictConfig, uri: str, run_id: str) -> None:
+    """The readings' side evaluations of the cell (its ``last.ckpt``, dropout at scoring), as
+    ``python -m calibration.readings`` runs them after a study: here, while ``last.ckpt`` is
+    still on this machine (the results record does not carry it)."""
+    from calibration.evaluate import evaluate
+    from calibration.reporting.readings import pending_side_evaluations
+
+    for _, overrides in pending_side_evaluations(uri, run_id, cfg.loss.name, cfg.split.name):
+        say(f"side evaluation {' '.join(overrides)}")
+        evaluation = compose_config(
+            "evaluate", [f"batch_size={cfg.study.eval_batch_size}", *overrides]
+        )
+        evaluation.paths = OmegaConf.to_container(cfg.paths, resolve=True)
+        evaluate(evaluation)
+
+
+def job_cell_overrides(cfg: DictConfig) -> list[str]:
+    """The Hydra overrides of this job that can change its cell (recorded with the run, so a
+    results record can be checked against today's configuration); from the config's own
+    values outside a Hydra job."""
+    from hydra.core.hydra_config import HydraConfig
+
+    from calibration.records import cell_overrides
+
+    if HydraConfig.initialized():
+        return cell_overrides(list(HydraConfig.get().overrides.task))
+    return [
+        f"model={cfg.model.name}",
+        f"loss={cfg.loss.name}",
+        f"data={cfg.data.name}",
+        f"split={cfg.split.name}",
+        f"space={cfg.space}",
+        f"seed={cfg.seed}",
+        f"profile={cfg.profile.name}",
+    ]
+
+
+def write_record(cfg: DictConfig, uri: str, run, only_if_missing: bool = False) -> None:
+    """Write the cell's results record (``calibration.records``) under
+    ``paths.results_dir/<profile>``; ``only_if_missing``: only when it has none yet."""
+    from calibration.records import RECORD, export_cell, record_name, results_dir
+
+    out = results_dir(cfg, cfg.profile.name)
+    if "cell_key" not in run.data.tags or "side_of" in run.data.tags:
+        return
+    if only_if_missing and (out / record_name(run) / RECORD).is_file():
+        return
+    folder = export_cell(uri, run.info.run_id, out)
+    say(f"record {folder}")
 
 
 def row_protocols(cfg: DictConfig, row: str) -> list[str]:

@@ -14,6 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from calibration.config import differing_keys, refuse, training_errors, user_errors_exit
 from calibration.console import model_summary, route_logging
+from calibration.records import machine_tags
 from calibration.tracking import (
     Interrupted,
     artifact_root,
@@ -280,7 +281,7 @@ def train(
                 f"run {tracking['run_id']} of ckpt_path={cfg.ckpt_path} {failure}; resuming "
                 "would only repeat it: train anew with other settings."
             )
-    tags = run_tags(cfg) | (extra_tags or {})
+    tags = run_tags(cfg) | machine_tags(cfg.trainer.accelerator) | (extra_tags or {})
     logger = run_logger(cfg, tags, tracking.get("run_id"))
     try:
         ckpt_dir = Path(cfg.paths.checkpoints_dir) / logger.run_id

@@ -71,3 +71,11 @@ def pytest_terminal_summary(terminalreporter) -> None:
         terminalreporter.write_line(
             f"{len(skipped)} real-data checks skipped; to run them, {REAL_DATA_HINT}."
         )
+
+
+@pytest.fixture(autouse=True)
+def _results_record(tmp_path, monkeypatch) -> Path:
+    """Studies write their results record under the test's folder, never the repository's."""
+    folder = tmp_path / "results"
+    monkeypatch.setenv("CALIBRATION_RESULTS", str(folder))
+    return folder

@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from calibration import registry
-from calibration.reporting.runs import DefaultCells, _record, _search
+from calibration.reporting.runs import DefaultCells, _record, _search, source_run
 from calibration.reporting.tables import ARCH_LABEL, DATASET_LABEL, IN_DIST, LOO
 from calibration.tracking import describe
 
@@ -164,7 +164,7 @@ def _row(reading: Reading, variant: str, run, paper: Mapping) -> dict:
         "dataset": run["dataset"],
         "setting": setting,
         "seed": run["seed"],
-        "run_id": run["run_id"],
+        "run_id": source_run(run),
         "budget": run.get("epoch_budget") or "full",
         **{m: run[f"test/{m}"] for m in METRICS},
         **{f"paper_{m}": paper.get((*cell, p), np.nan) for m, p in METRICS.items()},
@@ -365,3 +365,29 @@ def readings_markdown(rows: pd.DataFrame, summary: pd.DataFrame, gap: pd.DataFra
             f"({g.paper_mean_abs_desv:.3f}) | {g.budget} | {g.within_by or '—'} |"
         )
     return out
+
+
+def pending_side_evaluations(uri: str, run_id: str, loss: str, split: str) -> list:
+    """(run id, ``evaluate`` overrides) of each reading's side evaluation of the training run
+    ``run_id`` (a cell of ``loss`` and ``split``) not yet logged."""
+    from pathlib import Path
+
+    from mlflow.tracking import MlflowClient
+
+    from calibration.tracking import find_side_run
+
+    client = MlflowClient(tracking_uri=uri)
+    tags = client.get_run(run_id).data.tags
+    todo = []
+    for reading in (r for r in READINGS if r.side is not None):
+        if loss not in reading.losses or split not in reading.splits:
+            continue
+        side = find_side_run(uri, run_id, reading.side)
+        if side is not None and "test/mean_abs_desv" in client.get_run(side).data.metrics:
+            continue
+        ckpt = Path(tags["ckpt_best"])
+        if "ckpt" in reading.side:
+            ckpt = Path(tags["ckpt_dir"]) / reading.side["ckpt"]
+        flags = [f"{k}={v}" for k, v in reading.side.items() if k != "ckpt"]
+        todo.append((run_id, [f"ckpt={ckpt}", *flags]))
+    return todo

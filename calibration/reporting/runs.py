@@ -51,6 +51,7 @@ TAGS = (
     "failure",
     "eval_step",
     "best_step",
+    "record_of",
 )
 EXCLUDED_COLUMNS = ["run_id", "run_name", "cell", "status", "reason"]
 
@@ -72,6 +73,12 @@ class RunSet:
 def run_filter(profile: str) -> str:
     """The ``search_runs`` filter of a report (status and cell are checked afterwards)."""
     return f"tags.profile = '{profile}'"
+
+
+def source_run(row) -> str:
+    """The id of the run that made a row's numbers: the original run of one imported from a
+    results record (tag ``record_of``), so a report reads the same from any store."""
+    return _text(row.get("record_of")) or row["run_id"]
 
 
 def cell_name(row) -> str:
@@ -240,7 +247,7 @@ def select_runs(records: pd.DataFrame, cells: DefaultCells) -> tuple[pd.DataFram
     excluded = pd.DataFrame(
         [
             {
-                "run_id": records.at[i, "run_id"],
+                "run_id": source_run(records.loc[i]),
                 "run_name": records.at[i, "run_name"],
                 "cell": cell_name(records.loc[i]),
                 "status": records.at[i, "status"],

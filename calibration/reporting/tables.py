@@ -23,6 +23,7 @@ import pandas as pd
 from calibration import registry
 from calibration.budget import FULL as FULL_BUDGET
 from calibration.planning.config import metric_prefix
+from calibration.reporting.runs import source_run
 
 PAPER_DIR = Path(__file__).resolve().parent / "paper"
 IN_DIST, LOO = "in_distribution", "leave_one_out"
@@ -227,6 +228,7 @@ def run_values(runs: pd.DataFrame) -> pd.DataFrame:
     loss, seed, run_id, epoch_budget (``full`` or ``<epochs>/<model's epochs>``), metric, value."""
     ids = ["setting", "dataset", "architecture", "loss", "seed", "run_id", "epoch_budget"]
     frame = runs.rename(columns={"arch": "architecture", "split": "setting"})
+    frame = frame.assign(run_id=[source_run(row) for _, row in frame.iterrows()])
     budget = frame["epoch_budget"] if "epoch_budget" in frame else pd.Series(index=frame.index)
     frame = frame.assign(epoch_budget=budget.fillna(FULL_BUDGET))
     keys = [key for key in METRICS.values() if key in frame]

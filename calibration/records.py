@@ -1,0 +1,554 @@
+"""The results record: every finished study cell as a folder that can be committed.
+
+``results/<profile>/<run name>-<cell key>/`` holds
+
+- ``record.json``: the cell's key and overrides, its provenance (commit, machine, torch,
+  device, wall time), the hash of every file, and its MLflow runs (the training run first,
+  then its side runs: recalibrations, side evaluations) with tags, params and status;
+- ``files-<digest>/``: ``history.json.gz`` (every metric's history: step, timestamp, value)
+  and the cell's files as they lie under its checkpoint folder (``best.ckpt`` without the
+  optimiser state, ``eval/predictions.npz``, ``plan/episodes.csv``, the recalibration fits,
+  ...); no rollout figures and no ``last.ckpt`` (too large to commit; ``calibration.plan``
+  redraws the figures). ``<digest>`` hashes the files, so a record whose files do not change
+  keeps its folder.
+
+Writes are atomic under a per-cell lock: the files go into a new ``files-<digest>`` folder
+(each file renamed into place), ``record.json`` is renamed onto the old one last, and only
+then is the previous files folder removed. A crash or SIGTERM at any point leaves the old
+record or the new one, never half of one, and two studies writing at once lose nothing.
+
+Import (:func:`import_records`) recreates the runs in any MLflow store with MLflow's client
+(``create_run`` with the original start time, ``log_batch`` with each metric's history and
+timestamps, ``set_terminated`` with the end time), restores the files under
+``paths.checkpoints_dir/<new run id>/`` and points the path tags there. A record is refused
+with one line naming its file when it is truncated, corrupted, has unknown keys or names a
+commit this history lacks; a record whose cell key is not the key its overrides compose to
+today is *stale*: listed, never imported. The other records still load.
+"""
+
+from __future__ import annotations
+
+import gzip
+import hashlib
+import json
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+
+FORMAT = 1
+RECORD = "record.json"
+HISTORY = "history.json.gz"
+#: Keys of record.json and of each of its runs.
+RECORD_KEYS = {"format", "cell_key", "profile", "overrides", "provenance", "files_dir", "files"}
+RECORD_KEYS |= {"runs"}
+RUN_KEYS = {"run_id", "run_name", "status", "start_time", "end_time", "tags", "params"}
+RUN_KEYS |= {"artifacts"}
+#: Tags that hold paths under the training run's checkpoint folder.
+PATH_TAGS = (
+    "ckpt_dir",
+    "ckpt_best",
+    "ckpt_last",
+    "predictions",
+    "plan_dir",
+    "plan_strict_dir",
+    "recalibration_file",
+)
+#: Path tags whose folder's files are the run's artifacts (``""``: at the artifact root).
+ARTIFACT_DIRS = {"predictions": "", "plan_dir": "plan", "plan_strict_dir": "plan_strict"}
+LEFT_OUT = (".png", ".pdf")  # rollout figures
+#: Groups of a Hydra override that can change a cell (``calibration.study.cell_key``).
+CELL_GROUPS = ("model", "loss", "data", "split", "windows", "profile", "seed", "space")
+PROVENANCE_TAGS = {"host": "host", "torch": "torch_version", "device": "device"}
+
+
+class RecordError(ValueError):
+    """A record that cannot be read: the message names its file and what is wrong."""
+
+
+def cell_overrides(overrides: list[str]) -> list[str]:
+    """The overrides of a Hydra job that can change its cell (``CELL_GROUPS``), in order."""
+    out = []
+    for item in overrides:
+        key = item.lstrip("+~").partition("=")[0]
+        if key.split(".")[0] in CELL_GROUPS:
+            out.append(item)
+    return out
+
+
+def sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def results_dir(cfg: Mapping, profile: str) -> Path:
+    """``<paths.results_dir>/<profile>``."""
+    return Path(str(cfg["paths"]["results_dir"])) / profile
+
+
+# --------------------------------------------------------------------------- export
+
+
+def _history(client, run) -> dict[str, list[list]]:
+    return {
+        key: [
+            [m.step, m.timestamp, m.value] for m in client.get_metric_history(run.info.run_id, key)
+        ]
+        for key in sorted(run.data.metrics)
+    }
+
+
+def _run_files(run, root: Path, primary: bool) -> dict[str, str]:
+    """``{path relative to root: artifact folder}`` of a run's files under ``root``."""
+    tags, files = run.data.tags, {}
+
+    def add(path: Path, artifact_dir: str) -> None:
+        if path.is_file() and path.suffix not in LEFT_OUT and path.is_relative_to(root):
+            files[path.relative_to(root).as_posix()] = artifact_dir
+
+    for tag, artifact_dir in ARTIFACT_DIRS.items():
+        if not tags.get(tag):
+            continue
+        folder = Path(tags[tag]).parent if tag == "predictions" else Path(tags[tag])
+        for path in sorted(folder.glob("*")) if folder.is_dir() else ():
+            if path.name != "predictions.npz" or primary:  # the figures read the cell's own
+                add(path, artifact_dir)
+    if tags.get("recalibration_file"):
+        add(Path(tags["recalibration_file"]), "")
+    if primary and tags.get("ckpt_best"):
+        add(Path(tags["ckpt_best"]), "")
+    return files
+
+
+def _copy(source: Path, target: Path) -> None:
+    """Copy ``source`` to ``target``; a checkpoint loses its optimiser and scheduler state."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    if source.suffix != ".ckpt":
+        shutil.copyfile(source, target)
+        return
+    import torch
+
+    ckpt = torch.load(source, map_location="cpu", weights_only=False)
+    for key in ("optimizer_states", "lr_schedulers"):
+        ckpt.pop(key, None)
+    torch.save(ckpt, target)
+
+
+def _atomic_json(path: Path, data, compress: bool = False) -> None:
+    text = json.dumps(data, indent=None if compress else 1, sort_keys=True, allow_nan=True)
+    handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(handle, "wb") as out:
+            out.write(gzip.compress(text.encode(), mtime=0) if compress else text.encode())
+            out.flush()
+            os.fsync(out.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+
+
+@contextmanager
+def _cell_lock(folder: Path) -> Iterator[None]:
+    import fcntl
+
+    locks = folder.parent / ".locks"
+    locks.mkdir(parents=True, exist_ok=True)
+    with open(locks / folder.name, "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def record_name(run) -> str:
+    return f"{run.info.run_name}-{run.data.tags['cell_key']}"
+
+
+def export_cell(tracking_uri: str, run_id: str, out: Path) -> Path:
+    """Write the record of the training run ``run_id`` (and its side runs) under ``out``
+    (``results/<profile>``); returns the record's folder."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=tracking_uri)
+    run = client.get_run(run_id)
+    tags = run.data.tags
+    root = Path(tags["ckpt_dir"])
+    sides = client.search_runs(
+        [run.info.experiment_id],
+        f"tags.side_of = '{run_id}'",
+        order_by=["attributes.start_time ASC"],
+        max_results=10000,
+    )
+    runs = [(run, True), *((side, False) for side in sides)]
+    artifacts = {r.info.run_id: _run_files(r, root, primary) for r, primary in runs}
+    folder = out / record_name(run)
+    out.mkdir(parents=True, exist_ok=True)
+    with _cell_lock(folder):
+        staging = Path(tempfile.mkdtemp(dir=out, prefix=f".{folder.name}."))
+        try:
+            for rel in sorted({rel for files in artifacts.values() for rel in files}):
+                _copy(root / rel, staging / rel)
+            history = {r.info.run_id: _history(client, r) for r, _ in runs}
+            _atomic_json(staging / HISTORY, history, compress=True)
+            files = {
+                p.relative_to(staging).as_posix(): sha256(p)
+                for p in sorted(staging.rglob("*"))
+                if p.is_file()
+            }
+            digest = hashlib.sha256(json.dumps(files, sort_keys=True).encode()).hexdigest()[:12]
+            files_dir = f"files-{digest}"
+            record = {
+                "format": FORMAT,
+                "cell_key": tags["cell_key"],
+                "profile": tags.get("profile"),
+                "overrides": json.loads(tags.get("cell_overrides", "null")) or _tag_overrides(tags),
+                "provenance": provenance(run),
+                "files_dir": files_dir,
+                "files": files,
+                "runs": [_run_entry(r, artifacts[r.info.run_id]) for r, _ in runs],
+            }
+            folder.mkdir(exist_ok=True)
+            if not (folder / files_dir).is_dir():
+                os.replace(staging, folder / files_dir)
+            _atomic_json(folder / RECORD, record)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+        for old in folder.glob("files-*"):
+            if old.name != files_dir:
+                shutil.rmtree(old, ignore_errors=True)
+    return folder
+
+
+def _tag_overrides(tags: Mapping[str, str]) -> list[str]:
+    """A run's cell as overrides, from its tags (runs made before the tag ``cell_overrides``)."""
+    return [
+        f"model={tags['arch']}",
+        f"loss={tags['loss']}",
+        f"data={tags['dataset']}",
+        f"split={tags['split']}",
+        f"space={tags['space']}",
+        f"seed={tags['seed']}",
+        f"profile={tags['profile']}",
+    ]
+
+
+def _run_entry(run, files: Mapping[str, str]) -> dict:
+    info = run.info
+    return {
+        "run_id": info.run_id,
+        "run_name": info.run_name,
+        "status": info.status,
+        "start_time": info.start_time,
+        "end_time": info.end_time,
+        "tags": dict(sorted(run.data.tags.items())),
+        "params": dict(sorted(run.data.params.items())),
+        "artifacts": dict(sorted(files.items())),
+    }
+
+
+def provenance(run) -> dict:
+    """Commit, machine, torch version, device and wall time of a training run."""
+    tags = run.data.tags
+    out = {name: tags.get(tag, "unknown") for name, tag in PROVENANCE_TAGS.items()}
+    out["git_commit"] = tags.get("git_commit", "unknown")
+    wall = tags.get("cell_wall_s")
+    if wall is None and run.info.end_time and run.info.start_time:
+        wall = (run.info.end_time - run.info.start_time) / 1000
+    out["wall_s"] = round(float(wall), 1) if wall is not None else None
+    return out
+
+
+def machine_tags(accelerator: str) -> dict[str, str]:
+    """The training run's provenance tags: host, torch version, device."""
+    import torch
+
+    device = "cpu"
+    if accelerator in ("gpu", "cuda", "auto") and torch.cuda.is_available():
+        device = f"cuda ({torch.cuda.get_device_name(0)})"
+    return {"host": platform.node(), "torch_version": torch.__version__, "device": device}
+
+
+def export_profile(tracking_uri: str, experiment: str, profile: str, out: Path) -> list[Path]:
+    """Records of every complete, finished training run of ``profile`` (a study cell)."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=tracking_uri)
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return []
+    query = f"tags.profile = '{profile}' AND tags.cell_complete = 'true'"
+    runs = client.search_runs([exp.experiment_id], query, max_results=50000)
+    return [
+        export_cell(tracking_uri, run.info.run_id, out)
+        for run in runs
+        if run.info.status == "FINISHED"
+        and "cell_key" in run.data.tags
+        and "side_of" not in run.data.tags
+        and "record_of" not in run.data.tags
+    ]
+
+
+# --------------------------------------------------------------------------- reading
+
+
+@dataclass
+class Loaded:
+    """Records read from a folder: usable, stale (``(folder, why)``) and refused (messages)."""
+
+    records: list[tuple[Path, dict]] = field(default_factory=list)
+    stale: list[tuple[Path, str]] = field(default_factory=list)
+    refused: list[str] = field(default_factory=list)
+
+
+def _commit_known(commit: str) -> bool:
+    """Whether ``commit`` (``-dirty`` stripped) is in this checkout's history (True outside a
+    git checkout: nothing to check against)."""
+    root = Path(__file__).resolve().parent.parent
+    if not (root / ".git").exists():
+        return True
+    sha = commit.removesuffix("-dirty")
+    found = subprocess.run(
+        ["git", "cat-file", "-e", f"{sha}^{{commit}}"], cwd=root, capture_output=True
+    )
+    return found.returncode == 0
+
+
+def read_record(folder: Path) -> dict:
+    """``record.json`` of ``folder``, checked: keys, format, files and their hashes, commit."""
+    path = folder / RECORD
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise RecordError(
+            f"{path}: unreadable or truncated ({err}); export the cell again"
+        ) from None
+    if not isinstance(record, dict):
+        raise RecordError(f"{path}: not a record (a JSON object is expected)")
+    unknown = sorted(set(record) - RECORD_KEYS) + [
+        f"runs[{i}].{k}"
+        for i, run in enumerate(record.get("runs") or [])
+        for k in sorted(set(run) - RUN_KEYS)
+    ]
+    missing = sorted(RECORD_KEYS - set(record))
+    if unknown or missing:
+        what = "; ".join(
+            part
+            for part in (
+                f"unknown key(s) {', '.join(unknown)}" if unknown else "",
+                f"missing key(s) {', '.join(missing)}" if missing else "",
+            )
+            if part
+        )
+        raise RecordError(f"{path}: {what}; it was not written by calibration.records")
+    if record["format"] != FORMAT:
+        raise RecordError(f"{path}: format {record['format']!r}, this code reads {FORMAT}")
+    for rel, digest in record["files"].items():
+        file = folder / record["files_dir"] / rel
+        if not file.is_file():
+            raise RecordError(f"{path}: its file {file} is missing")
+        if sha256(file) != digest:
+            raise RecordError(f"{file}: corrupted (its SHA-256 is not the one {path} lists)")
+    commit = record["provenance"].get("git_commit", "unknown")
+    if commit != "unknown" and not _commit_known(commit):
+        raise RecordError(
+            f"{path}: commit {commit} is not in this history; fetch it, or export the cell "
+            "from a checkout of this repository"
+        )
+    return record
+
+
+@cache
+def _expected_key(overrides: tuple[str, ...]) -> str:
+    from calibration.config import compose_config
+    from calibration.study import cell_key
+
+    return cell_key(compose_config("study", list(overrides)))
+
+
+def load_records(folder: Path) -> Loaded:
+    """Every record under ``folder`` (``results/<profile>``), checked (see module)."""
+    loaded = Loaded()
+    for cell in sorted(p for p in folder.glob("*") if p.is_dir() and not p.name.startswith(".")):
+        try:
+            record = read_record(cell)
+        except RecordError as err:
+            loaded.refused.append(str(err))
+            continue
+        try:
+            expected = _expected_key(tuple(record["overrides"]))
+        except Exception as err:  # noqa: BLE001 - overrides that no longer compose
+            loaded.stale.append((cell, f"its overrides no longer compose ({err})"))
+            continue
+        if expected != record["cell_key"]:
+            loaded.stale.append(
+                (cell, f"cell key {record['cell_key']}, today's configuration gives {expected}")
+            )
+            continue
+        loaded.records.append((cell, record))
+    return loaded
+
+
+# --------------------------------------------------------------------------- import
+
+
+def _present(client, experiment_id: str) -> set[str]:
+    """Run ids in the store and the original ids of the runs imported into it."""
+    found, token = set(), None
+    while True:
+        page = client.search_runs([experiment_id], "", max_results=5000, page_token=token)
+        for run in page:
+            found.add(run.info.run_id)
+            if "record_of" in run.data.tags:
+                found.add(run.data.tags["record_of"])
+        token = page.token
+        if not token:
+            return found
+
+
+def _rewrite_paths(tags: dict, old_root: str, new_root: Path, files: set[str]) -> dict:
+    """Path tags moved from ``old_root`` to ``new_root``; a path the record does not carry
+    (``last.ckpt``, a side run's predictions) is dropped."""
+    out = dict(tags)
+    for tag in PATH_TAGS:
+        value = out.get(tag)
+        if not value:
+            continue
+        rel = Path(value).relative_to(old_root).as_posix() if value.startswith(old_root) else None
+        carried = rel is not None and (
+            rel in files or tag in ("ckpt_dir", "plan_dir", "plan_strict_dir")
+        )
+        if rel == ".":
+            out[tag] = str(new_root)
+        elif carried:
+            out[tag] = str(new_root / rel)
+        else:
+            del out[tag]
+    return out
+
+
+def import_record(client, experiment_id: str, folder: Path, record: dict, ckpt_root: Path) -> str:
+    """Recreate the record's runs in the store; returns the new training run's id."""
+    from mlflow.entities import Metric, Param, RunTag
+
+    files_dir = folder / record["files_dir"]
+    history = json.loads(gzip.decompress((files_dir / HISTORY).read_bytes()))
+    primary, *sides = record["runs"]
+    old_root = primary["tags"]["ckpt_dir"]
+    carried = set(record["files"])
+    new_ids: dict[str, str] = {}
+    for entry in (primary, *sides):
+        tags = {k: v for k, v in entry["tags"].items() if k != "mlflow.runName"}
+        tags["record_of"] = entry["run_id"]
+        tags["record"] = folder.as_posix()
+        for link in ("side_of", "mlflow.parentRunId"):
+            if link in tags:
+                tags[link] = new_ids[primary["run_id"]]
+        run = client.create_run(
+            experiment_id, start_time=entry["start_time"], tags={}, run_name=entry["run_name"]
+        )
+        run_id = run.info.run_id
+        new_ids[entry["run_id"]] = run_id
+        new_root = ckpt_root / new_ids[primary["run_id"]]
+        tags = _rewrite_paths(tags, old_root, new_root, carried)
+        params = [Param(k, v) for k, v in entry["params"].items()]
+        metrics = [
+            Metric(key, value, timestamp, step)
+            for key, points in history[entry["run_id"]].items()
+            for step, timestamp, value in points
+        ]
+        tag_list = [RunTag(k, v) for k, v in tags.items()]
+        for i in range(0, max(len(params), len(tag_list)), 100):  # MLflow's batch limits
+            client.log_batch(run_id, params=params[i : i + 100], tags=tag_list[i : i + 100])
+        for i in range(0, len(metrics), 1000):
+            client.log_batch(run_id, metrics=metrics[i : i + 1000])
+        for rel, artifact_dir in entry["artifacts"].items():
+            target = new_root / rel
+            _restore(files_dir / rel, target, run_id if rel.endswith(".ckpt") else None, client)
+            client.log_artifact(run_id, str(target), artifact_dir or None)
+        client.set_terminated(run_id, entry["status"], end_time=entry["end_time"])
+    return new_ids[primary["run_id"]]
+
+
+def _restore(source: Path, target: Path, run_id: str | None, client) -> None:
+    """Copy a record file into place; a checkpoint names its new run and store."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    if run_id is None:
+        shutil.copyfile(source, target)
+        return
+    import torch
+
+    ckpt = torch.load(source, map_location="cpu", weights_only=False)
+    ckpt["tracking"] = {"run_id": run_id, "tracking_uri": client.tracking_uri}
+    torch.save(ckpt, target)
+
+
+@dataclass
+class Imported:
+    """What :func:`import_records` did: ``imported`` and ``present`` count records."""
+
+    imported: int
+    present: int
+    loaded: Loaded
+
+
+def import_records(
+    tracking_uri: str, experiment: str, folder: Path, checkpoints_dir: Path
+) -> Imported:
+    """Import every usable record under ``folder`` that the store lacks (see module)."""
+    from mlflow.tracking import MlflowClient
+
+    from calibration.tracking import prepare_experiment
+
+    loaded = load_records(folder)
+    if not loaded.records:
+        return Imported(0, 0, loaded)
+    exp_id = prepare_experiment(tracking_uri, experiment)
+    client = MlflowClient(tracking_uri=tracking_uri)
+    present = _present(client, exp_id)
+    imported = skipped = 0
+    for cell, record in loaded.records:
+        if record["runs"][0]["run_id"] in present:
+            skipped += 1
+            continue
+        import_record(client, exp_id, cell, record, Path(checkpoints_dir).resolve())
+        imported += 1
+    return Imported(imported, skipped, loaded)
+
+
+def summary(result: Imported, folder: Path) -> list[str]:
+    """One line for the import, one per stale and per refused record."""
+    lines = [
+        f"results record {folder}: {result.imported} cell(s) imported, {result.present} "
+        f"already in the store, {len(result.loaded.stale)} stale, "
+        f"{len(result.loaded.refused)} refused"
+    ]
+    lines += [f"stale record {cell} (not counted): {why}" for cell, why in result.loaded.stale]
+    lines += [f"error: {message}" for message in result.loaded.refused]
+    return lines
+
+
+def load_into_store(cfg: Mapping) -> list[str]:
+    """Import the record of ``cfg``'s profile (``paths.results_dir/<profile>``) into its store
+    (``paths.tracking_uri``); returns the lines to print (none when there is no record)."""
+    paths = cfg["paths"]
+    folder = results_dir(cfg, cfg["profile"]["name"])
+    if not folder.is_dir():
+        return []
+    result = import_records(
+        str(paths["tracking_uri"]),
+        paths["mlflow_experiment"],
+        folder,
+        Path(paths["checkpoints_dir"]),
+    )
+    return summary(result, folder)

@@ -1,0 +1,27 @@
+# @package _global_
+# Fidelity under seed noise (docs/fidelity.md): the paper's Table II and III cells on ETH and
+# HOTEL at the paper's full epochs over six seeds, every scenario planned under both protocols;
+# then the CDF loss's pooling per scene and the level-grid CDF loss on the same cells. Each
+# finished cell leaves its results record in results/fidelity/ (calibration/records.py).
+profile:
+  name: fidelity
+  max_epochs: null
+  limit_train_batches: 1.0
+  limit_val_batches: 1.0
+  epoch_scale: []           # every cell at the model's own epochs
+  plan_max_scenarios: null  # every scenario
+divergence:                 # not part of the cell: it judges a run, it does not change it
+  max_ade_ratio: 10.0       # a bad seed is data here (VLSTM NLL ETH reaches ~4 m ADE)
+reproduce:
+  seeds: "0,1,2,3,4,5"
+  experiments: []           # no whole-table sweep: the cells below, one a job
+  budget_checks: []
+  readings: []
+  side_readings: false      # done inside each cell (experiment=fidelity: study.readings)
+  # One-cell jobs on the pool, in this order: each group over every seed, seed by seed (so a
+  # study cut short has whole seeds); the paper's cells first, then the readings' variants.
+  cells:
+    - [experiment=fidelity, "model=dstigcn,social_stgcnn,slstm,vlstm", "loss=cdf,nll", "data=eth,hotel"]
+    - [experiment=fidelity, model=slstm, loss=mhd, "data=eth,hotel"]
+    - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=cdf, "data=eth,hotel", loss.pooling=scene]
+    - [experiment=fidelity, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=cdf_level, "data=eth,hotel"]
