@@ -178,6 +178,18 @@ def run_pool(sweeps: list[list[str]], common: list[str], jobs: int) -> None:
         sys.exit(1)
 
 
+def staged_cells(stages: list[list[list[str]]], seeds: str) -> list[list[str]]:
+    """One-cell overrides of a profile's ``reproduce.stages``: stage after stage, within a
+    stage seed by seed, each seed's cells in the order of the stage's sweeps."""
+    return [
+        [*cell, f"seed={seed}"]
+        for stage in stages
+        for seed in seeds.split(",")
+        for sweep in stage
+        for cell in cells_of(sweep)
+    ]
+
+
 class Laps:
     """The wall time of each stage of a run, for the line ``reproduce`` ends with."""
 
@@ -219,12 +231,7 @@ def main(argv: list[str] | None = None) -> None:
     # then one-job sweeps on a pool of the launcher's jobs: each check and reading cell alone,
     # the later tables whole (their new cells are few), the profile's own cells seed by seed
     reading_cells = [cell for sweep in plan["readings"] for cell in cells_of(sweep)]
-    own_cells = [
-        [*cell, f"seed={seed}"]
-        for group in plan.get("cells", [])
-        for seed in seeds.split(",")
-        for cell in cells_of(group)
-    ]
+    own_cells = staged_cells(plan.get("stages", []), seeds)
     jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
     pool = [
         [*sweep, *every_seed] for sweep in [*checks, *experiments[1:], *reading_cells]

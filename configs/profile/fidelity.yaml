@@ -18,10 +18,13 @@ reproduce:
   budget_checks: []
   readings: []
   side_readings: false      # done inside each cell (experiment=fidelity: study.readings)
-  # One-cell jobs on the pool, in this order: each group over every seed, seed by seed (so a
-  # study cut short has whole seeds); the paper's cells first, then the readings' variants.
-  cells:
-    - [experiment=fidelity, "model=dstigcn,social_stgcnn,slstm,vlstm", "loss=cdf,nll", "data=eth,hotel"]
-    - [experiment=fidelity, model=slstm, loss=mhd, "data=eth,hotel"]
-    - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=cdf, "data=eth,hotel", loss.pooling=scene]
-    - [experiment=fidelity, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=cdf_level, "data=eth,hotel"]
+  # One-cell jobs on the pool, stage after stage; within a stage seed by seed (so a study cut
+  # short has whole seeds), each seed's cells in the order listed (the longest first).
+  stages:
+    - # the paper's cells: Table III (4 architectures x NLL / CDF) and Table II's SLSTM + MHD
+      - [experiment=fidelity, "model=dstigcn,social_stgcnn,slstm,vlstm", "loss=cdf,nll", "data=eth,hotel"]
+      - [experiment=fidelity, model=slstm, loss=mhd, "data=eth,hotel"]
+    - # the pooling reading: the CDF loss pooled per scene (not planned)
+      - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=cdf, "data=eth,hotel", loss.pooling=scene]
+    - # our variant: the CDF loss on the confidence-level grid
+      - [experiment=fidelity, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=cdf_level, "data=eth,hotel"]
