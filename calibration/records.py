@@ -63,6 +63,7 @@ PATH_TAGS = (
 #: Path tags whose folder's files are the run's artifacts (``""``: at the artifact root).
 ARTIFACT_DIRS = {"predictions": "", "plan_dir": "plan", "plan_strict_dir": "plan_strict"}
 LEFT_OUT = (".png", ".pdf")  # rollout figures
+ROOT = "@ckpt_dir"  # the training run's checkpoint folder, in a record's path tags
 #: Groups of a Hydra override that can change a cell (``calibration.study.cell_key``).
 CELL_GROUPS = ("model", "loss", "data", "split", "windows", "profile", "seed", "space")
 PROVENANCE_TAGS = {"host": "host", "torch": "torch_version", "device": "device"}
@@ -72,14 +73,57 @@ class RecordError(ValueError):
     """A record that cannot be read: the message names its file and what is wrong."""
 
 
-def cell_overrides(overrides: list[str]) -> list[str]:
-    """The overrides of a Hydra job that can change its cell (``CELL_GROUPS``), in order."""
-    out = []
-    for item in overrides:
-        key = item.lstrip("+~").partition("=")[0]
-        if key.split(".")[0] in CELL_GROUPS:
-            out.append(item)
-    return out
+def _override_value(value) -> str:
+    """A config leaf as Hydra override syntax."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):
+        return value if value.replace("_", "").replace("-", "").isalnum() else json.dumps(value)
+    return json.dumps(value).replace('"', "'")
+
+
+def _cell_leaves(cfg) -> dict:
+    from omegaconf import OmegaConf
+
+    from calibration.config import flat
+
+    return flat(
+        {
+            g: OmegaConf.to_container(cfg[g], resolve=True)
+            if OmegaConf.is_config(cfg[g])
+            else cfg[g]
+            for g in CELL_GROUPS
+        }
+    )
+
+
+def overrides_of(cfg) -> list[str]:
+    """Overrides of ``configs/study.yaml`` that compose to ``cfg``'s cell: its model, loss,
+    data, split, space, seed and profile, then every cell leaf (``CELL_GROUPS``) that differs
+    from what those give. Recorded with the run, so a results record can be checked against
+    today's configuration (:func:`load_records`)."""
+    from calibration.config import compose_config
+
+    base = [
+        f"model={cfg.model.name}",
+        f"loss={cfg.loss.name}",
+        f"data={cfg.data.name}",
+        f"split={cfg.split.name}",
+        f"space={cfg.space}",
+        f"seed={cfg.seed}",
+        f"profile={cfg.profile.name}",
+    ]
+    default = _cell_leaves(compose_config("study", base))
+    ours = _cell_leaves(cfg)
+    return base + [
+        f"{key}={_override_value(value)}"
+        for key, value in ours.items()
+        if key not in default or default[key] != value
+    ]
 
 
 def sha256(path: Path) -> str:
@@ -112,6 +156,7 @@ def _run_files(run, root: Path, primary: bool) -> dict[str, str]:
     tags, files = run.data.tags, {}
 
     def add(path: Path, artifact_dir: str) -> None:
+        path = path.resolve()
         if path.is_file() and path.suffix not in LEFT_OUT and path.is_relative_to(root):
             files[path.relative_to(root).as_posix()] = artifact_dir
 
@@ -183,7 +228,7 @@ def export_cell(tracking_uri: str, run_id: str, out: Path) -> Path:
     client = MlflowClient(tracking_uri=tracking_uri)
     run = client.get_run(run_id)
     tags = run.data.tags
-    root = Path(tags["ckpt_dir"])
+    root = Path(tags["ckpt_dir"]).resolve()
     sides = client.search_runs(
         [run.info.experiment_id],
         f"tags.side_of = '{run_id}'",
@@ -216,7 +261,7 @@ def export_cell(tracking_uri: str, run_id: str, out: Path) -> Path:
                 "provenance": provenance(run),
                 "files_dir": files_dir,
                 "files": files,
-                "runs": [_run_entry(r, artifacts[r.info.run_id]) for r, _ in runs],
+                "runs": [_run_entry(r, artifacts[r.info.run_id], root) for r, _ in runs],
             }
             folder.mkdir(exist_ok=True)
             if not (folder / files_dir).is_dir():
@@ -243,7 +288,22 @@ def _tag_overrides(tags: Mapping[str, str]) -> list[str]:
     ]
 
 
-def _run_entry(run, files: Mapping[str, str]) -> dict:
+def _portable(tags: Mapping[str, str], root: Path) -> dict[str, str]:
+    """Tags with each path under the checkpoint folder ``root`` written ``@ckpt_dir/<rel>``
+    (where it lies on the importing machine is not known yet); other path tags dropped."""
+    out = {}
+    for key, value in sorted(tags.items()):
+        if key in PATH_TAGS:
+            path = Path(value).resolve()
+            if not path.is_relative_to(root):
+                continue
+            rel = path.relative_to(root).as_posix()
+            value = ROOT if rel == "." else f"{ROOT}/{rel}"
+        out[key] = value
+    return out
+
+
+def _run_entry(run, files: Mapping[str, str], root: Path) -> dict:
     info = run.info
     return {
         "run_id": info.run_id,
@@ -251,7 +311,7 @@ def _run_entry(run, files: Mapping[str, str]) -> dict:
         "status": info.status,
         "start_time": info.start_time,
         "end_time": info.end_time,
-        "tags": dict(sorted(run.data.tags.items())),
+        "tags": _portable(run.data.tags, root),
         "params": dict(sorted(run.data.params.items())),
         "artifacts": dict(sorted(files.items())),
     }
@@ -416,24 +476,20 @@ def _present(client, experiment_id: str) -> set[str]:
             return found
 
 
-def _rewrite_paths(tags: dict, old_root: str, new_root: Path, files: set[str]) -> dict:
-    """Path tags moved from ``old_root`` to ``new_root``; a path the record does not carry
-    (``last.ckpt``, a side run's predictions) is dropped."""
+def _rewrite_paths(tags: dict, new_root: Path, files: set[str]) -> dict:
+    """``@ckpt_dir`` paths placed under ``new_root``; a file the record does not carry
+    (``last.ckpt``, a side run's predictions) loses its tag."""
     out = dict(tags)
     for tag in PATH_TAGS:
         value = out.get(tag)
-        if not value:
+        if value is None:
             continue
-        rel = Path(value).relative_to(old_root).as_posix() if value.startswith(old_root) else None
-        carried = rel is not None and (
-            rel in files or tag in ("ckpt_dir", "plan_dir", "plan_strict_dir")
-        )
-        if rel == ".":
-            out[tag] = str(new_root)
-        elif carried:
-            out[tag] = str(new_root / rel)
-        else:
+        rel = value.removeprefix(ROOT).lstrip("/")
+        folder = tag in ("ckpt_dir", "plan_dir", "plan_strict_dir")
+        if not value.startswith(ROOT) or not (folder or rel in files):
             del out[tag]
+        else:
+            out[tag] = str(new_root / rel) if rel else str(new_root)
     return out
 
 
@@ -444,7 +500,6 @@ def import_record(client, experiment_id: str, folder: Path, record: dict, ckpt_r
     files_dir = folder / record["files_dir"]
     history = json.loads(gzip.decompress((files_dir / HISTORY).read_bytes()))
     primary, *sides = record["runs"]
-    old_root = primary["tags"]["ckpt_dir"]
     carried = set(record["files"])
     new_ids: dict[str, str] = {}
     for entry in (primary, *sides):
@@ -460,7 +515,7 @@ def import_record(client, experiment_id: str, folder: Path, record: dict, ckpt_r
         run_id = run.info.run_id
         new_ids[entry["run_id"]] = run_id
         new_root = ckpt_root / new_ids[primary["run_id"]]
-        tags = _rewrite_paths(tags, old_root, new_root, carried)
+        tags = _rewrite_paths(tags, new_root, carried)
         params = [Param(k, v) for k, v in entry["params"].items()]
         metrics = [
             Metric(key, value, timestamp, step)

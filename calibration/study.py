@@ -103,6 +103,7 @@ def run_cell(cfg: DictConfig) -> str:
     import mlflow
 
     from calibration.evaluate import evaluate
+    from calibration.records import overrides_of
     from calibration.train import train
 
     refuse(training_errors(cfg))
@@ -150,7 +151,7 @@ def run_cell(cfg: DictConfig) -> str:
         train_cfg = cfg.copy()
         OmegaConf.update(train_cfg, "ckpt_path", resume)
         say(f"{'resume' if resume else 'train'} {cell}")
-        identity = {"cell_key": key, "cell_overrides": json.dumps(job_cell_overrides(cfg))}
+        identity = {"cell_key": key, "cell_overrides": json.dumps(overrides_of(cfg))}
         run_id = train(train_cfg, extra_tags=identity)["run_id"]
         run = client.get_run(run_id)
     else:
@@ -190,27 +191,6 @@ def side_readings(cfg: DictConfig, uri: str, run_id: str) -> None:
         )
         evaluation.paths = OmegaConf.to_container(cfg.paths, resolve=True)
         evaluate(evaluation)
-
-
-def job_cell_overrides(cfg: DictConfig) -> list[str]:
-    """The Hydra overrides of this job that can change its cell (recorded with the run, so a
-    results record can be checked against today's configuration); from the config's own
-    values outside a Hydra job."""
-    from hydra.core.hydra_config import HydraConfig
-
-    from calibration.records import cell_overrides
-
-    if HydraConfig.initialized():
-        return cell_overrides(list(HydraConfig.get().overrides.task))
-    return [
-        f"model={cfg.model.name}",
-        f"loss={cfg.loss.name}",
-        f"data={cfg.data.name}",
-        f"split={cfg.split.name}",
-        f"space={cfg.space}",
-        f"seed={cfg.seed}",
-        f"profile={cfg.profile.name}",
-    ]
 
 
 def write_record(cfg: DictConfig, uri: str, run, only_if_missing: bool = False) -> None:
