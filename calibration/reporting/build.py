@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Mapping
 from pathlib import Path
@@ -11,6 +12,13 @@ import pandas as pd
 from calibration.reporting.claim_stats import claim_statistics
 from calibration.reporting.figures import write_figures
 from calibration.reporting.history import val_history
+from calibration.reporting.noise import (
+    cell_spread,
+    changed_verdicts,
+    ensemble_rows,
+    noise_markdown,
+    paired_tests,
+)
 from calibration.reporting.paired import c2_sentences, c2_statistics
 from calibration.reporting.provenance import write_text
 from calibration.reporting.readings import (
@@ -79,6 +87,38 @@ def _budgets(runs: pd.DataFrame) -> dict[tuple, str]:
     return dict(zip(keys, runs["epoch_budget"].fillna("full"), strict=True))
 
 
+def scoped_tables(scope: Mapping) -> dict:
+    """``TABLES`` as the profile's ``report`` block scopes them: only ``datasets`` (all four
+    by default), without ``skip_tables``."""
+    keep = tuple(scope.get("datasets") or ())
+    out = {}
+    for name, spec in TABLES.items():
+        if name in (scope.get("skip_tables") or ()):
+            continue
+        datasets = tuple(d for d in spec.datasets if d in keep) if keep else spec.datasets
+        out[name] = dataclasses.replace(spec, datasets=datasets)
+    return out
+
+
+def noise_section(values, runs, rows, paper, scope: Mapping) -> tuple[list[str], dict]:
+    """The README's *Verdicts over seeds* and its tables (:mod:`calibration.reporting.noise`)."""
+    spread = cell_spread(values, paper)
+    tests = paired_tests(values, rows)
+    ensemble = ensemble_rows(runs)
+    changed = (
+        changed_verdicts(spread, Path(scope["compare_with"]))
+        if scope.get("compare_with")
+        else pd.DataFrame()
+    )
+    files = {
+        "noise_cells": spread,
+        "noise_tests": tests,
+        "noise_ensemble": ensemble,
+        "noise_changed": changed,
+    }
+    return noise_markdown(spread, tests, ensemble, changed), files
+
+
 def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     runset = load_runs(
         str(cfg["paths"]["tracking_uri"]),
@@ -91,17 +131,19 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     for r in runset.excluded.itertuples():
         log.warning("left out run %s (%s, %s): %s", r.run_id, r.run_name, r.cell, r.reason)
     values = run_values(runset.runs)
-    cells = {name: table_cells(values, spec) for name, spec in TABLES.items()}
+    scope = dict(cfg.get("report") or {})
+    specs = scoped_tables(scope)
+    cells = {name: table_cells(values, spec) for name, spec in specs.items()}
     missing = {
-        name: holes for name, spec in TABLES.items() if (holes := missing_cells(cells[name], spec))
+        name: holes for name, spec in specs.items() if (holes := missing_cells(cells[name], spec))
     }
-    if missing and not cfg["allow_missing"]:
+    if missing and not (cfg["allow_missing"] or scope.get("allow_missing")):
         raise MissingCellsError(missing)
     for name, holes in missing.items():
         log.warning("table %s: %d cell(s) marked --: %s", name, len(holes), ", ".join(holes))
 
     paths = []
-    for name, spec in TABLES.items():
+    for name, spec in specs.items():
         tex = render_latex(cells[name], spec, allow_missing=True)
         paths.append(write_text(out / "tables" / f"{name}.tex", tex, prov))
         paths.append(
@@ -140,6 +182,13 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     gap = gaps(comparison, _budgets(runset.runs), rows)
     for name, frame in (("readings", rows), ("readings_summary", summary_rows), ("gaps", gap)):
         paths.append(write_text(out / "tables" / f"{name}.csv", frame.to_csv(index=False), prov))
+    verdicts = None
+    if values.groupby(["setting", "dataset", "architecture", "loss"])["seed"].nunique().max() > 1:
+        verdicts, noise_files = noise_section(values, runset.runs, rows, paper, scope)
+        for name, frame in noise_files.items():
+            paths.append(
+                write_text(out / "tables" / f"{name}.csv", frame.to_csv(index=False), prov)
+            )
     readme = render_readme(
         cells,
         runset.excluded,
@@ -152,6 +201,8 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
         c2,
         per_dataset,
         readings_markdown(rows, summary_rows, gap),
+        verdicts,
+        specs,
     )
     paths.append(write_text(out / "README.md", readme, prov))
     log.info("wrote %d files under %s", len(paths) + 1, out)

@@ -398,16 +398,21 @@ def render_readme(
     c2: pd.DataFrame | None = None,
     per_dataset: tuple[pd.DataFrame, pd.DataFrame] | None = None,
     readings: list[str] | None = None,
+    verdicts: list[str] | None = None,
+    specs: Mapping | None = None,
 ) -> str:
     """The README's markdown (without its provenance header); ``c2``: the paired statistics
     of :func:`calibration.reporting.paired.c2_statistics`; ``per_dataset``: claims C1 and
     C3 by dataset, :func:`calibration.reporting.claim_stats.claim_statistics`; ``readings``:
-    the lines of :func:`calibration.reporting.readings.readings_markdown`."""
+    the lines of :func:`calibration.reporting.readings.readings_markdown`; ``verdicts``: the
+    lines of :func:`calibration.reporting.noise.noise_markdown` (first, when given);
+    ``specs``: the tables as the report scoped them (default ``TABLES``)."""
     out = [
         "# Reproduction of “Rethinking Gaussian Trajectory Predictors”",
         "",
         summary,
         "",
+        *([*verdicts, ""] if verdicts else []),
         "## Runs left out",
         "",
     ]
@@ -479,7 +484,7 @@ def render_readme(
         + notes(latex=False, budget=any(on_budget(c) for c in cells.values())),
         "",
     ]
-    for name, spec in TABLES.items():
+    for name, spec in (specs or TABLES).items():
         out += [
             f"### {spec.title}",
             "",

@@ -12,6 +12,11 @@ profile:
   plan_max_scenarios: null  # every scenario
 divergence:                 # not part of the cell: it judges a run, it does not change it
   max_ade_ratio: 10.0       # a bad seed is data here (VLSTM NLL ETH reaches ~4 m ADE)
+report:                     # what the report covers (configs/report.yaml)
+  datasets: [eth, hotel]
+  skip_tables: [tp_ood]     # Table IV is leave-one-out: not in this profile
+  allow_missing: true       # a study under way: cells without a run print as --, listed
+  compare_with: reports/claims  # the one-seed report whose verdicts it revisits
 reproduce:
   seeds: "0,1,2,3,4,5"
   experiments: []           # no whole-table sweep: the cells below, one a job

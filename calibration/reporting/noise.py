@@ -1,0 +1,398 @@
+"""Verdicts that account for seed noise (the fidelity profile; any report with several seeds).
+
+- :func:`cell_spread`: per cell and metric, the mean ± std over seeds and the seed range beside
+  the paper's number. A cell *agrees* with the paper when the paper's number (one run of
+  theirs) lies within our mean ± 2 std; the tolerance (ADE ±15 %, mean |ΔESV| ±0.03) is also
+  checked on the mean, and a cell whose std over seeds alone exceeds the tolerance is flagged.
+- :func:`paired_tests`: each comparison (claim C1 per architecture, C3, claim 11, the
+  level-grid CDF loss, the readings' pooling and checkpoint rule) as paired differences over
+  its units, datasets × seeds: the mean difference with a percentile bootstrap 95 % interval,
+  the exact sign test and the paired t-test of the mean difference. The outcome follows the
+  interval: *supports* / *contradicts* when it excludes 0 on the claimed / the other side,
+  else *inconclusive*.
+- :func:`ensemble_rows`: the NLL seeds of a cell moment-matched into one Gaussian per
+  pedestrian and step (a deep ensemble), scored like a model.
+- :func:`changed_verdicts`: where a one-seed report (the claims run) said otherwise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.stats import ttest_1samp
+
+from calibration.reporting.claim_stats import COMPARISONS, Comparison, differences
+from calibration.reporting.paired import bootstrap_interval, exact_sign_p
+from calibration.reporting.readings import ADE_TOLERANCE, DESV_TOLERANCE
+from calibration.reporting.tables import ARCHS, IN_DIST, method_label
+
+SPREAD_METRICS = ("ADE", "FDE", "dESV1", "dESV2", "dESV3", "mean_abs_dESV", "SR", "CR")
+CELL = ["setting", "dataset", "architecture", "loss", "metric"]
+#: the paper's tables in the order their numbers are taken (a cell printed twice: the first)
+PAPER_ORDER = ("appendix_vlstm", "appendix_slstm", "appendix_social_stgcnn", "appendix_dstigcn")
+PAPER_ORDER += ("tp_mhd", "tp_result", "tp_ood")
+
+
+def tolerance(metric: str, paper: float) -> float:
+    """The half-width of the tolerance band around ``paper`` (NaN: the metric has none)."""
+    if metric in ("ADE", "FDE"):
+        return ADE_TOLERANCE * abs(paper)
+    if metric == "mean_abs_dESV":
+        return DESV_TOLERANCE
+    return np.nan
+
+
+def paper_numbers(paper: pd.DataFrame) -> pd.DataFrame:
+    """One paper number per cell and metric (``CELL`` + ``paper``)."""
+    order = {t: i for i, t in enumerate(PAPER_ORDER)}
+    rows = paper[paper["table"].isin(order)].copy()
+    rows["order"] = rows["table"].map(order)
+    rows = rows.sort_values("order", kind="stable").drop_duplicates(CELL)
+    return rows[[*CELL, "paper"]]
+
+
+def cell_spread(values: pd.DataFrame, paper: pd.DataFrame) -> pd.DataFrame:
+    """Per cell and metric of ``SPREAD_METRICS``: seeds, mean, std, min, max, the paper's
+    number, ``agrees`` (paper within mean ± 2 std), ``within_tolerance`` (of the mean),
+    ``spread_exceeds_tolerance`` (std > the tolerance's half-width)."""
+    mine = values[values["metric"].isin(SPREAD_METRICS)]
+    stats = (
+        mine.groupby(CELL, sort=False)["value"]
+        .agg(n_seeds="size", mean="mean", std="std", min="min", max="max")
+        .reset_index()
+    )
+    stats["seeds"] = (
+        mine.groupby(CELL, sort=False)["seed"].agg(lambda s: ",".join(sorted(s, key=int))).values
+    )
+    out = stats.merge(paper_numbers(paper), on=CELL, how="left")
+    band = np.array([tolerance(m, p) for m, p in zip(out["metric"], out["paper"], strict=True)])
+    gap = (out["paper"] - out["mean"]).abs()
+    several = out["n_seeds"] > 1
+    out["agrees"] = (gap <= 2 * out["std"]).where(several & out["paper"].notna())
+    out["tolerance"] = band
+    out["within_tolerance"] = (gap <= band).where(np.isfinite(band))
+    out["spread_exceeds_tolerance"] = (out["std"] > band).where(np.isfinite(band) & several)
+    return out
+
+
+@dataclass(frozen=True)
+class ReadingComparison:
+    """A reading's ``variant`` − ``default`` on ``metric`` (``test/<metric>`` of the reading
+    rows) for ``arch`` and ``loss``; ``expect``: the sign that favours the variant."""
+
+    claim: str
+    arch: str
+    loss: str
+    reading: str
+    default: str
+    variant: str
+    metric: str
+    expect: int = -1
+
+    @property
+    def label(self) -> str:
+        name = {"mean_abs_desv": "mean |ΔESV|", "ade": "ADE"}[self.metric]
+        return (
+            f"{name}: {method_label(self.arch, self.loss)} {self.reading} "
+            f"{self.variant} − {self.default}"
+        )
+
+
+NOISE_COMPARISONS = (
+    *COMPARISONS,
+    *(Comparison("C11", a, "mean_abs_dESV", "cdf", "nll+scale", -1) for a in ARCHS),
+    *(Comparison("C11", a, "SR", "cdf", "nll+scale", 1) for a in ARCHS),
+    *(Comparison("level grid", a, "mean_abs_dESV", "cdf_level", "cdf", -1) for a in ARCHS),
+)
+READING_COMPARISONS = (
+    *(
+        ReadingComparison("pooling", a, "cdf", "pooling", "batch", "scene", m)
+        for a in ARCHS
+        for m in ("mean_abs_desv", "ade")
+    ),
+    *(
+        ReadingComparison("checkpoint", a, loss, "epoch", "best", "last", m)
+        for a in ARCHS
+        for loss in ("nll", "cdf")
+        for m in ("mean_abs_desv", "ade")
+    ),
+)
+TEST_COLUMNS = [
+    "claim",
+    "comparison",
+    "expected",
+    "units",
+    "seeds",
+    "mean_difference",
+    "ci_low",
+    "ci_high",
+    "as_claimed",
+    "opposite",
+    "p_sign",
+    "p_t",
+    "outcome",
+]
+
+
+def reading_differences(rows: pd.DataFrame, c: ReadingComparison) -> pd.Series:
+    """``variant − default`` per (dataset, seed) from reading rows (in-distribution)."""
+    mine = rows[
+        (rows["reading"] == c.reading)
+        & (rows["architecture"] == c.arch)
+        & (rows["loss"] == c.loss)
+        & (rows["setting"] == IN_DIST)
+    ]
+    if mine.empty:
+        return pd.Series(dtype=float)
+    wide = mine.pivot_table(index=["dataset", "seed"], columns="variant", values=c.metric)
+    if not {c.default, c.variant} <= set(wide.columns):
+        return pd.Series(dtype=float)
+    return (wide[c.variant] - wide[c.default]).dropna()
+
+
+def paired_test(claim: str, label: str, expect: int, diff: pd.Series) -> dict:
+    """The ``TEST_COLUMNS`` of one comparison's differences (see module)."""
+    values = diff.to_numpy(float)
+    as_claimed = int((np.sign(values) == expect).sum())
+    opposite = int((np.sign(values) == -expect).sum())
+    low, high = bootstrap_interval(values) if len(values) > 1 else (np.nan, np.nan)
+    p_t = float(ttest_1samp(values, 0.0).pvalue) if len(values) > 2 and values.std() else np.nan
+    outcome = "inconclusive"
+    if np.isfinite(low) and (low > 0 or high < 0):
+        outcome = "supports" if np.sign(values.mean()) == expect else "contradicts"
+    return {
+        "claim": claim,
+        "comparison": label,
+        "expected": "< 0" if expect < 0 else "> 0",
+        "units": len(values),
+        "seeds": diff.index.get_level_values("seed").nunique() if len(values) else 0,
+        "mean_difference": float(values.mean()) if len(values) else np.nan,
+        "ci_low": low,
+        "ci_high": high,
+        "as_claimed": as_claimed,
+        "opposite": opposite,
+        "p_sign": exact_sign_p(as_claimed, as_claimed + opposite),
+        "p_t": p_t,
+        "outcome": outcome,
+    }
+
+
+def paired_tests(values: pd.DataFrame, rows: pd.DataFrame) -> pd.DataFrame:
+    """``TEST_COLUMNS`` per comparison with units (``NOISE_COMPARISONS`` from run values,
+    ``READING_COMPARISONS`` from reading rows)."""
+    out = []
+    for c in NOISE_COMPARISONS:
+        diff = differences(values, c)
+        if len(diff):
+            out.append(paired_test(c.claim, f"{c.arch}: {c.label}", c.expect, diff))
+    for c in READING_COMPARISONS:
+        diff = reading_differences(rows, c)
+        if len(diff):
+            out.append(paired_test(c.claim, c.label, c.expect, diff))
+    return pd.DataFrame(out, columns=TEST_COLUMNS)
+
+
+# --------------------------------------------------------------------------- ensemble
+
+ENSEMBLE_COLUMNS = ["dataset", "architecture", "members", "seeds", "metric", "value"]
+
+
+def moment_match(means: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One Gaussian of the equal mixture of ``means [S, ..., 2]``, ``covs [S, ..., 2, 2]``:
+    the mixture's mean and covariance (mean of Σ + μμᵀ, minus the mean's outer product)."""
+    mean = means.mean(0)
+    second = (covs + means[..., :, None] * means[..., None, :]).mean(0)
+    return mean, second - mean[..., :, None] * mean[..., None, :]
+
+
+def ensemble_metrics(predictions: list[Mapping[str, np.ndarray]]) -> dict[str, float]:
+    """ADE, FDE, ΔESV₁..₃, mean |ΔESV| and NLL (position space) of the moment-matched
+    ensemble of several seeds' ``predictions.npz`` of one cell (the same windows)."""
+    import torch
+
+    from calibration.losses import NLLLoss
+    from calibration.metrics.esv import delta_esv
+
+    first = predictions[0]
+    for p in predictions[1:]:
+        if not (np.array_equal(p["ped_id"], first["ped_id"]) and np.allclose(p["gt"], first["gt"])):
+            raise ValueError("the seeds' predictions do not cover the same windows")
+    mean, cov = moment_match(
+        np.stack([p["pos_mean"] for p in predictions]).astype(np.float64),
+        np.stack([p["pos_cov"] for p in predictions]).astype(np.float64),
+    )
+    gt = first["gt"].astype(np.float64)
+    errors = np.linalg.norm(mean - gt, axis=-1)  # [N, 12]
+    t = {k: torch.as_tensor(v) for k, v in (("mean", mean), ("cov", cov), ("gt", gt))}
+    esv = {k: float(v) for k, v in delta_esv(t["mean"], t["cov"], t["gt"]).items()}
+    lead = (1, *gt.shape[:-1])  # the loss's [B, N, T] with the windows as one batch
+    nll = float(
+        NLLLoss()(
+            t["mean"].reshape(*lead, 2),
+            t["cov"].reshape(*lead, 2, 2),
+            t["gt"].reshape(*lead, 2),
+            torch.ones(lead, dtype=torch.bool),
+        )
+    )
+    return {
+        "ADE": float(errors.mean()),
+        "FDE": float(errors[:, -1].mean()),
+        "dESV1": esv["desv_1"],
+        "dESV2": esv["desv_2"],
+        "dESV3": esv["desv_3"],
+        "mean_abs_dESV": esv["mean_abs_desv"],
+        "nll": nll,
+    }
+
+
+def ensemble_rows(runs: pd.DataFrame, loss: str = "nll") -> pd.DataFrame:
+    """``ENSEMBLE_COLUMNS``: per in-distribution (dataset, architecture) with at least two
+    seeds of ``loss`` whose predictions are on disk, their moment-matched ensemble."""
+    mine = runs[
+        (runs["loss"] == loss)
+        & (runs["split"] == IN_DIST)
+        & runs["side_of"].isna()
+        & runs["predictions"].notna()
+    ]
+    out = []
+    for (dataset, arch), group in mine.groupby(["dataset", "arch"], sort=True):
+        files = [Path(p) for p in group["predictions"] if Path(p).is_file()]
+        if len(files) < 2:
+            continue
+        metrics = ensemble_metrics([dict(np.load(f)) for f in files])
+        seeds = ",".join(sorted(group["seed"], key=int))
+        out += [
+            {
+                "dataset": dataset,
+                "architecture": arch,
+                "members": len(files),
+                "seeds": seeds,
+                "metric": k,
+                "value": v,
+            }
+            for k, v in metrics.items()
+        ]
+    return pd.DataFrame(out, columns=ENSEMBLE_COLUMNS)
+
+
+# --------------------------------------------------------------------------- vs one seed
+
+
+def changed_verdicts(spread: pd.DataFrame, one_seed_report: Path) -> pd.DataFrame:
+    """Per cell and metric that both have: the one-seed report's number (its
+    ``paper_comparison.csv``) beside our mean ± std, and whether its verdict against the
+    paper's tolerance differs from ours (``changed``), and whether that one number lies
+    outside our mean ± 2 std (``outside_2std``)."""
+    path = Path(one_seed_report) / "tables" / "paper_comparison.csv"
+    columns = [*CELL, "one_seed", "mean", "std", "paper", "outside_2std", "changed"]
+    if not path.is_file():
+        return pd.DataFrame(columns=columns)
+    theirs = pd.read_csv(path, comment="#").dropna(subset=["ours"])
+    theirs = theirs.drop_duplicates(CELL)[[*CELL, "ours"]].rename(columns={"ours": "one_seed"})
+    both = spread.merge(theirs, on=CELL, how="inner")
+    both = both[np.isfinite([tolerance(m, 1.0) for m in both["metric"]])]
+    band = np.array([tolerance(m, p) for m, p in zip(both["metric"], both["paper"], strict=True)])
+    then = (both["one_seed"] - both["paper"]).abs() <= band
+    both["outside_2std"] = ((both["one_seed"] - both["mean"]).abs() > 2 * both["std"]).where(
+        both["n_seeds"] > 1
+    )
+    both["changed"] = then != both["within_tolerance"].astype(bool)
+    return both[columns].reset_index(drop=True)
+
+
+# --------------------------------------------------------------------------- markdown
+
+
+def _fmt(mean: float, std: float, n: int, digits: int) -> str:
+    if not np.isfinite(mean):
+        return "--"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}" if n > 1 else f"{mean:.{digits}f}"
+
+
+def noise_markdown(
+    spread: pd.DataFrame, tests: pd.DataFrame, ensemble: pd.DataFrame, changed: pd.DataFrame
+) -> list[str]:
+    """The report's section *Verdicts over seeds*."""
+    out = ["## Verdicts over seeds", ""]
+    if spread.empty:
+        return [*out, "No usable runs."]
+    main = spread[spread["metric"].isin(["ADE", "mean_abs_dESV"])]
+    n_cells = len(main[main["metric"] == "ADE"])
+    agree = main["agrees"].dropna()
+    within = main["within_tolerance"].dropna()
+    noisy = main["spread_exceeds_tolerance"].dropna()
+    out += [
+        f"{n_cells} cells (ADE and mean |ΔESV| each): the paper's number lies within our "
+        f"mean ± 2 std in {int(agree.sum())} of {len(agree)} (cell, metric) pairs; our mean is "
+        f"within the paper's tolerance (ADE ±15 %, mean |ΔESV| ±0.03) in {int(within.sum())} "
+        f"of {len(within)}; in {int(noisy.sum())} of {len(noisy)} the std over seeds alone "
+        "exceeds that tolerance (`tables/noise_cells.csv`).",
+        "",
+        "| dataset | model | seeds | ADE (mean ± std) [m] | paper | mean \\|ΔESV\\| | paper "
+        "| agrees (ADE, \\|ΔESV\\|) | spread > tolerance |",
+        "|---|---|---:|---:|---:|---:|---:|---|---|",
+    ]
+    keys = ["setting", "dataset", "architecture", "loss"]
+    for _, cell in main.groupby(keys, sort=False):
+        by = cell.set_index("metric")
+        if not {"ADE", "mean_abs_dESV"} <= set(by.index):
+            continue
+        a, d = by.loc["ADE"], by.loc["mean_abs_dESV"]
+        yes = {True: "yes", False: "no"}
+        out.append(
+            f"| {a['dataset'].upper()} | {method_label(a['architecture'], a['loss'])} | "
+            f"{a['n_seeds']} | {_fmt(a['mean'], a['std'], a['n_seeds'], 3)} | "
+            f"{a['paper']:.2f} | {_fmt(d['mean'], d['std'], d['n_seeds'], 3)} | "
+            f"{d['paper']:.3f} | {yes.get(a['agrees'], '--')}, {yes.get(d['agrees'], '--')} | "
+            f"{yes.get(a['spread_exceeds_tolerance'], '--')}, "
+            f"{yes.get(d['spread_exceeds_tolerance'], '--')} |"
+        )
+    out += [
+        "",
+        "Paired tests over datasets × seeds (`tables/noise_tests.csv`): the mean difference "
+        "with its bootstrap 95 % interval, the sign test and the paired t-test; the outcome "
+        "follows the interval.",
+        "",
+        "| claim | comparison (expected) | units (seeds) | mean difference [95 % CI] | "
+        "as claimed / opposite | p sign | p t | outcome |",
+        "|---|---|---:|---:|---:|---:|---:|---|",
+    ]
+    for t in tests.itertuples():
+        label = t.comparison.replace("|", "\\|")
+        out.append(
+            f"| {t.claim} | {label} ({t.expected}) | {t.units} ({t.seeds}) | "
+            f"{t.mean_difference:+.3f} [{t.ci_low:+.3f}, {t.ci_high:+.3f}] | {t.as_claimed} / "
+            f"{t.opposite} | {t.p_sign:.3g} | {t.p_t:.3g} | {t.outcome} |"
+        )
+    if not ensemble.empty:
+        wide = ensemble.pivot_table(
+            index=["dataset", "architecture", "members"], columns="metric", values="value"
+        ).reset_index()
+        out += [
+            "",
+            "Deep ensemble (beyond the paper): the NLL seeds of each cell moment-matched into one "
+            "Gaussian per pedestrian and step (`tables/noise_ensemble.csv`).",
+            "",
+            "| dataset | model | members | ADE [m] | mean \\|ΔESV\\| | ΔESV₂ |",
+            "|---|---|---:|---:|---:|---:|",
+        ]
+        out += [
+            f"| {r.dataset.upper()} | {method_label(r.architecture, 'nll')} ensemble | "
+            f"{r.members} | {r.ADE:.3f} | {r.mean_abs_dESV:.3f} | {r.dESV2:+.3f} |"
+            for r in wide.itertuples()
+        ]
+    if not changed.empty:
+        flips = changed[changed["changed"]]
+        outside = changed["outside_2std"].dropna()
+        out += [
+            "",
+            f"Against the one-seed claims run (`tables/noise_changed.csv`): of {len(changed)} "
+            f"(cell, metric) pairs both have, {len(flips)} change their verdict against the "
+            f"paper's tolerance, and the one-seed number lies outside our mean ± 2 std in "
+            f"{int(outside.sum())} of {len(outside)}.",
+        ]
+    return out
