@@ -1,9 +1,10 @@
 """Fit a post-hoc recalibration of a checkpoint on its validation split, then score the test split.
 
-``python -m calibration.recalibrate ckpt=<best.ckpt> method=scale|scale_per_step|isotonic``
-fits the recalibrator (:mod:`calibration.recalibration`) on the checkpoint's validation
-windows, saves it beside the checkpoint (``<stem>.recal-<method>-<split>.json``), logs its
-scales to the checkpoint's MLflow run as params, and scores the test split in a side run of
+``python -m calibration.recalibrate ckpt=<best.ckpt> method=<m>`` (``scale``,
+``scale_per_step``, ``isotonic`` or ``conformal``) fits the recalibrator
+(:mod:`calibration.recalibration`) on the checkpoint's validation windows, saves it beside
+the checkpoint (``<stem>.recal-<method>-<split>.json``), logs its scales to the checkpoint's
+MLflow run as params, and scores the test split in a side run of
 the checkpoint's run (``tracking.side_run``: ``differs`` names the recalibration; tags
 ``recalibration`` and ``base_loss``; files under ``<checkpoint folder>/eval/<what differs>``;
 the cell's own test metrics stay as they are). Everything of ``evaluate`` applies;
@@ -23,7 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 
 import calibration.planning.config  # noqa: F401 - registers planning/default for Hydra
 from calibration.evaluate import run
-from calibration.recalibration import build, load
+from calibration.recalibration import AT_P_COL, build, load
 
 FIT_SPLITS = ("val", "train")
 
@@ -81,8 +82,9 @@ def fit(
 
 
 def method_options(method: str, cfg: DictConfig) -> dict:
-    """The recalibrator's options from ``cfg``: the planner's p_col for ``isotonic``."""
-    return {"p_col": planner_p_col(cfg)} if method == "isotonic" else {}
+    """The recalibrator's options from ``cfg``: the planner's p_col for ``isotonic`` and
+    ``conformal``."""
+    return {"p_col": planner_p_col(cfg)} if method in AT_P_COL else {}
 
 
 def recalibrator_path(

@@ -14,6 +14,10 @@ distance becomes d² / s, so a fit needs only the validation distances ``d² [P,
   probability p_col: the ellipse of confidence 1 − p_col of N(μ, s_t Σ) is the region R_t
   gives confidence 1 − p_col, i.e. s_t = q_t / (−2 ln p_col) with q_t the (1 − p_col)
   quantile of step t's validation d². Its ``transform`` applies these scales.
+- ``conformal``: split conformal prediction (:class:`ConformalRecalibrator`): the same per-step
+  scales, with the finite-sample order statistic ⌈(n + 1)(1 − p_col)⌉ of the n validation
+  distances in place of the empirical quantile, which makes the planner's (1 − p_col) ellipse
+  cover with probability ≥ 1 − p_col for exchangeable windows.
 
 Fitted recalibrators are saved as plain JSON (:meth:`Recalibrator.save`, :func:`load`).
 """
@@ -190,14 +194,62 @@ class IsotonicRecalibrator(Recalibrator):
         return f"isotonic-p{self.p_col:g}"
 
 
+def conformal_rank(n: int, p_col: float) -> int:
+    """The split-conformal order statistic ⌈(n + 1)(1 − p_col)⌉ of ``n`` calibration scores;
+    refuses ``n`` below ⌈1 / p_col⌉ (the rank would pass the largest score)."""
+    if not 0 < p_col < 1:
+        raise ValueError(f"conformal recalibration needs 0 < p_col < 1, got p_col={p_col}.")
+    need = math.ceil(1 / p_col - 1e-12)
+    if n < need:
+        raise ValueError(
+            f"conformal recalibration at p_col={p_col:g} needs at least {need} validation "
+            f"windows per step, got {n}; fit on more (fit_split=train) or raise p_col."
+        )
+    return math.ceil((n + 1) * (1 - p_col) - 1e-9)
+
+
+@dataclass
+class ConformalRecalibrator(Recalibrator):
+    """Split conformal prediction of the planner's region (docs/conformal.md): per step t,
+    s_t = (the ⌈(n+1)(1 − p_col)⌉-th smallest validation d²) / χ²₂'s (1 − p_col) quantile
+    (−2 ln p_col), so the scaled Gaussian's (1 − p_col) ellipse is the conformal region and
+    covers a new exchangeable window's position with probability ≥ 1 − p_col."""
+
+    p_col: float = 0.2
+    method = "conformal"
+
+    def _fit(self, d2: Tensor) -> None:
+        n = d2.shape[0]
+        k = conformal_rank(n, self.p_col)
+        q = d2.sort(dim=0).values[k - 1]  # [T]
+        scales = (q / (-2 * math.log(self.p_col))).clamp(1 / SCALE_BOUND, SCALE_BOUND)
+        self.scales = scales.tolist()
+        self.fit_info |= {"rank": k, "windows_per_step": n}
+        warn_at_bound(
+            self.method, self.scales, [s in (1 / SCALE_BOUND, SCALE_BOUND) for s in self.scales]
+        )
+
+    @property
+    def label(self) -> str:
+        return f"conformal-p{self.p_col:g}"
+
+
 RECALIBRATORS: dict[str, type[Recalibrator]] = {
-    cls.method: cls for cls in (ScaleRecalibrator, PerStepScaleRecalibrator, IsotonicRecalibrator)
+    cls.method: cls
+    for cls in (
+        ScaleRecalibrator,
+        PerStepScaleRecalibrator,
+        IsotonicRecalibrator,
+        ConformalRecalibrator,
+    )
 }
+#: The methods that match the planner's collision probability (option ``p_col``).
+AT_P_COL = ("isotonic", "conformal")
 METHODS = tuple(RECALIBRATORS)
 
 
 def build(method: str, **options) -> Recalibrator:
-    """A fresh recalibrator ``method`` (``scale | scale_per_step | isotonic``)."""
+    """A fresh recalibrator ``method`` (``scale | scale_per_step | isotonic | conformal``)."""
     if method not in RECALIBRATORS:
         raise ValueError(
             f"unknown recalibration {method!r}; choose one of {list(METHODS)} "

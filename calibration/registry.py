@@ -60,6 +60,10 @@ METRICS: tuple[Metric, ...] = (
     *_mean_se("path_length_m", "m", "lower", "path_len", undefined=True),
     *_mean_se("intrusion_ratio_pct", "%", "lower", "intr_ratio"),
     *_mean_se("min_intrusion_m", "m", "higher", "min_intr_dist", undefined=True),
+    # the share of predicted positions inside the planned (1 − p_col) ellipse (target 1 − p_col)
+    Metric("region_coverage", "plan", "share", "none", may_be_undefined=True),
+    Metric("region_checks", "plan", "count", "none", diagnostic=True),
+    Metric("aci_alpha_mean", "plan", "share", "none", may_be_undefined=True, diagnostic=True),
     Metric("episodes", "plan", "count", "none", diagnostic=True),
     *(
         Metric(f"{name}_mean", "plan", "m", direction, diagnostic=True)

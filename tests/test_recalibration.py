@@ -302,3 +302,31 @@ def test_a_split_without_validation_windows_names_the_fix(data_dir):
     assert len(empty) == 0
     with pytest.raises(ValueError, match="val split has no windows.*pass fit_split=train"):
         fit("scale", RawPredictor(ConstantVelocity()), empty, "val")
+
+
+def test_split_conformal_covers_at_least_one_minus_p_col():
+    """Exchangeable windows, covariances 3 × too small: averaged over 300 calibration draws of
+    n = 40, the (1 − p_col) ellipse covers ≥ 1 − p_col (minus a binomial slack) and at most
+    1 − p_col + 1 / (n + 1) (continuous scores), step by step."""
+    p_col, n, trials = 0.2, 40, 300
+    coverage = []
+    for trial in range(trials):
+        gauss, target = synthetic(3.0, n=n, seed=2 * trial)
+        recal = build("conformal", p_col=p_col).fit(gauss, target)
+        fresh, fresh_target = synthetic(3.0, n=200, seed=2 * trial + 1)
+        d2 = recal.transform(fresh).mahalanobis_sq(fresh_target)  # [200, 12]
+        coverage.append((d2 <= -2 * np.log(p_col)).double().mean(0).numpy())
+    coverage = np.mean(coverage, axis=0)  # [12]
+    slack = 3 * np.sqrt(p_col * (1 - p_col) / (trials * 200))  # sd of the mean, many draws
+    assert (coverage >= 1 - p_col - slack).all(), coverage
+    assert (coverage <= 1 - p_col + 1 / (n + 1) + slack).all(), coverage
+    assert build("conformal", p_col=p_col).label == "conformal-p0.2"  # names its files
+
+
+def test_conformal_refuses_too_few_windows_and_bad_p_col():
+    gauss, target = synthetic(1.0, n=4)
+    with pytest.raises(ValueError, match="at least 5 validation windows per step, got 4"):
+        build("conformal", p_col=0.2).fit(gauss, target)
+    for p_col in (0.0, 1.0, 1.5):
+        with pytest.raises(ValueError, match="0 < p_col < 1"):
+            build("conformal", p_col=p_col).fit(gauss, target)

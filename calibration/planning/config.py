@@ -28,6 +28,7 @@ from calibration import FRAME_STEP_S, OBS_LEN, PRED_LEN
 #: protocol → (collision check between frames, episode may run past its window)
 PROTOCOLS: dict[str, tuple[bool, bool]] = {"paper": (False, True), "strict": (True, False)}
 SHORT_HISTORY = ("pad", "skip")
+ONLINE_CALIBRATIONS = ("none", "aci")
 
 
 def metric_prefix(protocol: str) -> str:
@@ -120,6 +121,8 @@ class SimConfig:
     window_frames: int = 40
     window_stride: int = 20
     scene_margin: float = 1.0  # a user's start / goal farther outside the scene gets a note
+    calibration: str = "none"  # none | aci: adaptive conformal level in the loop (aci.py)
+    aci_gamma: float = 0.05  # ACI step size γ per frame (calibration=aci; an episode is ~30-75 frames)
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:
@@ -131,6 +134,13 @@ class SimConfig:
             raise ValueError(
                 f"planning.sim.max_time_s={self.max_time_s} must be > 0 (seconds, e.g. 30)."
             )
+        if self.calibration not in ONLINE_CALIBRATIONS:
+            raise ValueError(
+                f"planning.sim.calibration={self.calibration!r}; choose one of "
+                f"{ONLINE_CALIBRATIONS}."
+            )
+        if self.calibration == "aci" and not 0 < self.aci_gamma < 1:
+            raise ValueError(f"planning.sim.aci_gamma={self.aci_gamma} must be in (0, 1).")
         if self.short_history not in SHORT_HISTORY:
             raise ValueError(
                 f"planning.sim.short_history={self.short_history!r}; choose one of {SHORT_HISTORY}."

@@ -3,7 +3,8 @@
 One outcome per episode (success / collision / timeout / predictor failure, rates summing to
 1); navigation time (seconds, and steps) and path length over successful episodes (mean and
 standard error of the mean); intrusion ratio (%) averaged over all episodes; minimum
-intrusion distance averaged over the episodes that had an intrusion. Keys follow
+intrusion distance averaged over the episodes that had an intrusion; the coverage of the
+planned (1 − p_col) ellipses, pooled over every checked position. Keys follow
 ``<prefix>/<name>``: ``plan/`` under the paper protocol, ``plan_strict/`` under the strict one
 (:func:`calibration.planning.config.metric_prefix`); the names are exactly the ``plan`` group
 of :mod:`calibration.registry`, which describes each (unit, direction, paper column).
@@ -59,6 +60,12 @@ def summarise(episodes: pd.DataFrame, prefix: str = "plan") -> dict[str, float]:
     total = int(episodes["kappa_total"].sum())
     out["kappa_zero_share"] = float(episodes["kappa_zero"].sum() / total) if total else 0.0
     out["freeze_count"] = float(episodes["frozen"].sum())
+    none = pd.Series(math.nan, index=episodes.index)  # tables written before the columns
+    checked = episodes.get("region_checks", none).fillna(0)
+    inside = (episodes.get("region_coverage", none).fillna(0) * checked).sum()
+    out["region_coverage"] = float(inside / checked.sum()) if checked.sum() else math.nan
+    out["region_checks"] = float(checked.sum())
+    out["aci_alpha_mean"] = float(episodes.get("aci_alpha_mean", none).mean())
     crashed = (episodes["error"] != "") & (episodes["outcome"] != "predictor_failure")
     out["errors"] = float(crashed.sum())
     return registry.record("plan", out, prefix)

@@ -26,6 +26,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from calibration.planning.aci import AdaptiveConformal
 from calibration.planning.config import PlannerConfig, SimConfig
 from calibration.planning.geometry import closest_approach, rollout, segment_point_distance
 from calibration.planning.mpc import MPC
@@ -55,7 +56,10 @@ class Episode:
     ``kappa_zero`` of ``kappa_total`` sensed (pedestrian, step) pairs had κ = 0;
     ``start_clearance_m``: distance from the start to the nearest pedestrian at frame 0 (the
     rectangle's edges pass through pedestrians, so a start can already be in contact).
-    ``nav_time_s`` = ``steps`` × dt.
+    ``nav_time_s`` = ``steps`` × dt. ``region_coverage``: the share of the ``region_checks``
+    predicted positions (every pedestrian and predicted step whose frame the episode reached)
+    that fell inside the (1 − p_col) ellipse planned with; ``region_skipped``: those absent at
+    their frame; ``aci_alpha_final`` / ``aci_alpha_mean``: the online level (``aci.py``).
     """
 
     scenario: str
@@ -78,6 +82,11 @@ class Episode:
     median_solve_ms: float = math.nan
     kappa_zero: int = 0
     kappa_total: int = 0
+    region_coverage: float = math.nan
+    region_checks: int = 0
+    region_skipped: int = 0
+    aci_alpha_final: float = math.nan
+    aci_alpha_mean: float = math.nan
     error: str = ""
     path: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     predictions: list = field(default_factory=list)
@@ -170,12 +179,16 @@ def simulate(
     path, step_ms, step_min, plans = [start.copy()], [], [], []
     at_goal = np.linalg.norm(start - goal) < sim_cfg.goal_tolerance
     outcome = "success" if at_goal else "timeout"
+    gamma = sim_cfg.aci_gamma if sim_cfg.calibration == "aci" else 0.0
+    online = AdaptiveConformal(planner_cfg.p_col, gamma, H)
     for step in range(0 if at_goal else step_limit(scenario, planner_cfg, sim_cfg)):
+        online.observe(step, scenario.at(step))  # frame `step` is observed now
         try:
             index, obs, mean, cov = scene_predictions(predictor, scenario, step, sim_cfg, H)
         except PredictorFailure as failure:
             outcome, episode.error = "predictor_failure", f"step {step}: {failure}"
             break
+        cov = online.planned(step, index, mean, cov)
         sensed = _sense(state[:2], obs, planner_cfg, mpc.n_slots)
         mean, cov = mean[sensed], cov[sensed]
         plan = mpc.plan(state, goal, obs[sensed, -1], mean, cov, previous)
@@ -211,6 +224,11 @@ def simulate(
     episode.nav_time_s = len(plans) * planner_cfg.dt
     episode.path_length_m = float(np.linalg.norm(np.diff(trace, axis=0), axis=1).sum())
     episode.goal_distance_m = float(np.linalg.norm(trace[-1] - goal))
+    episode.region_coverage, episode.region_checks = online.coverage, online.checks
+    episode.region_skipped = online.skipped
+    if online.alphas:
+        episode.aci_alpha_final = float(online.alphas[-1])
+        episode.aci_alpha_mean = float(np.mean(online.alphas))
     if plans:
         episode.intrusion_ratio = float(intruding.mean())
         if np.any(~np.isnan(minima)):

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from calibration.config import compose_config
 from calibration.reporting.claim_stats import claim_statistics
 from calibration.reporting.figures import write_figures
 from calibration.reporting.history import val_history
@@ -30,6 +31,7 @@ from calibration.reporting.readings import (
 )
 from calibration.reporting.readme import check_claims, render_readme
 from calibration.reporting.runs import load_runs
+from calibration.reporting.shift import part_speeds, shift_markdown, speed_calibration
 from calibration.reporting.tables import (
     TABLES,
     MissingCellsError,
@@ -100,8 +102,10 @@ def scoped_tables(scope: Mapping) -> dict:
     return out
 
 
-def noise_section(values, runs, rows, paper, scope: Mapping) -> tuple[list[str], dict]:
-    """The README's *Verdicts over seeds* and its tables (:mod:`calibration.reporting.noise`)."""
+def noise_section(values, runs, rows, paper, cfg: Mapping) -> tuple[list[str], dict]:
+    """The README's *Verdicts over seeds* and its tables (:mod:`calibration.reporting.noise`,
+    :mod:`calibration.reporting.shift` where the data is on this machine)."""
+    scope = dict(cfg.get("report") or {})
     spread = cell_spread(values, paper)
     tests = paired_tests(values, rows)
     ensemble = ensemble_rows(runs)
@@ -116,7 +120,20 @@ def noise_section(values, runs, rows, paper, scope: Mapping) -> tuple[list[str],
         "noise_ensemble": ensemble,
         "noise_changed": changed,
     }
-    return noise_markdown(spread, tests, ensemble, changed), files
+    lines = noise_markdown(spread, tests, ensemble, changed)
+    data_dir = Path(str(cfg["paths"]["data_dir"]))
+    if (data_dir / "all_data").is_dir():
+        datasets = tuple(sorted(set(runs["dataset"]) & {"eth", "hotel", "zara", "univ"}))
+        cell = compose_config("train", ["split=in_distribution"])
+        split = {"cut": cell.split.cut, "val_share": cell.split.val_share}
+        split["min_peds"] = cell.windows.min_peds
+        speeds = part_speeds(data_dir, datasets, split)
+        calibration = speed_calibration(runs[runs["split"] == "in_distribution"], speeds)
+        files |= {"noise_speeds": speeds, "noise_speed_calibration": calibration}
+        lines += shift_markdown(speeds, calibration)
+    else:
+        lines += ["", f"(The split's shift is not measured: no ETH/UCY data at {data_dir}.)"]
+    return lines, files
 
 
 def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
@@ -184,7 +201,7 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
         paths.append(write_text(out / "tables" / f"{name}.csv", frame.to_csv(index=False), prov))
     verdicts = None
     if values.groupby(["setting", "dataset", "architecture", "loss"])["seed"].nunique().max() > 1:
-        verdicts, noise_files = noise_section(values, runset.runs, rows, paper, scope)
+        verdicts, noise_files = noise_section(values, runset.runs, rows, paper, cfg)
         for name, frame in noise_files.items():
             paths.append(
                 write_text(out / "tables" / f"{name}.csv", frame.to_csv(index=False), prov)

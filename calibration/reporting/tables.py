@@ -45,9 +45,10 @@ LOSS_SUFFIX = {
     "nll+scale": " + scaling",
     "nll+scale_per_step": " + per-step scaling",
     "nll+isotonic": " + isotonic",
+    "nll+conformal": " + conformal",
 }
 #: Beyond the paper: NLL recalibrated after training (no training) and the level-grid CDF loss.
-RECALIBRATION_LOSSES = ("nll", "nll+scale", "nll+isotonic", "cdf", "cdf_level")
+RECALIBRATION_LOSSES = ("nll", "nll+scale", "nll+isotonic", "nll+conformal", "cdf", "cdf_level")
 #: Table III's rows (either protocol): NLL, NLL + scaling (beyond the paper), CDF.
 TABLE3_METHODS = tuple((a, loss) for a in ARCHS for loss in ("nll", "nll+scale", "cdf"))
 DATASET_LABEL = {"eth": "ETH", "hotel": "HOTEL", "zara": "ZARA", "univ": "UNIV", "ave": "AVE"}

@@ -5,5 +5,5 @@
 # the cell, while last.ckpt is still on the machine.
 study:
   plan: true
-  recalibrations: [scale]
+  recalibrations: [scale, conformal]
   readings: true

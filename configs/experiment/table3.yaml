@@ -2,11 +2,11 @@
 # Table III (tp_result): the four architectures × NLL / CDF × four datasets, in-distribution,
 # each model then planned with the uncertainty-aware MPC on the dataset's scenarios, under the
 # paper and the strict protocol (study.protocols). Beyond the paper (table tp_recal): the NLL
-# cells recalibrated after training (scale, isotonic; no training; side runs of the cell's run)
+# cells recalibrated after training (scale, isotonic, conformal; no training; side runs of the cell's run)
 # and the CDF loss on the confidence-level grid (cdf_level).
 study:
   plan: true
-  recalibrations: [scale, isotonic]
+  recalibrations: [scale, isotonic, conformal]
 hydra:
   sweeper:
     params:

@@ -1,0 +1,143 @@
+"""What a split does to a dataset: how fast its pedestrians walk in each part, and how a
+model's calibration on the test part depends on walking faster than anyone in training.
+
+- :func:`part_speeds`: per dataset and part (train / val / test of the in-distribution cut),
+  the windows, pedestrian tracks and their observed speed (mean step over the 8 observed
+  frames, metres per frame): mean, median, 95th percentile, share below 0.1 m (standing).
+- :func:`speed_calibration`: per counted run with predictions, ΔESV₂ and mean |ΔESV| of its
+  test pedestrians observed at most as fast as the training part's 95th percentile
+  (``seen``) and faster (``faster``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+SLOW_M = 0.1  # a mean step below this: standing or shuffling
+SPEED_COLUMNS = ["dataset", "part", "windows", "tracks", "mean_m", "median_m", "p95_m", "slow"]
+CALIBRATION_COLUMNS = ["dataset", "architecture", "loss", "seed", "group", "tracks"]
+CALIBRATION_COLUMNS += ["dESV2", "mean_abs_dESV"]
+
+
+def observed_speed(obs: np.ndarray) -> np.ndarray:
+    """Mean step length [m per frame] of each track's observed frames ``obs [P, 8, 2]``."""
+    return np.linalg.norm(np.diff(obs, axis=1), axis=-1).mean(1)
+
+
+def part_speeds(data_dir: str | Path, datasets: tuple[str, ...], split: dict) -> pd.DataFrame:
+    """``SPEED_COLUMNS`` for each dataset's parts under the in-distribution ``split``
+    (``cut``, ``val_share``, ``min_peds``)."""
+    from calibration import OBS_LEN
+    from calibration.data.splits import build_split
+
+    rows = []
+    for dataset in datasets:
+        parts = build_split(data_dir, dataset, "in_distribution", **split)
+        for part, scenes in parts.items():
+            speed = observed_speed(scenes.positions[:, :OBS_LEN])
+            rows.append(
+                {
+                    "dataset": dataset,
+                    "part": part,
+                    "windows": len(scenes),
+                    "tracks": len(speed),
+                    "mean_m": float(speed.mean()) if len(speed) else np.nan,
+                    "median_m": float(np.median(speed)) if len(speed) else np.nan,
+                    "p95_m": float(np.percentile(speed, 95)) if len(speed) else np.nan,
+                    "slow": float((speed < SLOW_M).mean()) if len(speed) else np.nan,
+                }
+            )
+    return pd.DataFrame(rows, columns=SPEED_COLUMNS)
+
+
+def speed_calibration(runs: pd.DataFrame, speeds: pd.DataFrame) -> pd.DataFrame:
+    """``CALIBRATION_COLUMNS``: each in-distribution training run's test pedestrians split at
+    its dataset's training 95th percentile of observed speed (groups ``seen`` / ``faster``;
+    a group of fewer than 20 tracks is left out)."""
+    import torch
+
+    from calibration.metrics.esv import delta_esv
+
+    limit = speeds[speeds["part"] == "train"].set_index("dataset")["p95_m"]
+    mine = runs[
+        runs["side_of"].isna() & runs["predictions"].notna() & runs["dataset"].isin(limit.index)
+    ]
+    out = []
+    for run in mine.itertuples():
+        path = Path(run.predictions)
+        if not path.is_file():
+            continue
+        p = np.load(path)
+        fast = observed_speed(p["obs"]) > limit[run.dataset]
+        for group, chosen in (("seen", ~fast), ("faster", fast)):
+            if chosen.sum() < 20:
+                continue
+            t = [
+                torch.as_tensor(p[k][chosen], dtype=torch.float64)
+                for k in ("pos_mean", "pos_cov", "gt")
+            ]
+            esv = delta_esv(*t)
+            out.append(
+                {
+                    "dataset": run.dataset,
+                    "architecture": run.arch,
+                    "loss": run.loss,
+                    "seed": run.seed,
+                    "group": group,
+                    "tracks": int(chosen.sum()),
+                    "dESV2": float(esv["desv_2"]),
+                    "mean_abs_dESV": float(esv["mean_abs_desv"]),
+                }
+            )
+    return pd.DataFrame(out, columns=CALIBRATION_COLUMNS)
+
+
+def shift_markdown(speeds: pd.DataFrame, calibration: pd.DataFrame) -> list[str]:
+    """The report's lines on the temporal cut's shift."""
+    if speeds.empty:
+        return []
+    out = [
+        "",
+        "### Disagreement that no seed explains: the temporal cut's shift",
+        "",
+        "How fast pedestrians walk in each part of the in-distribution cut (observed mean step "
+        f"[m per frame]; slow: below {SLOW_M} m; `tables/noise_speeds.csv`):",
+        "",
+        "| dataset | part | windows | tracks | mean | median | 95th pct. | slow |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    out += [
+        f"| {r.dataset.upper()} | {r.part} | {r.windows} | {r.tracks} | {r.mean_m:.3f} | "
+        f"{r.median_m:.3f} | {r.p95_m:.3f} | {r.slow:.0%} |"
+        for r in speeds.itertuples()
+    ]
+    if not calibration.empty:
+        summary = (
+            calibration.groupby(["dataset", "architecture", "loss", "group"])
+            .agg(
+                seeds=("seed", "nunique"),
+                tracks=("tracks", "mean"),
+                desv2=("dESV2", "mean"),
+                desv2_std=("dESV2", "std"),
+                mad=("mean_abs_dESV", "mean"),
+            )
+            .reset_index()
+        )
+        out += [
+            "",
+            "Calibration of the test pedestrians observed at most as fast as the training "
+            "part's 95th percentile (*seen*) and faster (*faster*), mean ± std over seeds "
+            "(`tables/noise_speed_calibration.csv`):",
+            "",
+            "| dataset | model | loss | group | seeds | tracks | ΔESV₂ | mean \\|ΔESV\\| |",
+            "|---|---|---|---|---:|---:|---:|---:|",
+        ]
+        out += [
+            f"| {r.dataset.upper()} | {r.architecture} | {r.loss} | {r.group} | {r.seeds} | "
+            f"{r.tracks:.0f} | {r.desv2:+.3f} ± {np.nan_to_num(r.desv2_std):.3f} | {r.mad:.3f} |"
+            for r in summary.itertuples()
+        ]
+    return out
