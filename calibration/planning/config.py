@@ -122,7 +122,7 @@ class SimConfig:
     window_stride: int = 20
     scene_margin: float = 1.0  # a user's start / goal farther outside the scene gets a note
     calibration: str = "none"  # none | aci: adaptive conformal level in the loop (aci.py)
-    aci_gamma: float = 0.05  # ACI step size γ per frame (calibration=aci; an episode is ~30-75 frames)
+    aci_gamma: float = 0.05  # ACI step size per frame (calibration=aci; episodes: 30-75 frames)
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:
