@@ -124,17 +124,28 @@ def record(summary: dict[str, float], out_dir: Path, tracking_uri: str, run_id: 
     log_to_run(tracking_uri, run_id, {}, tags=tags)
 
 
+def online_differs(cfg: DictConfig) -> dict[str, str]:
+    """``{"online": <method>}`` when the planner calibrates in its loop
+    (``planning.sim.calibration``), else empty."""
+    method = OmegaConf.select(cfg, "planning.sim.calibration", default="none")
+    return {} if method == "none" else {"online": method}
+
+
 def recalibrated(cfg: DictConfig, spec, out_dir: Path) -> tuple:
     """``(spec, differs, out_dir)``: with ``cfg.recalibration``, the checkpoint's ``spec``
-    with its recalibrated covariances, the side run's ``differs`` and its folder beside the
-    checkpoint; else unchanged and ``{}``."""
+    with its recalibrated covariances; with an online calibration (``online_differs``) of a
+    checkpoint, the same spec; then the side run's ``differs`` and its folder beside the
+    checkpoint. Else unchanged and ``{}``."""
     from calibration.evaluate import side_folder
     from calibration.recalibrate import planning_spec, recalibration_differs
 
     differs = recalibration_differs(cfg)
+    if differs:
+        spec = planning_spec(cfg, spec)  # refuses a predictor that is no checkpoint
+    if spec.kind == "checkpoint":
+        differs |= online_differs(cfg)
     if not differs:
         return spec, {}, out_dir
-    spec = planning_spec(cfg, spec)  # refuses a predictor that is no checkpoint
     folder = Path(spec.checkpoint).parent / "eval" / side_folder(differs) / out_dir.name
     return spec, differs, folder
 

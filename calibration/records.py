@@ -8,9 +8,9 @@
 - ``files-<digest>/``: ``history.json.gz`` (every metric's history: step, timestamp, value)
   and the cell's files as they lie under its checkpoint folder (``best.ckpt`` without the
   optimiser state, ``eval/predictions.npz``, ``plan/episodes.csv``, the recalibration fits,
-  ...); no rollout figures and no ``last.ckpt`` (too large to commit; ``calibration.plan``
-  redraws the figures). ``<digest>`` hashes the files, so a record whose files do not change
-  keeps its folder.
+  ...); no rollout figures, no ``last.ckpt`` and no predictions of side evaluations other than
+  recalibrations (too large to commit; ``calibration.plan`` redraws the figures).
+  ``<digest>`` hashes the files, so a record whose files do not change keeps its folder.
 
 Writes are atomic under a per-cell lock: the files go into a new ``files-<digest>`` folder
 (each file renamed into place), ``record.json`` is renamed onto the old one last, and only
@@ -165,7 +165,8 @@ def _run_files(run, root: Path, primary: bool) -> dict[str, str]:
             continue
         folder = Path(tags[tag]).parent if tag == "predictions" else Path(tags[tag])
         for path in sorted(folder.glob("*")) if folder.is_dir() else ():
-            if path.name != "predictions.npz" or primary:  # the figures read the cell's own
+            # the figures read the cell's own predictions, the coverage table a recalibration's
+            if path.name != "predictions.npz" or primary or tags.get("recalibration"):
                 add(path, artifact_dir)
     if tags.get("recalibration_file"):
         add(Path(tags["recalibration_file"]), "")

@@ -61,7 +61,7 @@ METRICS: tuple[Metric, ...] = (
     *_mean_se("intrusion_ratio_pct", "%", "lower", "intr_ratio"),
     *_mean_se("min_intrusion_m", "m", "higher", "min_intr_dist", undefined=True),
     # the share of predicted positions inside the planned (1 − p_col) ellipse (target 1 − p_col)
-    Metric("region_coverage", "plan", "share", "none", may_be_undefined=True),
+    Metric("region_coverage", "plan", "share", "none", may_be_undefined=True, paper="coverage"),
     Metric("region_checks", "plan", "count", "none", diagnostic=True),
     Metric("aci_alpha_mean", "plan", "share", "none", may_be_undefined=True, diagnostic=True),
     Metric("episodes", "plan", "count", "none", diagnostic=True),

@@ -129,8 +129,8 @@ def run_cell(cfg: DictConfig) -> str:
 
     if run is not None and done(run):
         say(f"skip {cell}: finished in run {run.info.run_id}")
-        recalibrated_rows(cfg, run.data.tags["ckpt_best"])
-        write_record(cfg, uri, client.get_run(run.info.run_id), only_if_missing=True)
+        added = posthoc_rows(cfg, run.data.tags["ckpt_best"])
+        write_record(cfg, uri, client.get_run(run.info.run_id), only_if_missing=not added)
         return run.info.run_id
     if run is not None and run.data.tags.get("failure", "").startswith("diverged"):
         raise ValueError(
@@ -168,7 +168,7 @@ def run_cell(cfg: DictConfig) -> str:
             plan_checkpoint(cfg, tags["ckpt_best"], cfg.data.name, protocol)
     client.set_tag(run_id, "cell_complete", "true")
     client.update_run(run_id, status="FINISHED")
-    recalibrated_rows(cfg, tags["ckpt_best"])
+    posthoc_rows(cfg, tags["ckpt_best"])
     if cfg.study.readings:
         side_readings(cfg, uri, run_id)
     spent = float(client.get_run(run_id).data.tags.get("cell_wall_s", 0))  # earlier tries
@@ -208,20 +208,20 @@ def write_record(cfg: DictConfig, uri: str, run, only_if_missing: bool = False) 
 
 
 def row_protocols(cfg: DictConfig, row: str) -> list[str]:
-    """The protocols a table row (a loss, or ``<loss>+<recalibration>``) is planned under:
-    ``study.protocols`` for Table III's rows, ``study.beyond_protocols`` for the rest (only the
-    paper-protocol table ``tp_recal`` reads them)."""
-    from calibration.reporting.tables import TABLE3_METHODS
+    """The protocols a table row (a loss, or ``<loss>+<recalibration or online>``) is planned
+    under: ``study.protocols`` for the rows of the tables with both (Table III, ``tp_online``),
+    ``study.beyond_protocols`` for the rest (only the paper-protocol ``tp_recal`` reads them)."""
+    from calibration.reporting.tables import BOTH_PROTOCOL_ROWS
 
-    in_table3 = row in {loss for _, loss in TABLE3_METHODS}
-    return list(cfg.study.protocols if in_table3 else cfg.study.beyond_protocols)
+    return list(cfg.study.protocols if row in BOTH_PROTOCOL_ROWS else cfg.study.beyond_protocols)
 
 
-def recalibrated_rows(cfg: DictConfig, ckpt: str) -> None:
-    """The cell's post-hoc rows: each of ``study.recalibrations`` (for cells whose loss is in
-    ``study.recalibrate_losses``) scored, and planned (``study.plan``) under its protocols
-    (:func:`row_protocols`), in one side run of
-    the cell's run (``tracking.side_run``, which planning joins), tagged ``cell_complete``."""
+def posthoc_rows(cfg: DictConfig, ckpt: str) -> bool:
+    """The cell's post-hoc rows, each in one side run of the cell's run (``tracking.side_run``,
+    which planning joins), tagged ``cell_complete``: each of ``study.recalibrations`` (cells
+    whose loss is in ``study.recalibrate_losses``) scored and planned (``study.plan``), and each
+    of ``study.online`` (cells of ``study.online_losses``; ``planning.sim.calibration``)
+    planned, under its protocols (:func:`row_protocols`). Returns whether it added a row."""
     import mlflow
 
     from calibration.evaluate import evaluate
@@ -230,27 +230,41 @@ def recalibrated_rows(cfg: DictConfig, ckpt: str) -> None:
     from calibration.recalibrate import recalibration_differs
     from calibration.tracking import find_side_run
 
-    if cfg.loss.name not in cfg.study.recalibrate_losses:
-        return
+    loss = cfg.loss.name
+    rows = [("recalibration", m) for m in cfg.study.recalibrations] * (
+        loss in cfg.study.recalibrate_losses
+    )
+    rows += [("online", m) for m in cfg.study.online] * (
+        cfg.study.plan and loss in cfg.study.online_losses
+    )
+    if not rows:
+        return False
     tracking = read_tracking(ckpt)
     uri = prepare_tracking_uri(tracking.get("tracking_uri") or cfg.paths.tracking_uri)
     client = mlflow.MlflowClient(tracking_uri=uri)
-    for method in cfg.study.recalibrations:
-        eval_cfg = evaluation_config(cfg, ckpt)
-        eval_cfg.recalibration = method
-        differs = recalibration_differs(eval_cfg)
+    added = False
+    for kind, method in rows:
+        plan_cfg, eval_cfg = cfg.copy(), evaluation_config(cfg, ckpt)
+        if kind == "recalibration":
+            eval_cfg.recalibration = method
+            differs = recalibration_differs(eval_cfg)
+            with open_dict(plan_cfg):
+                plan_cfg.recalibration = method
+        else:
+            differs = {"online": method}
+            OmegaConf.update(plan_cfg, "planning.sim.calibration", method)
         side = find_side_run(uri, tracking["run_id"], differs)
         if side is not None and client.get_run(side).data.tags.get("cell_complete") == "true":
             continue
-        say(f"recalibration {method} of {ckpt}")
-        if side is None or "test/mean_abs_desv" not in client.get_run(side).data.metrics:
+        say(f"{kind} {method} of {ckpt}")
+        scored = side is not None and "test/mean_abs_desv" in client.get_run(side).data.metrics
+        if kind == "recalibration" and not scored:
             evaluate(eval_cfg)
-        plan_cfg = cfg.copy()
-        with open_dict(plan_cfg):
-            plan_cfg.recalibration = method
-        for protocol in row_protocols(cfg, f"{cfg.loss.name}+{method}") if cfg.study.plan else ():
+        for protocol in row_protocols(cfg, f"{loss}+{method}") if cfg.study.plan else ():
             plan_checkpoint(plan_cfg, ckpt, cfg.data.name, protocol)
         client.set_tag(find_side_run(uri, tracking["run_id"], differs), "cell_complete", "true")
+        added = True
+    return added
 
 
 @hydra.main(config_path="../configs", config_name="study", version_base="1.3")

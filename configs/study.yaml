@@ -18,6 +18,8 @@ study:
   eval_batch_size: 64
   recalibrations: []          # post-hoc rows of a cell, e.g. [scale, isotonic] (side runs, no training)
   recalibrate_losses: [nll]   # the losses whose cells get those rows
+  online: []                  # rows planned with an online calibration in the loop, e.g. [aci]
+  online_losses: [nll, cdf]   # the losses whose cells get those rows
   readings: false             # the readings' side evaluations (last.ckpt, dropout) in the cell
   keep_going: true            # a failed cell is reported, the sweep goes on
 

@@ -84,7 +84,7 @@ class AdaptiveConformal:
         predictions that targeted it, then update α once."""
         ages = step - self._steps
         slots = np.flatnonzero((ages >= 1) & (ages <= self.horizon))
-        if len(slots):
+        if len(slots) and len(positions):  # an empty scene has nothing to check
             index = self._index[slots]  # [m, cap]
             used = index >= 0
             seen = positions[np.where(used, index, 0)]  # [m, cap, 2]

@@ -10,7 +10,9 @@ from pathlib import Path
 import pandas as pd
 
 from calibration.config import compose_config
+from calibration.planning.config import PlannerConfig
 from calibration.reporting.claim_stats import claim_statistics
+from calibration.reporting.coverage import coverage_markdown, region_coverage
 from calibration.reporting.figures import write_figures
 from calibration.reporting.history import val_history
 from calibration.reporting.noise import (
@@ -197,6 +199,9 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     rows = reading_rows(runset.runs, records, dict(cfg["profile"]), paper)
     summary_rows = reading_summary(rows)
     gap = gaps(comparison, _budgets(runset.runs), rows)
+    p_col = PlannerConfig.p_col
+    coverage = region_coverage(runset.runs, p_col)
+    paths.append(write_text(out / "tables" / "coverage.csv", coverage.to_csv(index=False), prov))
     for name, frame in (("readings", rows), ("readings_summary", summary_rows), ("gaps", gap)):
         paths.append(write_text(out / "tables" / f"{name}.csv", frame.to_csv(index=False), prov))
     verdicts = None
@@ -217,7 +222,7 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
         summary,
         c2,
         per_dataset,
-        readings_markdown(rows, summary_rows, gap),
+        readings_markdown(rows, summary_rows, gap) + coverage_markdown(coverage, p_col),
         verdicts,
         specs,
     )

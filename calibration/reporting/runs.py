@@ -192,10 +192,25 @@ def _text(value) -> str | None:
     return value if isinstance(value, str) else None
 
 
+#: What a post-hoc row's side run may change, in the order its loss label names them.
+POSTHOC_KEYS = ("recalibration", "online")
+
+
+def posthoc_suffix(row) -> str | None:
+    """``<recalibration>[+<online>]`` of a post-hoc side run (its changes: a recalibration, an
+    online calibration in the planner's loop, or both), else None."""
+    differs = _text(row.get("differs"))
+    if not _text(row.get("side_of")) or not differs:
+        return None
+    changes = dict(part.split("=", 1) for part in differs.split(", ") if "=" in part)
+    if not changes or not set(changes) <= set(POSTHOC_KEYS):
+        return None
+    return "+".join(changes[k] for k in POSTHOC_KEYS if k in changes)
+
+
 def _posthoc(row) -> bool:
-    """Whether the row is a recalibration side run (its only change: ``recalibration``)."""
-    method = _text(row.get("recalibration"))
-    return bool(_text(row.get("side_of"))) and row.get("differs") == f"recalibration={method}"
+    """Whether the row is a post-hoc side run (:func:`posthoc_suffix`)."""
+    return posthoc_suffix(row) is not None
 
 
 def _reasons(row, cells: DefaultCells, counted: frozenset[str] = frozenset()) -> list[str]:
@@ -241,7 +256,7 @@ def select_runs(records: pd.DataFrame, cells: DefaultCells) -> tuple[pd.DataFram
     posthoc = [i for i in records.index if _posthoc(records.loc[i])]
     for i in posthoc:
         reasons[i] = _reasons(records.loc[i], cells, frozenset(counted))
-        records.at[i, "loss"] = f"{records.at[i, 'loss']}+{records.at[i, 'recalibration']}"
+        records.at[i, "loss"] = f"{records.at[i, 'loss']}+{posthoc_suffix(records.loc[i])}"
     _newest(records, reasons, posthoc)
     bad = [i for i in records.index if reasons[i]]
     excluded = pd.DataFrame(

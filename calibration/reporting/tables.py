@@ -46,11 +46,19 @@ LOSS_SUFFIX = {
     "nll+scale_per_step": " + per-step scaling",
     "nll+isotonic": " + isotonic",
     "nll+conformal": " + conformal",
+    "nll+aci": " + ACI",
+    "cdf+aci": "* + ACI",
 }
 #: Beyond the paper: NLL recalibrated after training (no training) and the level-grid CDF loss.
 RECALIBRATION_LOSSES = ("nll", "nll+scale", "nll+isotonic", "nll+conformal", "cdf", "cdf_level")
+#: The rows planned with the adaptive conformal level in the loop (no training, no scoring).
+ONLINE_LOSSES = ("nll+aci", "cdf+aci")
+#: Calibration in training, after it and in the planner's loop, side by side (both protocols).
+ONLINE_METHODS = ("nll", "nll+scale", "nll+conformal", "nll+aci", "cdf", "cdf+aci")
 #: Table III's rows (either protocol): NLL, NLL + scaling (beyond the paper), CDF.
 TABLE3_METHODS = tuple((a, loss) for a in ARCHS for loss in ("nll", "nll+scale", "cdf"))
+#: The rows the study plans under both protocols (Table III's and ``tp_online``'s).
+BOTH_PROTOCOL_ROWS = frozenset(loss for _, loss in TABLE3_METHODS) | set(ONLINE_METHODS)
 DATASET_LABEL = {"eth": "ETH", "hotel": "HOTEL", "zara": "ZARA", "univ": "UNIV", "ave": "AVE"}
 SETTING_LABEL = {IN_DIST: "In-distribution", LOO: "Leave-one-out"}
 MISSING = "--"
@@ -104,6 +112,9 @@ COLUMNS = {
             "higher",
             pm="min_intr_dist_pm",
         ),
+        # beyond the paper: the share of predicted positions inside the planned region; its
+        # target is 1 − p_col, so no value is "best" (none bold)
+        Column("coverage", "Cov.", "coverage", "none", 3),
     )
 }
 COLUMNS |= {
@@ -185,6 +196,18 @@ TABLES = {
             "Calibration in training vs after training (beyond the paper)",
             tuple((a, loss) for a in ARCHS for loss in RECALIBRATION_LOSSES),
             ("mean_abs_dESV", "ADE", "SR", "CR"),
+            in_paper=False,
+        ),
+        TableSpec(
+            "tp_online",
+            "Calibration in training, after training and in the planner's loop (beyond the "
+            "paper; protocol paper, the strict protocol's numbers in the CSV)",
+            tuple((a, loss) for a in ARCHS for loss in ONLINE_METHODS),
+            ("SR", "CR", "TR", "coverage", "nav_time_mean", "intr_ratio_mean"),
+            extra=tuple(
+                f"strict_{m}"
+                for m in ("SR", "CR", "TR", "coverage", "nav_time_mean", "intr_ratio_mean")
+            ),
             in_paper=False,
         ),
         TableSpec(
@@ -397,7 +420,8 @@ def _display(cells: pd.DataFrame, spec: TableSpec, latex: bool) -> tuple[pd.Data
             budget = flag if (setting, dataset, arch, loss) in budgeted else ""
             row_text.append(shown + spread + budget)
             value = float(shown)  # ties as printed, like the paper's bold
-            row_score.append({"lower": value, "higher": -value, "zero": abs(value)}[col.better])
+            score_of = {"lower": value, "higher": -value, "zero": abs(value), "none": math.nan}
+            row_score.append(score_of[col.better])
         text.append(row_text)
         score.append(row_score)
     # Best of each group (same dataset and architecture, one row per loss), on printed values.

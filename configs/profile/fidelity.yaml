@@ -31,5 +31,8 @@ reproduce:
       - [experiment=fidelity, model=slstm, loss=mhd, "data=eth,hotel"]
     - # the pooling reading: the CDF loss pooled per scene (not planned)
       - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=cdf, "data=eth,hotel", loss.pooling=scene]
+    - # calibration under shift (no training: rows added to the paper cells' checkpoints):
+      # NLL + conformal, NLL + ACI and CDF + ACI, planned under both protocols
+      - [experiment=fidelity, "study.recalibrations=[scale,conformal]", "study.online=[aci]", "model=dstigcn,social_stgcnn,slstm,vlstm", "loss=cdf,nll", "data=eth,hotel"]
     - # our variant: the CDF loss on the confidence-level grid
       - [experiment=fidelity, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=cdf_level, "data=eth,hotel"]

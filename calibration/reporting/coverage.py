@@ -1,0 +1,78 @@
+"""The coverage of the planner's region on the test windows, per dataset, row and step.
+
+For every counted run with predictions (the cells and their post-hoc recalibrations), the
+share of test positions inside the (1 − p_col) ellipse of its position Gaussians — the region
+the planner keeps away from, and the one split conformal guarantees — per predicted step,
+pooled over architectures and seeds, with a Clopper–Pearson 95 % interval (binomial over
+the pooled points; windows overlap, so the interval is narrower than the points' dependence
+warrants: see docs/conformal.md).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.stats import beta
+
+COLUMNS = ["dataset", "loss", "step", "runs", "points", "covered", "coverage", "low", "high"]
+
+
+def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """The exact binomial interval of ``k`` successes in ``n``."""
+    tail = (1 - level) / 2
+    low = beta.ppf(tail, k, n - k + 1) if k > 0 else 0.0
+    high = beta.ppf(1 - tail, k + 1, n - k) if k < n else 1.0
+    return float(low), float(high)
+
+
+def region_coverage(runs: pd.DataFrame, p_col: float) -> pd.DataFrame:
+    """``COLUMNS``: per (dataset, loss row, step 1..12) of the in-distribution runs."""
+    radius = -2 * math.log(p_col)
+    counts: dict[tuple, list[int]] = {}
+    mine = runs[(runs["split"] == "in_distribution") & runs["predictions"].notna()]
+    for run in mine.itertuples():
+        path = Path(run.predictions)
+        if not path.is_file():
+            continue
+        p = np.load(path)
+        d = p["gt"].astype(np.float64) - p["pos_mean"]  # [N, T, 2]
+        d2 = np.einsum("nti,ntij,ntj->nt", d, np.linalg.inv(p["pos_cov"].astype(np.float64)), d)
+        inside = (d2 <= radius).sum(0)  # [T]
+        for t in range(d2.shape[1]):
+            cell = counts.setdefault((run.dataset, run.loss, t + 1), [0, 0, 0])
+            cell[0] += 1
+            cell[1] += d2.shape[0]
+            cell[2] += int(inside[t])
+    rows = []
+    for (dataset, loss, step), (n_runs, n, k) in sorted(counts.items()):
+        rows.append([dataset, loss, step, n_runs, n, k, k / n, *clopper_pearson(k, n)])
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def coverage_markdown(table: pd.DataFrame, p_col: float) -> list[str]:
+    """Per dataset and row: the pooled coverage over steps with its interval, and its range
+    over the 12 steps."""
+    if table.empty:
+        return []
+    out = [
+        "",
+        f"### Coverage of the planner's region (1 − p_col = {1 - p_col:g}) on the test windows",
+        "",
+        "Pooled over architectures, seeds and steps; per-step values with their Clopper–Pearson "
+        "95 % intervals in `tables/coverage.csv` (split conformal guarantees ≥ "
+        f"{1 - p_col:g} for exchangeable windows; docs/conformal.md says where ETH/UCY is not).",
+        "",
+        "| dataset | row | runs | points | coverage [95 % CI] | steps: min – max |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for (dataset, loss), g in table.groupby(["dataset", "loss"], sort=True):
+        n, k = int(g["points"].sum()), int(g["covered"].sum())
+        low, high = clopper_pearson(k, n)
+        out.append(
+            f"| {dataset.upper()} | {loss} | {int(g['runs'].max())} | {n} | {k / n:.3f} "
+            f"[{low:.3f}, {high:.3f}] | {g['coverage'].min():.3f} – {g['coverage'].max():.3f} |"
+        )
+    return out
