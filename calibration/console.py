@@ -17,6 +17,7 @@ import json
 import logging
 import os
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Iterator
@@ -127,7 +128,8 @@ def _progress(seconds: float, cell: str) -> str:
         return ""
     with path.open("a") as handle:  # one short O_APPEND write: safe beside parallel jobs
         handle.write(json.dumps({"cell": cell, "seconds": round(seconds, 1)}) + "\n")
-    head, *done = [json.loads(line) for line in path.read_text().splitlines() if line]
+    head, *entries = [json.loads(line) for line in path.read_text().splitlines() if line]
+    done = [e for e in entries if "cell" in e]
     total, elapsed = head["total"], time.time() - head["start"]
     left = elapsed / len(done) * max(total - len(done), 0)
     return f"[{len(done)}/{total}, {_duration(left)} left] "
@@ -148,14 +150,74 @@ class Cell:
     def done(self, run_id: str) -> None:
         seconds = time.perf_counter() - self.start
         progress = _progress(seconds, self.name)
-        say(f"{progress}done {self.name} in {seconds:.0f} s  {_metrics_text(self.cfg, run_id)}")
+        _end(f"{progress}done {self.name} in {seconds:.0f} s  {_metrics_text(self.cfg, run_id)}")
 
     def failed(self, error: BaseException) -> None:
         seconds = time.perf_counter() - self.start
         traceback.print_exception(error)  # into the log file
         progress = _progress(seconds, self.name)
         message = f"{progress}FAILED {self.name} after {seconds:.0f} s: {type(error).__name__}: "
-        say(f"{message}{error} (log: {self.log})", error=True)
+        _end(f"{message}{error} (log: {self.log})", error=True)
+
+
+def _end(line: str, error: bool = False) -> None:
+    """A cell's end line: on the console, and in the sweep's progress file, from which a
+    launcher whose jobs run elsewhere (SLURM) echoes it (:class:`EchoProgress`)."""
+    say(line, error)
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized() and (path := progress_file(HydraConfig.get().sweep.dir)).is_file():
+        with path.open("a") as handle:
+            handle.write(json.dumps({"line": line, "error": error}) + "\n")
+
+
+_echo: EchoProgress | None = None
+
+
+class EchoProgress:
+    """Print each end line that cells running elsewhere (SLURM) add to the progress file
+    ``path``: a daemon thread of the launcher, and :meth:`flush` as the sweep ends."""
+
+    def __init__(self, path: Path, poll_s: float = 2.0) -> None:
+        self.path, self.poll_s, self.seen = path, poll_s, 0
+        self.lock = threading.Lock()
+        threading.Thread(target=self._follow, name="echo-progress", daemon=True).start()
+
+    def flush(self) -> None:
+        with self.lock:
+            lines = self.path.read_text().splitlines() if self.path.is_file() else []
+            for line in lines[self.seen :]:
+                entry = json.loads(line) if line else {}
+                if "line" in entry:
+                    say(entry["line"], entry.get("error", False))
+            self.seen = max(self.seen, len(lines))
+
+    def _follow(self) -> None:
+        while True:
+            self.flush()
+            time.sleep(self.poll_s)
+
+
+def quiet_sacct() -> None:
+    """On a cluster without SLURM accounting, ``sacct`` fails at every poll of submitit's job
+    watcher (a warning and sacct's own stderr line every few seconds); submitit then follows
+    the jobs through their result files anyway. Say so once, and let the watcher ask a command
+    that answers nothing instead (``true``: the same empty job states, no noise)."""
+    import shutil
+    import subprocess
+
+    from submitit.slurm.slurm import SlurmInfoWatcher
+
+    if shutil.which("sacct") is None:
+        return
+    probe = subprocess.run(["sacct", "-n", "-X", "-j", "1"], capture_output=True, text=True)
+    if probe.returncode == 0:
+        return
+    say(
+        f"note: SLURM accounting is off here ({probe.stderr.strip() or 'sacct fails'}); the "
+        "jobs are followed through their result files."
+    )
+    SlurmInfoWatcher._make_command = lambda self: ["true"]
 
 
 @contextmanager
@@ -217,3 +279,12 @@ class SweepProgress(Callback):
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({"total": total, "start": time.time()}) + "\n")
         say(f"{total} cells; their output goes to {config.hydra.sweep.dir}/<cell>/")
+        launcher = str(config.hydra.launcher.get("_target_", ""))
+        if launcher.endswith("SlurmLauncher"):  # the cells print on the cluster's nodes
+            global _echo  # not an attribute: submitit pickles the callbacks with each job
+            quiet_sacct()
+            _echo = EchoProgress(path)
+
+    def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
+        if _echo is not None:
+            _echo.flush()

@@ -33,14 +33,51 @@ from calibration.train import module_options
 
 
 class PrepareTrackingStore(Callback):
-    """Hydra callback: create / migrate the MLflow store and the experiment once before
-    parallel jobs start (each job would also do it under the store's lock)."""
+    """Hydra callback: before any job starts, check the launcher and the tracking store
+    (one line and exit code 1 when SLURM's ``sbatch`` is missing or a tracking server does not
+    answer), then create / migrate the MLflow store and the experiment once (each job would
+    also do it under the store's lock)."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        launcher = str(OmegaConf.select(config, "hydra.launcher._target_", default=""))
+        problem = launcher_problem(launcher) or tracking_problem(str(config.paths.tracking_uri))
+        if problem:
+            print(f"error: {problem}", file=sys.stderr)
+            sys.exit(1)
         prepare_experiment(config.paths.tracking_uri, config.paths.mlflow_experiment)
 
     def on_run_start(self, config: DictConfig, **kwargs) -> None:
         self.on_multirun_start(config)
+
+
+def launcher_problem(target: str) -> str | None:
+    """Why the sweep's launcher cannot submit (None: it can): SLURM without ``sbatch``."""
+    import shutil
+
+    if target.endswith("SlurmLauncher") and shutil.which("sbatch") is None:
+        return (
+            "hydra/launcher=slurm submits with sbatch, which is not on the PATH; run on a SLURM "
+            "login node, or drop hydra/launcher=slurm to run on this machine's cores."
+        )
+    return None
+
+
+def tracking_problem(uri: str, timeout_s: float = 5.0) -> str | None:
+    """Why the tracking server ``uri`` cannot be used (None: it answers, or is no server)."""
+    import urllib.error
+    import urllib.request
+
+    if not uri.startswith(("http://", "https://")):
+        return None
+    try:
+        with urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=timeout_s):
+            return None
+    except (urllib.error.URLError, OSError) as err:
+        reason = getattr(err, "reason", err)
+        return (
+            f"the MLflow tracking server {uri} does not answer ({reason}); start it "
+            "(`mlflow server --host ... --port ...`) or point MLFLOW_TRACKING_URI elsewhere."
+        )
 
 
 def cell_key(cfg: DictConfig) -> str:

@@ -21,6 +21,7 @@ from calibration.reporting.noise import (
     ensemble_rows,
     noise_markdown,
     paired_tests,
+    wall_times,
 )
 from calibration.reporting.paired import c2_sentences, c2_statistics
 from calibration.reporting.provenance import write_text
@@ -116,13 +117,15 @@ def noise_section(values, runs, rows, paper, cfg: Mapping) -> tuple[list[str], d
         if scope.get("compare_with")
         else pd.DataFrame()
     )
+    walls = wall_times(runs)
     files = {
+        "noise_wall": walls,
         "noise_cells": spread,
         "noise_tests": tests,
         "noise_ensemble": ensemble,
         "noise_changed": changed,
     }
-    lines = noise_markdown(spread, tests, ensemble, changed)
+    lines = noise_markdown(spread, tests, ensemble, changed, walls)
     data_dir = Path(str(cfg["paths"]["data_dir"]))
     if (data_dir / "all_data").is_dir():
         datasets = tuple(sorted(set(runs["dataset"]) & {"eth", "hotel", "zara", "univ"}))

@@ -313,13 +313,35 @@ def _fmt(mean: float, std: float, n: int, digits: int) -> str:
     return f"{mean:.{digits}f} ± {std:.{digits}f}" if n > 1 else f"{mean:.{digits}f}"
 
 
+def wall_times(runs: pd.DataFrame) -> pd.DataFrame:
+    """Per counted training run: its cell and wall time [s] (tag ``cell_wall_s``: training,
+    scoring, planning and side evaluations, over every try)."""
+    cells = runs[runs["side_of"].isna()] if "side_of" in runs else runs
+    frame = cells[["arch", "loss", "dataset", "split", "seed", "cell_wall_s"]].copy()
+    frame["cell_wall_s"] = pd.to_numeric(frame["cell_wall_s"], errors="coerce")
+    return frame.dropna(subset=["cell_wall_s"]).reset_index(drop=True)
+
+
 def noise_markdown(
-    spread: pd.DataFrame, tests: pd.DataFrame, ensemble: pd.DataFrame, changed: pd.DataFrame
+    spread: pd.DataFrame,
+    tests: pd.DataFrame,
+    ensemble: pd.DataFrame,
+    changed: pd.DataFrame,
+    walls: pd.DataFrame | None = None,
 ) -> list[str]:
     """The report's section *Verdicts over seeds*."""
     out = ["## Verdicts over seeds", ""]
     if spread.empty:
         return [*out, "No usable runs."]
+    if walls is not None and len(walls):
+        seconds = walls["cell_wall_s"]
+        out += [
+            f"Compute: {len(walls)} cells, {seconds.sum() / 3600:.1f} job-hours in all; a cell "
+            f"took {seconds.median() / 60:.1f} min (median; {seconds.min() / 60:.1f}–"
+            f"{seconds.max() / 60:.1f}) of training, scoring, planning and side evaluations "
+            "(`tables/noise_wall.csv`, from each record's provenance).",
+            "",
+        ]
     main = spread[spread["metric"].isin(["ADE", "mean_abs_dESV"])]
     n_cells = len(main[main["metric"] == "ADE"])
     agree = main["agrees"].dropna()

@@ -52,6 +52,7 @@ TAGS = (
     "eval_step",
     "best_step",
     "record_of",
+    "cell_wall_s",
 )
 EXCLUDED_COLUMNS = ["run_id", "run_name", "cell", "status", "reason"]
 

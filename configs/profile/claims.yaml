@@ -19,6 +19,9 @@ profile:
     - {loss: cdf, scale: 0.5}         # ETH and HOTEL: 300 of the 600 CDF epochs
 divergence:
   max_ade_ratio: 20.0       # a cell of 1-3 epochs is far from trained, not diverged
+slurm:                      # what one SLURM job of a cell asks for (hydra/launcher=slurm)
+  minutes: 240
+  mem_gb: 8
 reproduce:
   seeds: "0"
   # The checks and readings train one cell at a time on each of the machine's two jobs, in the

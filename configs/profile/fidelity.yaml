@@ -17,6 +17,13 @@ report:                     # what the report covers (configs/report.yaml)
   skip_tables: [tp_ood]     # Table IV is leave-one-out: not in this profile
   allow_missing: true       # a study under way: cells without a run print as --, listed
   compare_with: reports/claims  # the one-seed report whose verdicts it revisits
+figures:                    # the report's figures on this profile's datasets
+  cdf: {dataset: hotel}
+  trajectories: {dataset: hotel}
+  rollouts: {dataset: hotel}
+slurm:                      # what one SLURM job of a cell asks for (hydra/launcher=slurm)
+  minutes: 120
+  mem_gb: 8
 reproduce:
   seeds: "0,1,2,3,4,5"
   experiments: []           # no whole-table sweep: the cells below, one a job

@@ -9,6 +9,9 @@ profile:
   plan_max_scenarios: null  # every scenario
 divergence:               # not part of the cell: it judges a run, it does not change it
   max_ade_ratio: 5.0      # fail a run whose final val ADE exceeds 5 × the constant-velocity one
+slurm:                      # what one SLURM job of a cell asks for (hydra/launcher=slurm)
+  minutes: 720
+  mem_gb: 8
 reproduce:
   budget_checks: []
   readings:                # training sweeps behind the report's readings (calibration.readings)

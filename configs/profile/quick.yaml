@@ -10,6 +10,9 @@ profile:
   plan_max_scenarios: 2   # scenarios planned per dataset in the study (each × 4 start-goal pairs)
 divergence:               # not part of the cell: it judges a run, it does not change it
   max_ade_ratio: 50.0     # 45 batches leave a model far from trained (Social-STGCNN: ~11 × CV)
+slurm:                      # what one SLURM job of a cell asks for (hydra/launcher=slurm)
+  minutes: 30
+  mem_gb: 4
 reproduce:
   budget_checks: []
   readings: []             # training sweeps behind the report's readings
