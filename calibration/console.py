@@ -279,7 +279,7 @@ class SweepProgress(Callback):
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({"total": total, "start": time.time()}) + "\n")
         say(f"{total} cells; their output goes to {config.hydra.sweep.dir}/<cell>/")
-        launcher = str(config.hydra.launcher.get("_target_", ""))
+        launcher = str(OmegaConf.select(config, "hydra.launcher._target_", default=""))
         if launcher.endswith("SlurmLauncher"):  # the cells print on the cluster's nodes
             global _echo  # not an attribute: submitit pickles the callbacks with each job
             quiet_sacct()
