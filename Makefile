@@ -14,7 +14,7 @@ export MLFLOW_TRACKING_URI
 export CALIBRATION_DATA := $(DATA_DIR)
 
 .DEFAULT_GOAL := help
-.PHONY: help setup test test-slow data train evaluate reproduce ui bench lint format clean
+.PHONY: help setup test test-slow test-cluster data train evaluate reproduce ui bench lint format clean
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F ':.*## ' '{printf "  %-10s %s\n", $$1, $$2}'
@@ -39,6 +39,9 @@ test: $(VENV)/.installed ## fast test tier on synthetic data (+ real-data checks
 
 test-slow: $(VENV)/.installed ## slow end-to-end tier
 	$(BIN)/python -m pytest -q -m slow
+
+test-cluster: $(VENV)/.installed ## cluster tier: one-node SLURM + MLflow server (root; installs slurm-wlm)
+	$(BIN)/python -m pytest -q -m cluster tests/cluster
 
 train: $(VENV)/.installed $(DATA_DIR)/SHA256SUMS ## train one model: make train ARGS='model=vlstm loss=cdf data=zara'
 	$(BIN)/python -m calibration.train $(ARGS)

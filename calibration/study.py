@@ -40,7 +40,10 @@ class PrepareTrackingStore(Callback):
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         launcher = str(OmegaConf.select(config, "hydra.launcher._target_", default=""))
-        problem = launcher_problem(launcher) or tracking_problem(str(config.paths.tracking_uri))
+        partition = OmegaConf.select(config, "hydra.launcher.partition", default=None)
+        problem = launcher_problem(launcher, partition) or tracking_problem(
+            str(config.paths.tracking_uri)
+        )
         if problem:
             print(f"error: {problem}", file=sys.stderr)
             sys.exit(1)
@@ -50,15 +53,27 @@ class PrepareTrackingStore(Callback):
         self.on_multirun_start(config)
 
 
-def launcher_problem(target: str) -> str | None:
-    """Why the sweep's launcher cannot submit (None: it can): SLURM without ``sbatch``."""
+def launcher_problem(target: str, partition: str | None = None) -> str | None:
+    """Why the sweep's launcher cannot submit (None: it can): SLURM without ``sbatch``, or a
+    partition SLURM does not know."""
     import shutil
+    import subprocess
 
-    if target.endswith("SlurmLauncher") and shutil.which("sbatch") is None:
+    if not target.endswith("SlurmLauncher"):
+        return None
+    if shutil.which("sbatch") is None:
         return (
             "hydra/launcher=slurm submits with sbatch, which is not on the PATH; run on a SLURM "
             "login node, or drop hydra/launcher=slurm to run on this machine's cores."
         )
+    if partition:
+        known = subprocess.run(["sinfo", "-h", "-o", "%R"], capture_output=True, text=True)
+        names = set(known.stdout.split())
+        if known.returncode == 0 and partition not in names:
+            return (
+                f"hydra.launcher.partition={partition}: SLURM has no such partition (it has "
+                f"{', '.join(sorted(names)) or 'none'})."
+            )
     return None
 
 
@@ -189,7 +204,10 @@ def run_cell(cfg: DictConfig) -> str:
         OmegaConf.update(train_cfg, "ckpt_path", resume)
         say(f"{'resume' if resume else 'train'} {cell}")
         identity = {"cell_key": key, "cell_overrides": json.dumps(overrides_of(cfg))}
-        run_id = train(train_cfg, extra_tags=identity)["run_id"]
+        trained = train(train_cfg, extra_tags=identity)
+        run_id = trained["run_id"]
+        if uri.startswith(("http://", "https://")):  # the nodes' disks are not the client's
+            client.log_artifact(run_id, trained["ckpt_best"], "checkpoints")
         run = client.get_run(run_id)
     else:
         say(f"finish {cell}: evaluate / plan run {run.info.run_id}")

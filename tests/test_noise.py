@@ -68,6 +68,8 @@ def test_paired_test_interval_decides_the_outcome():
     assert paired_test("C1", "x", 1, clear)["outcome"] == "contradicts"
     noise = pd.Series(np.resize([1.0, -1.0], 12), index=index)
     assert paired_test("C1", "x", -1, noise)["outcome"] == "inconclusive"
+    few = clear.iloc[:4]  # two seeds of two datasets: too few units to decide anything
+    assert paired_test("C1", "x", -1, few)["outcome"] == "inconclusive"
 
 
 def test_moment_match_is_the_mixture_moments():

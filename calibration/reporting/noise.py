@@ -8,8 +8,8 @@
   level-grid CDF loss, the readings' pooling and checkpoint rule) as paired differences over
   its units, datasets × seeds: the mean difference with a percentile bootstrap 95 % interval,
   the exact sign test and the paired t-test of the mean difference. The outcome follows the
-  interval: *supports* / *contradicts* when it excludes 0 on the claimed / the other side,
-  else *inconclusive*.
+  interval: *supports* / *contradicts* when it excludes 0 on the claimed / the other side
+  (with at least ``MIN_UNITS`` units), else *inconclusive*.
 - :func:`ensemble_rows`: the NLL seeds of a cell moment-matched into one Gaussian per
   pedestrian and step (a deep ensemble), scored like a model.
 - :func:`changed_verdicts`: where a one-seed report (the claims run) said otherwise.
@@ -28,8 +28,10 @@ from scipy.stats import ttest_1samp
 from calibration.reporting.claim_stats import COMPARISONS, Comparison, differences
 from calibration.reporting.paired import bootstrap_interval, exact_sign_p
 from calibration.reporting.readings import ADE_TOLERANCE, DESV_TOLERANCE
-from calibration.reporting.tables import ARCHS, IN_DIST, method_label
+from calibration.reporting.tables import ARCHS, DATASETS, IN_DIST, method_label
 
+#: Fewer units decide nothing: a bootstrap over 2–5 differences has no sensible interval.
+MIN_UNITS = 6
 SPREAD_METRICS = ("ADE", "FDE", "dESV1", "dESV2", "dESV3", "mean_abs_dESV", "SR", "CR")
 CELL = ["setting", "dataset", "architecture", "loss", "metric"]
 #: the paper's tables in the order their numbers are taken (a cell printed twice: the first)
@@ -162,7 +164,7 @@ def paired_test(claim: str, label: str, expect: int, diff: pd.Series) -> dict:
     low, high = bootstrap_interval(values) if len(values) > 1 else (np.nan, np.nan)
     p_t = float(ttest_1samp(values, 0.0).pvalue) if len(values) > 2 and values.std() else np.nan
     outcome = "inconclusive"
-    if np.isfinite(low) and (low > 0 or high < 0):
+    if len(values) >= MIN_UNITS and np.isfinite(low) and (low > 0 or high < 0):
         outcome = "supports" if np.sign(values.mean()) == expect else "contradicts"
     return {
         "claim": claim,
@@ -359,10 +361,13 @@ def noise_markdown(
         "|---|---|---:|---:|---:|---:|---:|---|---|",
     ]
     keys = ["setting", "dataset", "architecture", "loss"]
+    main = main.assign(
+        d=pd.Categorical(main["dataset"], DATASETS), a=pd.Categorical(main["architecture"], ARCHS)
+    ).sort_values(["d", "a", "loss"], kind="stable")
     for _, cell in main.groupby(keys, sort=False):
         by = cell.set_index("metric")
-        if not {"ADE", "mean_abs_dESV"} <= set(by.index):
-            continue
+        if not {"ADE", "mean_abs_dESV"} <= set(by.index) or by["paper"].isna().all():
+            continue  # the paper's cells only (the post-hoc rows are in tables/noise_cells.csv)
         a, d = by.loc["ADE"], by.loc["mean_abs_dESV"]
         yes = {True: "yes", False: "no"}
         out.append(
@@ -377,7 +382,7 @@ def noise_markdown(
         "",
         "Paired tests over datasets × seeds (`tables/noise_tests.csv`): the mean difference "
         "with its bootstrap 95 % interval, the sign test and the paired t-test; the outcome "
-        "follows the interval.",
+        f"follows the interval, from {MIN_UNITS} units on (fewer: inconclusive).",
         "",
         "| claim | comparison (expected) | units (seeds) | mean difference [95 % CI] | "
         "as claimed / opposite | p sign | p t | outcome |",
