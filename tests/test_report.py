@@ -508,8 +508,11 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
             head = path.read_text().splitlines()[:5]
             assert "MLflow query" in head[1] and "runs: 44 matched, 43 used" in head[2]
     readme = (out / "README.md").read_text()
-    assert readme.startswith("<!--\n") and f"| {failed} | crashed |" in readme
-    assert "status FAILED" in readme and "fig3_cdf: skipped" in readme
+    left_out = pd.read_csv(out / "tables" / "runs_left_out.csv", comment="#")
+    row = left_out.set_index("run_id").loc[failed]
+    assert row["run_name"] == "crashed" and "status FAILED" in row["reason"]
+    assert readme.startswith("<!--\n") and "Runs left out: 1 (1 status)" in readme
+    assert "fig3_cdf: skipped" in readme
     assert "### Table II" in readme and "ours: **holds**" in readme
     assert "-- | --" in (out / "README.md").read_text()
     assert "Over the 31 Table III cells planned under both protocols: SR" in readme

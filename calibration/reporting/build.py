@@ -176,6 +176,8 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     paths.append(
         write_text(out / "tables" / "paper_comparison.csv", comparison.to_csv(index=False), prov)
     )
+    left_out = runset.excluded.to_csv(index=False)
+    paths.append(write_text(out / "tables" / "runs_left_out.csv", left_out, prov))
     history = val_history(str(cfg["paths"]["tracking_uri"]), runset.runs)
     figures, skipped = write_figures(
         runset.runs, cells["tp_result"], cfg["figures"], out / "figures", prov, history

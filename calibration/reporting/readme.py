@@ -386,6 +386,25 @@ def protocol_paragraph(paper: pd.DataFrame, strict: pd.DataFrame) -> str:
     )
 
 
+def left_out_line(excluded: pd.DataFrame) -> str:
+    """One line: how many runs the query matched but the tables leave out, by reason (the
+    runs themselves in ``tables/runs_left_out.csv``)."""
+    if excluded.empty:
+        return "Runs left out: none; every run the query matched was used."
+    kinds = excluded["reason"].map(left_out_kind).value_counts()
+    counts = ", ".join(f"{n} {kind}" for kind, n in kinds.items())
+    where = "each with its reason in `tables/runs_left_out.csv`"
+    return f"Runs left out: {len(excluded)} ({counts}); {where}."
+
+
+def left_out_kind(reason: str) -> str:
+    """The kind of a left-out run's reason (its words up to the first detail)."""
+    for kind in ("side evaluation", "superseded", "not part of this table", "status", "NaN"):
+        if reason.startswith(kind) or f"; {kind}" in reason:
+            return kind
+    return reason.split(":")[0].split("(")[0].strip()
+
+
 def render_readme(
     cells: Mapping[str, pd.DataFrame],
     excluded: pd.DataFrame,
@@ -412,20 +431,9 @@ def render_readme(
         "",
         summary,
         "",
+        left_out_line(excluded),
+        "",
         *([*verdicts, ""] if verdicts else []),
-        "## Runs left out",
-        "",
-    ]
-    if excluded.empty:
-        out.append("None: every run the query matched was used.")
-    else:
-        out += ["| run id | run name | cell | status | reason |", "|---|---|---|---|---|"]
-        out += [
-            f"| {r.run_id} | {_cell(r.run_name)} | {r.cell} | {r.status} | {_cell(r.reason)} |"
-            for r in excluded.itertuples()
-        ]
-    out += [
-        "",
         "## The paper's claims",
         "",
         "Each claim is tested on our numbers and, as a check of the test, on the paper's.",
