@@ -148,8 +148,11 @@ def _raise_interrupted(signum: int, frame) -> None:
 def user_errors_exit() -> Iterator[None]:
     """A user error (bad option, file, checkpoint) ends the command as one line, exit code 1;
     SIGTERM / SIGINT end it as one line with exit code 128 + the signal's number (the code
-    that opened a run marks it KILLED on the way out)."""
-    previous = {s: signal.signal(s, _raise_interrupted) for s in (signal.SIGTERM, signal.SIGINT)}
+    that opened a run marks it KILLED on the way out), and so does SIGUSR2: the signal
+    submitit's SLURM jobs receive ``signal_delay_s`` before their time limit, so a job that
+    runs out of time leaves its run KILLED and resumable, as one that SLURM cancels."""
+    stops = (signal.SIGTERM, signal.SIGINT, signal.SIGUSR2)
+    previous = {s: signal.signal(s, _raise_interrupted) for s in stops}
     try:
         yield
     except (ValueError, FileNotFoundError) as err:

@@ -341,23 +341,26 @@ def machine_tags(accelerator: str) -> dict[str, str]:
 
 
 def export_profile(tracking_uri: str, experiment: str, profile: str, out: Path) -> list[Path]:
-    """Records of every complete, finished training run of ``profile`` (a study cell)."""
+    """Records of every complete, finished training run of ``profile`` (a study cell), and of
+    every cell whose training diverged (FAILED, tag ``failure``: a seed that diverges is a
+    result too; the report lists it, and the study does not train it again)."""
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri=tracking_uri)
     exp = client.get_experiment_by_name(experiment)
     if exp is None:
         return []
-    query = f"tags.profile = '{profile}' AND tags.cell_complete = 'true'"
-    runs = client.search_runs([exp.experiment_id], query, max_results=50000)
-    return [
-        export_cell(tracking_uri, run.info.run_id, out)
-        for run in runs
-        if run.info.status == "FINISHED"
-        and "cell_key" in run.data.tags
-        and "side_of" not in run.data.tags
-        and "record_of" not in run.data.tags
-    ]
+    runs = client.search_runs([exp.experiment_id], f"tags.profile = '{profile}'", max_results=50000)
+
+    def recorded(run) -> bool:
+        tags = run.data.tags
+        if "cell_key" not in tags or "side_of" in tags or "record_of" in tags:
+            return False
+        finished = run.info.status == "FINISHED" and tags.get("cell_complete") == "true"
+        diverged = run.info.status == "FAILED" and tags.get("failure", "").startswith("diverged")
+        return finished or diverged
+
+    return [export_cell(tracking_uri, run.info.run_id, out) for run in runs if recorded(run)]
 
 
 # --------------------------------------------------------------------------- reading

@@ -335,7 +335,12 @@ def test_two_processes_start_on_one_new_store(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.slow)]
+    "sig",
+    [
+        signal.SIGTERM,
+        signal.SIGUSR2,  # submitit's warning before a SLURM job's time limit
+        pytest.param(signal.SIGINT, marks=pytest.mark.slow),
+    ],
 )
 def test_a_signal_ends_training_non_zero_and_marks_the_run_killed(
     tmp_path, tracking_uri, data_dir, sig
