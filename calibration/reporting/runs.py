@@ -260,6 +260,14 @@ def select_runs(records: pd.DataFrame, cells: DefaultCells) -> tuple[pd.DataFram
         records.at[i, "loss"] = f"{records.at[i, 'loss']}+{posthoc_suffix(records.loc[i])}"
     _newest(records, reasons, posthoc)
     bad = [i for i in records.index if reasons[i]]
+    # reasons name runs by their original ids (those of a results record's runs), as tables do
+    origin = {
+        row["run_id"]: row["record_of"]
+        for _, row in records.iterrows()
+        if isinstance(row.get("record_of"), str)
+    }
+    for i in bad:
+        reasons[i] = [_original_ids(reason, origin) for reason in reasons[i]]
     excluded = pd.DataFrame(
         [
             {
@@ -276,6 +284,13 @@ def select_runs(records: pd.DataFrame, cells: DefaultCells) -> tuple[pd.DataFram
     usable = records.drop(index=bad).drop(columns=["nan_metrics", "params"])
     usable = usable.reset_index(drop=True)
     return usable, excluded
+
+
+def _original_ids(text: str, origin: Mapping[str, str]) -> str:
+    """``text`` with every run id of ``origin`` replaced by the original it names."""
+    for new, old in origin.items():
+        text = text.replace(new, old)
+    return text
 
 
 def _newest(records: pd.DataFrame, reasons: dict, rows: list) -> list[str]:
