@@ -113,7 +113,8 @@ def test_side_evaluations_never_touch_the_cell_and_leave_the_tables_unchanged(ce
     assert hotel.data.tags["mlflow.parentRunId"] == run_id
     assert Path(hotel.data.tags["predictions"]).parent.name == "dataset-hotel"
     after = report_tables(root, uri)
-    readings = ("readings.csv", "readings_summary.csv", "gaps.csv")  # they read side runs
+    # the readings read side runs; runs_left_out lists them
+    readings = ("readings.csv", "readings_summary.csv", "gaps.csv", "runs_left_out.csv")
     assert {k: v for k, v in after.items() if k not in readings} == {
         k: v for k, v in before.items() if k not in readings
     }
