@@ -96,10 +96,18 @@ def _slurm_conf(folder: Path) -> Path:
     return conf
 
 
-def _stop(pid_file: Path) -> None:
-    if pid_file.is_file():
-        with contextlib.suppress(ProcessLookupError, ValueError):
-            os.kill(int(pid_file.read_text().split()[0]), signal.SIGTERM)
+def _stop(pid_file: Path, grace_s: float = 10.0) -> None:
+    """SIGTERM to the daemon of ``pid_file``, SIGKILL if it is still there ``grace_s`` later."""
+    if not pid_file.is_file():
+        return
+    with contextlib.suppress(ProcessLookupError, ValueError):
+        pid = int(pid_file.read_text().split()[0])
+        os.kill(pid, signal.SIGTERM)
+        start = time.monotonic()
+        while time.monotonic() - start < grace_s:
+            os.kill(pid, 0)  # ProcessLookupError once it is gone
+            time.sleep(0.2)
+        os.kill(pid, signal.SIGKILL)
 
 
 @pytest.fixture(scope="session")
