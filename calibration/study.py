@@ -134,10 +134,10 @@ def resumable_checkpoint(run) -> str | None:
     return str(last) if run.data.tags.get("ckpt_dir") and readable(last) else None
 
 
-def evaluation_config(cfg: DictConfig, ckpt: str) -> DictConfig:
-    """The composed ``evaluate`` config of ``ckpt`` (its own evaluation) with this job's paths
-    and batch size."""
-    evaluation = compose_config("evaluate", [f"batch_size={cfg.study.eval_batch_size}"])
+def evaluation_config(cfg: DictConfig, ckpt: str, overrides: list[str] = ()) -> DictConfig:
+    """The composed ``evaluate`` config of ``ckpt`` (its own evaluation, or a side evaluation's
+    ``overrides``) with this job's paths and batch size."""
+    evaluation = compose_config("evaluate", [f"batch_size={cfg.study.eval_batch_size}", *overrides])
     evaluation.ckpt = ckpt
     evaluation.paths = OmegaConf.to_container(cfg.paths, resolve=True)
     return evaluation
@@ -241,11 +241,8 @@ def side_readings(cfg: DictConfig, uri: str, run_id: str) -> None:
 
     for _, overrides in pending_side_evaluations(uri, run_id, cfg.loss.name, cfg.split.name):
         say(f"side evaluation {' '.join(overrides)}")
-        evaluation = compose_config(
-            "evaluate", [f"batch_size={cfg.study.eval_batch_size}", *overrides]
-        )
-        evaluation.paths = OmegaConf.to_container(cfg.paths, resolve=True)
-        evaluate(evaluation)
+        ckpt = overrides[0].removeprefix("ckpt=")  # the side evaluation's checkpoint comes first
+        evaluate(evaluation_config(cfg, ckpt, overrides[1:]))
 
 
 def write_record(cfg: DictConfig, uri: str, run, only_if_missing: bool = False) -> None:
