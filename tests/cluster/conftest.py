@@ -59,6 +59,32 @@ def _wait(what: str, ready, timeout_s: float = 60.0) -> None:
         time.sleep(0.5)
 
 
+def _munge_alive() -> bool:
+    """Whether a munged answers (a socket left by a daemon that is gone does not)."""
+    made = subprocess.run(["munge", "-n"], capture_output=True)
+    if made.returncode != 0:
+        return False
+    return subprocess.run(["unmunge"], input=made.stdout, capture_output=True).returncode == 0
+
+
+def _start_munge() -> None:
+    """munged, after clearing what a daemon that is gone left behind (socket, lock, PID)."""
+    for sub in ("/run/munge", "/var/log/munge", "/var/lib/munge"):
+        Path(sub).mkdir(parents=True, exist_ok=True)
+    for stale in MUNGE_SOCKET.parent.glob("munge*"):
+        stale.unlink()
+    subprocess.run(["munged", "--force"], check=True, capture_output=True)
+    _wait("munged", _munge_alive, 20)
+
+
+def _node_line() -> str:
+    """This host as slurmd sees it (``slurmd -C``: CPUs, sockets, cores, memory), so the
+    node registers with what it has instead of going INVALID on a smaller machine."""
+    out = subprocess.run(["slurmd", "-C"], capture_output=True, text=True, check=True).stdout
+    line = next(ln for ln in out.splitlines() if ln.startswith("NodeName="))
+    return f"{line} State=UNKNOWN"
+
+
 def _slurm_conf(folder: Path) -> Path:
     host = socket.gethostname().split(".")[0]
     conf = folder / "slurm.conf"
@@ -85,7 +111,7 @@ def _slurm_conf(folder: Path) -> Path:
                 "AccountingStorageType=accounting_storage/none",
                 "MpiDefault=none",
                 "SlurmUser=root",
-                f"NodeName={host} CPUs={os.cpu_count()} RealMemory=8000 State=UNKNOWN",
+                _node_line(),
                 f"PartitionName=debug Nodes={host} Default=YES MaxTime=INFINITE State=UP",
             ]
         )
@@ -121,11 +147,9 @@ def slurm(tmp_path_factory) -> dict[str, str]:
     folder = tmp_path_factory.mktemp("slurm")
     conf = _slurm_conf(folder)
     env = os.environ | {"SLURM_CONF": str(conf)}
-    started_munge = not MUNGE_SOCKET.exists()
+    started_munge = not _munge_alive()
     if started_munge:
-        for sub in ("/run/munge", "/var/log/munge", "/var/lib/munge"):
-            Path(sub).mkdir(parents=True, exist_ok=True)
-        subprocess.run(["munged", "--force"], check=True, capture_output=True)
+        _start_munge()
     subprocess.run(["slurmctld", "-f", str(conf)], check=True, env=env)
     subprocess.run(["slurmd", "-f", str(conf)], check=True, env=env)
 
@@ -134,7 +158,10 @@ def slurm(tmp_path_factory) -> dict[str, str]:
         return out.stdout.strip() == "idle"
 
     try:
-        _wait("the SLURM node", idle)
+        try:
+            _wait("the SLURM node", idle)
+        except RuntimeError as err:
+            raise RuntimeError(f"{err}\n{_diagnosis(folder, env)}") from None
         yield {"SLURM_CONF": str(conf)}
     finally:
         subprocess.run(["scancel", "--user", "root"], env=env, capture_output=True)
@@ -142,6 +169,17 @@ def slurm(tmp_path_factory) -> dict[str, str]:
         _stop(folder / "slurmctld.pid")
         if started_munge:
             _stop(Path("/run/munge/munged.pid"))
+
+
+def _diagnosis(folder: Path, env: dict[str, str]) -> str:
+    """What to read when the node does not come up: its state and reason, the daemons' logs."""
+    state = subprocess.run(["sinfo", "-N", "-h", "-o", "%N %T %E"], env=env, capture_output=True, text=True)
+    parts = [f"sinfo: {state.stdout.strip()} {state.stderr.strip()}"]
+    for log in ("slurmctld.log", "slurmd.log"):
+        path = folder / log
+        tail = path.read_text().splitlines()[-15:] if path.is_file() else ["(no log)"]
+        parts.append(f"--- {path}\n" + "\n".join(tail))
+    return "\n".join(parts)
 
 
 def free_port() -> int:
