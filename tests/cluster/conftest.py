@@ -173,7 +173,9 @@ def slurm(tmp_path_factory) -> dict[str, str]:
 
 def _diagnosis(folder: Path, env: dict[str, str]) -> str:
     """What to read when the node does not come up: its state and reason, the daemons' logs."""
-    state = subprocess.run(["sinfo", "-N", "-h", "-o", "%N %T %E"], env=env, capture_output=True, text=True)
+    state = subprocess.run(
+        ["sinfo", "-N", "-h", "-o", "%N %T %E"], env=env, capture_output=True, text=True
+    )
     parts = [f"sinfo: {state.stdout.strip()} {state.stderr.strip()}"]
     for log in ("slurmctld.log", "slurmd.log"):
         path = folder / log
