@@ -1,4 +1,5 @@
-"""A real training epoch (``calibration.train.train``: Lightning fit, validation, logging,
+"""A real training epoch (``calibration.forecasting.fitting.train``: Lightning fit, validation,
+logging,
 checkpoints, MLflow) beside the bare optimiser steps of the same cell.
 
 ``python benchmarks/bench_fit.py [--epochs 8] [--cells vlstm:nll:hotel ...]``; reads
@@ -26,10 +27,10 @@ import time
 import torch
 from lightning.pytorch.callbacks import Callback
 
-from calibration.config import compose_config
+from calibration.core.config import compose_config
 from calibration.data.datamodule import TrajectoryDataModule
-from calibration.forecaster import Forecaster
-from calibration.train import data_options, module_options, train, training_settings
+from calibration.forecasting.fitting import data_options, module_options, train, training_settings
+from calibration.forecasting.forecaster import Forecaster
 
 CELLS = ("vlstm:nll:hotel", "vlstm:cdf:hotel", "social_stgcnn:nll:zara", "social_stgcnn:cdf:zara")
 #: Real epoch ÷ bare epoch (CPU time) at commit 1342f74, before the overhead cuts, measured

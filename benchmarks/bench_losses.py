@@ -39,7 +39,7 @@ import time
 import torch
 from torch.utils.checkpoint import checkpoint
 
-from calibration.gaussian import Gaussian2D
+from calibration.core.gaussian import Gaussian2D
 from calibration.losses import CDFLoss
 
 BETA, BIN_STEP, TEMPERATURE = 2.0, 0.01, 0.005

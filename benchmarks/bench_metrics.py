@@ -12,7 +12,7 @@ import time
 
 import torch
 
-from calibration.gaussian import Gaussian2D
+from calibration.core.gaussian import Gaussian2D
 from calibration.metrics import BestOfN, DeltaESV
 
 SEQUENCES = 24_334

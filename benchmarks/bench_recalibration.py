@@ -3,7 +3,8 @@
 Run: ``.venv/bin/python benchmarks/bench_recalibration.py [--threads 1] [--repeats 3]``
 (needs the ETH/UCY data: CALIBRATION_DATA). The predictor is an untrained VLSTM of the
 default size (fitting does not depend on the weights, only on the number of windows). Each
-figure is the best of ``--repeats`` calls of ``calibration.recalibrate.fit``: one scoring pass
+figure is the best of ``--repeats`` calls of ``calibration.forecasting.posthoc.fit``: one scoring
+pass
 over the validation windows in batches of 64 (position Gaussians and targets) plus the fit.
 """
 
@@ -14,12 +15,11 @@ import time
 
 import torch
 
-from calibration.config import compose_config
+from calibration.core.config import compose_config
 from calibration.data.splits import build_split
+from calibration.forecasting.posthoc import METHODS, fit
+from calibration.forecasting.scoring import RawPredictor
 from calibration.models import build_model
-from calibration.recalibrate import fit
-from calibration.recalibration import METHODS
-from calibration.scoring import RawPredictor
 
 SPLITS = ("in_distribution", "leave_one_out")
 TARGET_S = 5.0  # issue: fitting on the UNIV validation split takes ≤ 5 s

@@ -7,7 +7,8 @@ second of forward + NLL (position space) + backward + Adam step, on batches of w
 scenes. DSTIGCN is also timed as it trains: 128 scenes per optimiser step, in micro-batches of
 32 with gradient accumulation (configs/model/dstigcn.yaml). The projection times micro-batches
 at each model's configured batch size on every training set of the paper's cells, spread over
-a size-bucketed epoch, and scales them with :func:`calibration.reproduce.cell_training_seconds`.
+a size-bucketed epoch, and scales them with
+:func:`calibration.experiments.stages.cell_training_seconds`.
 """
 
 from __future__ import annotations
@@ -18,13 +19,13 @@ import time
 
 import torch
 
-from calibration.config import compose_config
+from calibration.core.config import compose_config
+from calibration.core.gaussian import Gaussian2D
 from calibration.data.datamodule import scene_loader
 from calibration.data.splits import build_split
-from calibration.gaussian import Gaussian2D
+from calibration.experiments.stages import cell_training_seconds, paper_cells
 from calibration.losses import NLLLoss
 from calibration.models import ARCHITECTURES, build_model
-from calibration.reproduce import cell_training_seconds, paper_cells
 
 ANCHORS = {
     "social_stgcnn": "original loop 6,100–6,500 seq/s (600 graphs/s); target ≥ 65,000 seq/s",
@@ -112,8 +113,9 @@ def as_trained(
 
 def projection(parts: dict, per_set: int) -> None:
     """Print the projected training job-hours per seed, per architecture, of the paper profile
-    and of the claims profile (its epoch budgets applied, :func:`calibration.train.cell_epochs`)."""
-    from calibration.train import cell_epochs, training_settings
+    and of the claims profile (its epoch budgets applied,
+    :func:`calibration.forecasting.fitting.cell_epochs`)."""
+    from calibration.forecasting.fitting import cell_epochs, training_settings
 
     times = {}  # (model, data, split) -> (s per micro-batch, micro-batches per epoch)
     hours: dict[str, list[float]] = {}

@@ -26,8 +26,8 @@ import torch
 from torch import Tensor
 
 from calibration import OBS_LEN, PRED_LEN
+from calibration.core.gaussian import Gaussian2D
 from calibration.data.tracks import read_tracks
-from calibration.gaussian import Gaussian2D
 from calibration.models.social_stgcnn import SocialSTGCNN
 from calibration.models.weights import load_published_weights
 

@@ -3,7 +3,7 @@
 MLflow runs.
 
 Reads MLflow (see ``configs/report.yaml``), after importing the profile's results record
-(``results/<profile>``, :mod:`calibration.records`) into the store; writes
+(``results/<profile>``, :mod:`calibration.experiments.record`) into the store; writes
 ``<out_dir>/README.md`` with the tables, the paper's claims checked, the left-out runs,
 and the files it lists.
 """
@@ -15,13 +15,13 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from calibration.config import user_errors_exit
+from calibration.core.config import user_errors_exit
 
 
 @hydra.main(config_path="../configs", config_name="report", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    from calibration.records import load_into_store
-    from calibration.reporting import write_report
+    from calibration.analysis import write_report
+    from calibration.experiments.record import load_into_store
 
     with user_errors_exit():
         for line in load_into_store(cfg):  # the committed results record, if any

@@ -1,5 +1,6 @@
 """``python -m calibration.results export|import|check [profile=quick] [<override> ...]``: the
-results record (:mod:`calibration.records`) of one profile, ``paths.results_dir/<profile>``.
+results record (:mod:`calibration.experiments.record`) of one profile,
+``paths.results_dir/<profile>``.
 
 - ``export``: write the record of every finished study cell of the profile in the store
   (``paths.tracking_uri``), e.g. a cluster's or another checkout's;
@@ -18,8 +19,8 @@ ACTIONS = ("export", "import", "check")
 
 
 def main(argv: list[str] | None = None) -> None:
-    from calibration.config import compose_config
-    from calibration.records import export_profile, load_into_store, load_records, results_dir
+    from calibration.core.config import compose_config
+    from calibration.experiments.record import run_action
 
     args = sys.argv[1:] if argv is None else argv
     if not args or args[0] not in ACTIONS:
@@ -29,36 +30,12 @@ def main(argv: list[str] | None = None) -> None:
             file=sys.stderr,
         )
         sys.exit(1)
-    action, overrides = args[0], args[1:]
     try:
-        cfg = compose_config("report", overrides)
+        cfg = compose_config("report", args[1:])
     except Exception as err:  # noqa: BLE001 - Hydra's own message names the override
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
-    folder = results_dir(cfg, cfg.profile.name)
-    refused = 0
-    if action == "export":
-        paths = cfg.paths
-        written = export_profile(
-            str(paths.tracking_uri), paths.mlflow_experiment, cfg.profile.name, folder
-        )
-        print(f"results record {folder}: {len(written)} cell(s) written")
-    elif action == "import":
-        for line in load_into_store(cfg) or [f"no results record at {folder}"]:
-            refused += line.startswith("error:")
-            print(line)
-    else:
-        loaded = load_records(folder)
-        print(
-            f"results record {folder}: {len(loaded.records)} usable, {len(loaded.stale)} stale, "
-            f"{len(loaded.refused)} refused"
-        )
-        for cell, why in loaded.stale:
-            print(f"stale record {cell} (not counted): {why}")
-        for message in loaded.refused:
-            print(f"error: {message}")
-        refused = len(loaded.refused)
-    sys.exit(1 if refused else 0)
+    sys.exit(run_action(args[0], cfg))
 
 
 if __name__ == "__main__":

@@ -29,11 +29,11 @@ hydra:
       level: ${log_level:${verbose}}   # the launcher's job list only with verbose=true
   callbacks:
     progress:                 # cells-done / cells-total and the time left in each end line
-      _target_: calibration.console.SweepProgress
+      _target_: calibration.core.console.SweepProgress
     tracking_store:
-      _target_: calibration.study.PrepareTrackingStore
+      _target_: calibration.experiments.cells.PrepareTrackingStore
     stop_together:            # SIGTERM / SIGINT stop the sweep and its workers (runs KILLED)
-      _target_: calibration.sweep.StopTogether
+      _target_: calibration.core.sweep.StopTogether
   sweep:
     dir: ${paths.runs_dir}/hydra/study
     subdir: ${hydra.job.override_dirname}

@@ -1,10 +1,10 @@
-"""Epoch budgets of study profiles (calibration.budget)."""
+"""Epoch budgets of study profiles (calibration.core.budget)."""
 
 from __future__ import annotations
 
 import pytest
 
-from calibration.budget import check_rules, training_epochs
+from calibration.core.budget import check_rules, training_epochs
 
 CELL = {"arch": "dstigcn", "loss": "cdf", "split": "leave_one_out", "dataset": "eth"}
 RULES = [
@@ -54,7 +54,7 @@ def test_good_rules_pass():
 
 
 def test_reproduce_takes_each_profiles_seeds_and_refuses_unknown_ones():
-    from calibration.reproduce import parse
+    from calibration.experiments.stages import parse
 
     assert parse(["profile=claims"])[:2] == ("claims", "0")
     assert parse(["profile=paper"])[:2] == ("paper", "0,1,2")
@@ -68,8 +68,8 @@ def test_reproduce_takes_each_profiles_seeds_and_refuses_unknown_ones():
 def test_every_profile_rule_is_well_formed_and_budget_checks_compose():
     from omegaconf import OmegaConf
 
-    from calibration.config import compose_config, training_errors
-    from calibration.reproduce import cells_of, profile_file
+    from calibration.core.config import compose_config, training_errors
+    from calibration.experiments.stages import cells_of, profile_file
 
     for name in ("quick", "paper", "claims"):
         profile = profile_file(name)
@@ -83,9 +83,8 @@ def test_every_profile_rule_is_well_formed_and_budget_checks_compose():
 
 
 def test_a_budgeted_cell_trains_its_epochs_and_says_so():
-    from calibration.config import compose_config
-    from calibration.study import cell_key
-    from calibration.train import cell_epochs, run_tags
+    from calibration.core.config import compose_config
+    from calibration.forecasting.fitting import cell_epochs, cell_key, run_tags
 
     loo = ["model=dstigcn", "loss=cdf", "data=eth", "split=leave_one_out", "profile=claims"]
     cfg = compose_config("train", loo)
@@ -97,8 +96,8 @@ def test_a_budgeted_cell_trains_its_epochs_and_says_so():
 
 
 def test_a_malformed_rule_is_refused_before_training(data_dir, tracking_uri):
-    from calibration.config import compose_config
-    from calibration.train import train
+    from calibration.core.config import compose_config
+    from calibration.forecasting.fitting import train
 
     cfg = compose_config(
         "train",

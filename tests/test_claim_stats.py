@@ -10,15 +10,15 @@ import pandas as pd
 import pytest
 from test_report import paper_runs
 
-from calibration.reporting.claim_stats import (
+from calibration.analysis.claim_stats import (
     COMPARISONS,
     Comparison,
     claim_markdown,
     claim_statistics,
     sign_test,
 )
-from calibration.reporting.readme import check_claims, render_readme
-from calibration.reporting.tables import TABLES, paper_values, run_values, table_cells
+from calibration.analysis.readme import check_claims, render_readme
+from calibration.analysis.tables import TABLES, paper_values, run_values, table_cells
 
 C1_VLSTM = Comparison("C1", "vlstm", "mean_abs_dESV", "cdf", "nll", -1)
 MHD_DESV1 = Comparison("C3", "slstm", "dESV1", "mhd", None, 1)

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from calibration.config import CONFIG_DIR, compose_config
+from calibration.core.config import CONFIG_DIR, compose_config
 from calibration.data.datasets import DATASETS
-from calibration.forecaster import Forecaster
-from calibration.train import module_options
+from calibration.forecasting.fitting import module_options
+from calibration.forecasting.forecaster import Forecaster
 
 GROUPS = ["data", "split", "model", "loss", "profile", "trainer"]
 
@@ -40,7 +40,7 @@ def test_every_entry_config_composes(name):
 
 @pytest.mark.parametrize("model", options("model"))
 def test_every_model_trains_the_cdf_loss_with_the_papers_shared_settings(model):
-    from calibration.train import training_settings
+    from calibration.forecasting.fitting import training_settings
 
     cfg = compose_config("train", [f"model={model}", "loss=cdf"])
     cdf, nll = training_settings(cfg), cfg.model.train.nll

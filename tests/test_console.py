@@ -8,7 +8,7 @@ import sys
 import pytest
 from omegaconf import OmegaConf
 
-from calibration.console import count_jobs, say, study_cell
+from calibration.core.console import count_jobs, say, study_cell
 
 
 def test_sweep_size_counts_the_experiment_and_the_command_line():
@@ -49,7 +49,7 @@ def test_a_cell_prints_its_own_lines_and_logs_the_rest(tmp_path, capsys, caplog,
 
 
 def test_reproduce_passes_verbose_to_every_sweep():
-    from calibration.reproduce import parse
+    from calibration.experiments.stages import parse
 
     assert parse(["-v", "profile=paper", "trainer=gpu"]) == (
         "paper",
@@ -64,8 +64,8 @@ def test_sweeps_sharing_a_folder_keep_their_own_progress(tmp_path, monkeypatch):
     import json
     import os
 
-    from calibration.console import SweepProgress, progress_file
-    from calibration.sweep import SWEEP_PID
+    from calibration.core.console import SweepProgress, progress_file
+    from calibration.core.sweep import SWEEP_PID
 
     files = {}
     for pid, task in ((111, ["model=vlstm,slstm"]), (222, ["model=vlstm,slstm", "seed=0,1,2"])):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from calibration.gaussian import Gaussian2D
+from calibration.core.gaussian import Gaussian2D
 
 
 def random_gaussian(shape=(64,), seed=0) -> Gaussian2D:

@@ -18,13 +18,13 @@ import mlflow
 import pytest
 import torch
 
-from calibration.config import compose_config
-from calibration.evaluate import evaluate
-from calibration.forecaster import load_forecaster, read_checkpoint
-from calibration.reporting import write_report
-from calibration.reporting.runs import load_runs
-from calibration.study import cell_key, run_cell
-from calibration.train import train
+from calibration.analysis import write_report
+from calibration.analysis.runs import load_runs
+from calibration.core.config import compose_config
+from calibration.experiments.cells import run_cell
+from calibration.forecasting.fitting import cell_key, train
+from calibration.forecasting.forecaster import load_forecaster, read_checkpoint
+from calibration.forecasting.scorecard import evaluate
 
 TINY = [
     "data=eth",
@@ -156,7 +156,7 @@ def test_mismatching_resume_is_refused_before_any_run_is_touched(cell, data_dir,
 
 
 def test_a_failing_resume_leaves_a_finished_run_finished(cell, data_dir, monkeypatch):
-    from calibration.forecaster import Forecaster
+    from calibration.forecasting.forecaster import Forecaster
 
     root, uri, _, run_id, _, last = cell
 
@@ -230,7 +230,7 @@ def test_resume_is_exact(tmp_path, tracking_uri, data_dir):
 
 
 def test_divergence_fails_the_run_and_the_report_says_why(tmp_path, tracking_uri, data_dir):
-    from calibration.forecaster import Diverged
+    from calibration.forecasting.forecaster import Diverged
 
     extra = [*paths(tmp_path, tracking_uri, data_dir), *TINY, "divergence.max_ade_ratio=0.5"]
     cfg = compose_config("study", extra)
@@ -250,7 +250,7 @@ def test_divergence_fails_the_run_and_the_report_says_why(tmp_path, tracking_uri
 
 
 def test_non_finite_training_fails_at_once(tmp_path, tracking_uri, data_dir):
-    from calibration.forecaster import Diverged
+    from calibration.forecasting.forecaster import Diverged
 
     cfg = _tiny_train(tmp_path, tracking_uri, data_dir, "model.train.nll.lr=1e30")
     with pytest.raises(Diverged, match="diverged: (training loss nan|non-finite)"):
@@ -320,7 +320,7 @@ def test_published_weights_on_missing_data_open_no_run(tmp_path, tracking_uri):
 def test_two_processes_start_on_one_new_store(tmp_path):
     uri = f"sqlite:///{tmp_path}/new/mlflow.db"
     code = (
-        "import sys; from calibration.tracking import new_run\n"
+        "import sys; from calibration.core.tracking import new_run\n"
         "with new_run(sys.argv[1], 'calibration', {'arch': 'x'}, 'r'): pass\n"
     )
     procs = [
@@ -378,7 +378,7 @@ def test_report_counts_only_the_default_configuration(tracking_uri):
     """An exploratory lr=1 run, newer than the default one, is listed, not used."""
     from mlflow.entities import Metric, Param, RunTag
 
-    from calibration.reporting.runs import DefaultCells
+    from calibration.analysis.runs import DefaultCells
 
     client = mlflow.MlflowClient(tracking_uri)
     exp = client.create_experiment("calibration")
@@ -436,7 +436,7 @@ def test_a_window_across_a_gap_in_the_frames_is_said(caplog):
 
 
 def test_checkpoint_errors_do_not_pass_on_torch_advice(tmp_path):
-    from calibration.forecaster import CheckpointError
+    from calibration.forecasting.forecaster import CheckpointError
 
     pickled = tmp_path / "pickled.ckpt"
     torch.save({"state_dict": {}, "hyper_parameters": {"x": Path("/")}}, pickled)
@@ -458,7 +458,7 @@ def test_no_window_hint_names_the_real_option(tmp_path, data_dir):
 
 @pytest.mark.parametrize("value", ["abc", "[1.0]", "[1.0,nan]", "[a,b]"])
 def test_a_bad_start_is_one_clear_line(tmp_path, value):
-    from calibration.plan import plan
+    from calibration.planning.closed_loop import plan
 
     path = tmp_path / "mine.txt"
     path.write_text("0\t1\t0.0\t0.0\n10\t1\t0.4\t0.0\n")
@@ -472,7 +472,7 @@ def test_episode_json_is_strict_json(tmp_path):
 
     import numpy as np
 
-    from calibration.plan import plan
+    from calibration.planning.closed_loop import plan
 
     t = np.arange(10.0)
     lines = [f"{10 * f}\t{p}\t{2 + 0.3 * t[f]}\t{4.0 * p}" for f in range(10) for p in (1, 2)]

@@ -13,7 +13,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 import calibration.planning.config  # noqa: F401 - registers the config group planning
-from calibration.config import CONFIG_DIR
+from calibration.core.config import CONFIG_DIR
 
 
 def launcher(*overrides: str):

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from calibration.gaussian import Gaussian2D
+from calibration.core.gaussian import Gaussian2D
 from calibration.losses import CDFLoss, MHDLoss, NLLLoss, build_loss, estimated_cdf
 from calibration.losses.cdf import (
     TAIL_LOGIT,

@@ -9,7 +9,7 @@ import pytest
 import torch
 from scipy.stats import chi2
 
-from calibration.gaussian import Gaussian2D
+from calibration.core.gaussian import Gaussian2D
 from calibration.metrics import ADE, FDE, BestOfN, DeltaESV, ade, best_of_n, delta_esv, fde
 
 KEYS = ("desv_1", "desv_2", "desv_3", "mean_abs_desv")

@@ -8,14 +8,14 @@ import pandas as pd
 import pytest
 import torch
 
-from calibration.metrics.esv import delta_esv
-from calibration.reporting.noise import (
+from calibration.analysis.noise import (
     cell_spread,
     ensemble_metrics,
     moment_match,
     paired_test,
     tolerance,
 )
+from calibration.metrics.esv import delta_esv
 
 
 def values(metric: str, seeds: list[float], loss: str = "nll") -> pd.DataFrame:

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from calibration.reporting.paired import (
+from calibration.analysis.paired import (
     bootstrap_interval,
     c2_sentences,
     c2_statistics,
@@ -84,7 +84,7 @@ def test_bootstrap_interval_matches_the_normal_approximation():
 
 
 def test_protocol_paragraph_compares_the_cells_both_protocols_have():
-    from calibration.reporting.readme import protocol_paragraph
+    from calibration.analysis.readme import protocol_paragraph
 
     def cells(prefix, values):
         return pd.DataFrame(

@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 import torch
 
-from calibration import registry
-from calibration.config import compose_config
+from calibration.core import registry
+from calibration.core.config import compose_config
 from calibration.data.splits import build_split
-from calibration.evaluate import evaluate
-from calibration.forecaster import CheckpointError, load_forecaster, load_predictor
-from calibration.train import train
+from calibration.forecasting.fitting import train
+from calibration.forecasting.forecaster import CheckpointError, load_forecaster, load_predictor
+from calibration.forecasting.scorecard import evaluate
 
 
 def overrides(tmp_path, tracking_uri, data_dir, *extra):
@@ -165,8 +165,8 @@ def test_cli_bad_input_is_one_clear_error(tmp_path, args, phrase, monkeypatch):
 def test_every_architecture_and_loss_takes_an_optimiser_step(data_dir, arch, loss):
     from calibration.data.datamodule import SceneDataset, collate_scenes
     from calibration.data.splits import build_split
-    from calibration.forecaster import Forecaster
-    from calibration.train import module_options
+    from calibration.forecasting.fitting import module_options
+    from calibration.forecasting.forecaster import Forecaster
 
     cfg = compose_config("train", [f"model={arch}", f"loss={loss}", "data=zara"])
     torch.manual_seed(0)
@@ -192,8 +192,8 @@ def test_non_finite_validation_predictions_are_a_divergence(data_dir):
     the study refuses to repeat it, instead of failing inside the ΔESV metric."""
     from calibration.data.datamodule import SceneDataset, collate_scenes
     from calibration.data.splits import build_split
-    from calibration.forecaster import Diverged, Forecaster
-    from calibration.train import module_options
+    from calibration.forecasting.fitting import module_options
+    from calibration.forecasting.forecaster import Diverged, Forecaster
 
     module = Forecaster(**module_options(compose_config("train", ["model=vlstm", "data=zara"])))
     scenes = build_split(data_dir, "zara", "in_distribution")["val"]
@@ -209,8 +209,8 @@ def test_non_finite_validation_predictions_are_a_divergence(data_dir):
 def test_lstms_can_also_score_the_observed_transitions(data_dir, arch):
     from calibration.data.datamodule import SceneDataset, collate_scenes
     from calibration.data.splits import build_split
-    from calibration.forecaster import Forecaster
-    from calibration.train import module_options
+    from calibration.forecasting.fitting import module_options
+    from calibration.forecasting.forecaster import Forecaster
 
     scenes = build_split(data_dir, "zara", "in_distribution")["train"]
     batch = collate_scenes([SceneDataset(scenes)[i] for i in range(4)])
@@ -232,9 +232,9 @@ def test_val_nll_and_test_nll_average_the_same_entries(data_dir):
     import lightning as L
 
     from calibration.data.datamodule import scene_loader
-    from calibration.forecaster import Forecaster
-    from calibration.scoring import score
-    from calibration.train import module_options
+    from calibration.forecasting.fitting import module_options
+    from calibration.forecasting.forecaster import Forecaster
+    from calibration.forecasting.scoring import score
 
     cfg = compose_config("train", ["model.net.hidden_size=16", "model.net.embedding_size=8"])
     torch.manual_seed(0)

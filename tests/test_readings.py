@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import pandas as pd
 
-from calibration.config import compose_config
-from calibration.reporting.readings import gaps, reading_rows, reading_summary, readings_markdown
-from calibration.reporting.runs import DefaultCells, load_runs
-from calibration.reporting.tables import compare, paper_values
+from calibration.analysis.choices import gaps, reading_rows, reading_summary, readings_markdown
+from calibration.analysis.runs import DefaultCells, load_runs
+from calibration.analysis.tables import compare, paper_values
+from calibration.core.config import compose_config
 
 PROFILE = dict(compose_config("report").profile)
 CELLS = DefaultCells(PROFILE)
@@ -62,7 +62,7 @@ def _store(client, exp) -> dict[str, str]:
 def test_readings_pair_each_cell_with_its_variants(tracking_uri):
     import mlflow
 
-    from calibration.reporting.readings import profile_records
+    from calibration.analysis.choices import profile_records
 
     client = mlflow.MlflowClient(tracking_uri)
     exp = client.create_experiment("calibration")
@@ -120,7 +120,7 @@ def test_readings_pair_each_cell_with_its_variants(tracking_uri):
 def test_side_evaluations_listed_once(tracking_uri):
     import mlflow
 
-    from calibration.readings import side_evaluations
+    from calibration.analysis.choices import side_evaluations
 
     client = mlflow.MlflowClient(tracking_uri)
     exp = client.create_experiment("calibration")

@@ -10,11 +10,10 @@ import numpy as np
 import pytest
 import torch
 
-from calibration.gaussian import Gaussian2D
+from calibration.core.gaussian import Gaussian2D
+from calibration.forecasting.posthoc import METHODS, SCALE_BOUND, build, fit, fit_split, load
+from calibration.forecasting.scoring import RawPredictor, score
 from calibration.metrics.esv import delta_esv
-from calibration.recalibrate import fit, fit_split
-from calibration.recalibration import METHODS, SCALE_BOUND, build, load
-from calibration.scoring import RawPredictor, score
 
 
 def synthetic(shrink, n=2000, steps=12, seed=0):
@@ -118,7 +117,7 @@ def test_fitted_on_validation_windows_only(zara, tmp_path):
 
     from omegaconf import OmegaConf
 
-    from calibration.recalibrate import prepare
+    from calibration.forecasting.posthoc import prepare
 
     predict = RawPredictor(ConstantVelocity())
     poisoned = replace(zara["test"], positions=np.full_like(zara["test"].positions, np.nan))
@@ -163,9 +162,9 @@ def test_recalibrate_a_checkpoint_end_to_end(tmp_path, tracking_uri, data_dir):
     params on the cell's run, whose test metrics stay."""
     import mlflow
 
-    from calibration.config import compose_config
-    from calibration.evaluate import evaluate
-    from calibration.train import train
+    from calibration.core.config import compose_config
+    from calibration.forecasting.fitting import train
+    from calibration.forecasting.scorecard import evaluate
 
     paths = [f"paths.data_dir={data_dir}", f"paths.tracking_uri={tracking_uri}"]
     trained = train(
@@ -216,8 +215,8 @@ def test_recalibrate_a_checkpoint_end_to_end(tmp_path, tracking_uri, data_dir):
 
 
 def test_published_weights_need_an_explicit_fit_split(data_dir, reference):
-    from calibration.config import compose_config
-    from calibration.evaluate import evaluate
+    from calibration.core.config import compose_config
+    from calibration.forecasting.scorecard import evaluate
 
     cfg = compose_config(
         "recalibrate",
@@ -250,9 +249,9 @@ def test_study_adds_the_post_hoc_rows_once(tmp_path, tracking_uri, data_dir):
     ``nll+scale``; a rerun adds nothing."""
     import mlflow
 
-    from calibration.config import compose_config
-    from calibration.reporting.runs import load_runs
-    from calibration.study import run_cell
+    from calibration.analysis.runs import load_runs
+    from calibration.core.config import compose_config
+    from calibration.experiments.cells import run_cell
 
     cfg = compose_config(
         "study",

@@ -16,16 +16,17 @@ import mlflow
 import pytest
 from test_study import study_cfg
 
-from calibration.config import compose_config
-from calibration.records import (
+from calibration.analysis.build import write_report
+from calibration.core.config import compose_config
+from calibration.experiments.cells import run_cell
+from calibration.experiments.record import (
     RECORD,
     import_records,
     load_records,
     overrides_of,
     read_record,
 )
-from calibration.reporting.build import write_report
-from calibration.study import cell_key, run_cell
+from calibration.forecasting.fitting import cell_key
 
 PLANNED = ["study.plan=true", "study.recalibrations=[scale]", "study.readings=true"]
 
@@ -146,7 +147,7 @@ def test_a_stale_record_is_listed_and_not_counted(tmp_path, studied, _migrated_s
 
 def test_recorded_overrides_compose_to_the_cell():
     cfg = compose_config("study", ["model=slstm", "loss=cdf", "loss.pooling=scene", "data=hotel"])
-    from calibration.records import _expected_key
+    from calibration.experiments.record import _expected_key
 
     overrides = overrides_of(cfg)
     assert "loss.pooling=scene" in overrides
@@ -158,7 +159,8 @@ def test_writers_at_once_lose_nothing(studied, tracking_uri, tmp_path):
     ids, folder = studied
     shutil.rmtree(folder)
     script = (
-        "import sys; from pathlib import Path; from calibration.records import export_cell\n"
+        "import sys; from pathlib import Path\n"
+        "from calibration.experiments.record import export_cell\n"
         "for _ in range(2):\n"
         "    for run in sys.argv[3:]: export_cell(sys.argv[1], run, Path(sys.argv[2]))\n"
     )
@@ -178,7 +180,8 @@ def test_sigterm_while_writing_leaves_the_old_record_or_the_new(studied, trackin
     ids, folder = studied
     before = {c.parent.name: json.loads(c.read_text()) for c in folder.glob(f"*/{RECORD}")}
     script = (
-        "import sys; from pathlib import Path; from calibration.records import export_cell\n"
+        "import sys; from pathlib import Path\n"
+        "from calibration.experiments.record import export_cell\n"
         "while True: export_cell(sys.argv[1], sys.argv[2], Path(sys.argv[3]))\n"
     )
     for delay in (0.5, 0.9, 1.3):

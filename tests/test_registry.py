@@ -9,9 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from calibration import registry
+from calibration.analysis.tables import COLUMNS, PAPER_DIR
+from calibration.core import registry
 from calibration.planning.metrics import summarise
-from calibration.reporting.tables import COLUMNS, PAPER_DIR
 
 
 def episodes(outcomes: list[str], intruded: bool) -> pd.DataFrame:

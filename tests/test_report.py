@@ -14,12 +14,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from calibration.config import compose_config
-from calibration.reporting import write_report
-from calibration.reporting.figures import write_figures
-from calibration.reporting.readme import check_claims
-from calibration.reporting.runs import DefaultCells, NoRunsError, load_runs
-from calibration.reporting.tables import (
+from calibration.analysis import write_report
+from calibration.analysis.figures import write_figures
+from calibration.analysis.readme import check_claims
+from calibration.analysis.runs import DefaultCells, NoRunsError, load_runs
+from calibration.analysis.tables import (
     METRICS,
     TABLES,
     MissingCellsError,
@@ -31,6 +30,7 @@ from calibration.reporting.tables import (
     run_values,
     table_cells,
 )
+from calibration.core.config import compose_config
 
 SMALL = TableSpec(
     "small",
@@ -294,7 +294,7 @@ def _plan_dir(path, outcome: str):
 
 
 def test_figures_from_synthetic_predictions(tmp_path, caplog):
-    from calibration.reporting.provenance import Provenance
+    from calibration.analysis.provenance import Provenance
 
     runs = paper_runs()
     runs["predictions"], runs["plan_dir"] = None, None
@@ -331,7 +331,7 @@ def test_figures_from_synthetic_predictions(tmp_path, caplog):
         },
     }
     out = tmp_path / "figures"
-    caplog.set_level(logging.INFO, logger="calibration.reporting")
+    caplog.set_level(logging.INFO, logger="calibration.analysis")
     paths, skipped = write_figures(runs, cells, opts, out, prov)
     assert "Fig. 6 shows rollout_zara01_1_bottom_top (cdf won, nll did not)" in caplog.text
     assert skipped == {  # drawn from a store in test_val_history_figure_from_a_store
@@ -350,7 +350,7 @@ def test_figures_from_synthetic_predictions(tmp_path, caplog):
 
 
 def test_sigma_ellipses_are_one_sigma():
-    from calibration.reporting.figures import sigma_ellipses
+    from calibration.analysis.figures import sigma_ellipses
 
     cov = np.array([[4.0, 1.2], [1.2, 1.0]])
     curve = sigma_ellipses(np.array([1.0, 2.0]), cov) - [1.0, 2.0]
@@ -571,7 +571,7 @@ def test_val_history_figure_from_a_store(tracking_uri, tmp_path):
     import mlflow
     from PIL import Image
 
-    from calibration.reporting.history import val_history
+    from calibration.analysis.history import val_history
 
     client = mlflow.MlflowClient(tracking_uri)
     exp = client.create_experiment("calibration")

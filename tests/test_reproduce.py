@@ -6,7 +6,7 @@ import subprocess
 
 import pytest
 
-from calibration import reproduce
+from calibration.experiments import stages as reproduce
 
 
 def test_a_sweep_splits_into_its_cells_as_hydra_reads_it():

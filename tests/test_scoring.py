@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
+from calibration.forecasting.scoring import RawPredictor, dropout_active, score
 from calibration.models import build_model
-from calibration.scoring import RawPredictor, dropout_active, score
 
 
 def scenes_of(data_dir):

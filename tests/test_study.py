@@ -9,10 +9,11 @@ import sys
 import mlflow
 import pandas as pd
 
-from calibration.config import compose_config
-from calibration.reporting.build import write_report
-from calibration.reproduce import run_pool
-from calibration.study import cell_key, run_cell
+from calibration.analysis.build import write_report
+from calibration.core.config import compose_config
+from calibration.experiments.cells import run_cell
+from calibration.experiments.stages import run_pool
+from calibration.forecasting.fitting import cell_key
 
 TINY = [
     "data=eth",

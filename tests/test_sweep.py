@@ -11,15 +11,15 @@ import time
 
 import pytest
 
-from calibration.sweep import SWEEP_PID, follow_sweep
+from calibration.core.sweep import SWEEP_PID, follow_sweep
 
 pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 
 #: A worker: follows its sweep, then "trains" inside the commands' signal handling, and is
 #: kept waiting for work after its cell, as joblib keeps its workers.
 WORKER = """
-from calibration.config import user_errors_exit
-from calibration.sweep import follow_sweep, leave_if_stopped
+from calibration.core.config import user_errors_exit
+from calibration.core.sweep import follow_sweep, leave_if_stopped
 import sys, time
 assert follow_sweep(poll_s=0.05)
 open(sys.argv[1], "w").close()  # ready: inside its handlers
@@ -80,7 +80,7 @@ def test_the_sweep_answers_sigterm_with_one_line_and_143():
     code = textwrap.dedent(
         """
         import os, time
-        from calibration.sweep import SWEEP_PID, StopTogether
+        from calibration.core.sweep import SWEEP_PID, StopTogether
         StopTogether().on_multirun_start(None)
         assert os.environ[SWEEP_PID] == str(os.getpid())
         print("ready", flush=True)
@@ -103,7 +103,7 @@ def test_the_sweep_answers_sigterm_with_one_line_and_143():
 def test_a_cell_stopped_in_the_launcher_itself_ends_the_sweep(monkeypatch):
     """One job at a time, a cell runs in the launcher: a signal that stopped it must end the
     process (Hydra would go on with the next cell); a cell that just ended must not."""
-    from calibration import sweep
+    from calibration.core import sweep
 
     ended = []
     monkeypatch.setattr(sweep, "_exit", ended.append)

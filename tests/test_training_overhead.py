@@ -7,11 +7,11 @@ import mlflow
 import pytest
 import torch
 
-from calibration.config import compose_config
+from calibration.core.config import compose_config
 from calibration.data.datamodule import scene_loader
 from calibration.data.splits import build_split
-from calibration.forecaster import Forecaster
-from calibration.train import module_options, train
+from calibration.forecasting.fitting import module_options, train
+from calibration.forecasting.forecaster import Forecaster
 
 SMALL = ["model.net.hidden_size=16", "model.net.embedding_size=8"]
 OPTIMIZERS = {
@@ -61,7 +61,7 @@ def test_unknown_optimizer_impl_is_one_clear_error():
 
 def test_optimizer_impl_is_not_part_of_the_cell():
     """Completed study cells keep their keys: the update's implementation is not the cell."""
-    from calibration.study import cell_key
+    from calibration.forecasting.fitting import cell_key
 
     cells = [compose_config("train", [f"trainer.optimizer_impl={i}"]) for i in ("loop", "fused")]
     assert cell_key(cells[0]) == cell_key(cells[1])

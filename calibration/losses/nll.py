@@ -16,7 +16,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from calibration.gaussian import Gaussian2D
+from calibration.core.gaussian import Gaussian2D
 
 
 def valid_entries(

@@ -12,7 +12,7 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-from calibration.gaussian import Gaussian2D
+from calibration.core.gaussian import Gaussian2D
 
 
 def _check_mask(mask: Tensor | None, lead: torch.Size, name: str) -> None:

@@ -21,7 +21,7 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-from calibration.gaussian import Gaussian2D
+from calibration.core.gaussian import Gaussian2D
 
 SIGMA_LEVELS = (1, 2, 3)
 NUM_CONFIDENCE_LEVELS = 100

@@ -7,7 +7,7 @@ intrusion distance averaged over the episodes that had an intrusion; the coverag
 planned (1 − p_col) ellipses, pooled over every checked position. Keys follow
 ``<prefix>/<name>``: ``plan/`` under the paper protocol, ``plan_strict/`` under the strict one
 (:func:`calibration.planning.config.metric_prefix`); the names are exactly the ``plan`` group
-of :mod:`calibration.registry`, which describes each (unit, direction, paper column).
+of :mod:`calibration.core.registry`, which describes each (unit, direction, paper column).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from calibration import registry
+from calibration.core import registry
 from calibration.planning.simulator import OUTCOMES
 
 

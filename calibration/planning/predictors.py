@@ -1,7 +1,7 @@
 """Pedestrian predictors as the planner sees them: observed positions in, Gaussians out.
 
 The planner's only link to the training side is an object with ``predict``; trained
-checkpoints come through ``calibration.forecaster.load_predictor`` (imported lazily, so
+checkpoints come through ``calibration.forecasting.forecaster.load_predictor`` (imported lazily, so
 that torch stays out of the planning import path).
 """
 
@@ -69,9 +69,10 @@ class PredictorSpec:
     """A picklable recipe for a predictor, built inside each worker process.
 
     ``kind``: ``constant_velocity`` (``params`` go to :class:`ConstantVelocityPredictor`) or
-    ``checkpoint`` (``checkpoint`` is loaded by ``calibration.forecaster.load_predictor``).
-    ``cov_scales``: per-step factors of a post-hoc recalibration (``calibration.recalibration``)
-    applied to the covariances; empty = none.
+    ``checkpoint`` (``checkpoint`` is loaded by
+    ``calibration.forecasting.forecaster.load_predictor``). ``cov_scales``: per-step factors of
+    a post-hoc recalibration (``calibration.forecasting.posthoc``) applied to the covariances;
+    empty = none.
     """
 
     kind: str = "constant_velocity"
@@ -92,7 +93,7 @@ class PredictorSpec:
         if self.kind == "checkpoint":
             if not self.checkpoint:
                 raise ValueError("predictor kind 'checkpoint' needs a checkpoint path.")
-            from calibration.forecaster import load_predictor
+            from calibration.forecasting.forecaster import load_predictor
 
             predictor = load_predictor(self.checkpoint)
             return ScaledPredictor(predictor, self.cov_scales) if self.cov_scales else predictor

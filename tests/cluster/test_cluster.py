@@ -23,8 +23,8 @@ import pandas as pd
 import torch
 from mlflow.artifacts import download_artifacts
 
-from calibration.config import compose_config
-from calibration.reporting.build import write_report
+from calibration.analysis.build import write_report
+from calibration.core.config import compose_config
 
 #: The tiny cells' options (the report is told them: its cells are these)
 CELL_OPTIONS = [
@@ -225,7 +225,7 @@ def test_two_sweeps_at_once_count_each_cell_once(slurm, server, tmp_path, data_d
     for proc in (first, second):
         proc.communicate(timeout=900)
         assert proc.returncode == 0
-    from calibration.reporting.runs import load_runs
+    from calibration.analysis.runs import load_runs
 
     options = [o for o in CELL_OPTIONS if o.startswith("profile.")]
     profile = dict(compose_config("report", options).profile)

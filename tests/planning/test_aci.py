@@ -11,12 +11,12 @@ import pytest
 import torch
 from planning_helpers import scenario_of
 
-from calibration.gaussian import Gaussian2D
+from calibration.core.gaussian import Gaussian2D
+from calibration.forecasting.posthoc import build
 from calibration.planning import simulator
 from calibration.planning.aci import AdaptiveConformal
 from calibration.planning.config import PlannerConfig, SimConfig
 from calibration.planning.predictors import ConstantVelocityPredictor
-from calibration.recalibration import build
 
 P_COL, PEDS, SHIFT, STEPS, WINDOW = 0.2, 20, 1000, 3000, 200
 

@@ -13,7 +13,7 @@ import torch
 from hydra.errors import ConfigCompositionException
 from planning_helpers import tracks_from
 
-from calibration.config import compose_config
+from calibration.core.config import compose_config
 from calibration.planning.config import PlannerConfig, SimConfig, from_node
 from calibration.planning.predictors import ConstantVelocityPredictor
 from calibration.planning.scenarios import build_scenario, scene_scenarios
@@ -84,8 +84,8 @@ def test_planner_predictions_equal_evaluate_predictions(tmp_path):
     """For a recorded scene, the checkpoint's predictions at a frame of a planning episode are
     the ones ``evaluate`` scores for the window observed up to that frame."""
     from calibration.data.windows import build_windows
-    from calibration.forecaster import Forecaster, load_predictor
-    from calibration.scoring import score
+    from calibration.forecasting.forecaster import Forecaster, load_predictor
+    from calibration.forecasting.scoring import score
 
     rng = np.random.default_rng(0)
     frames, peds = 30, 5
@@ -136,7 +136,7 @@ def test_planner_predictions_equal_evaluate_predictions(tmp_path):
 
 
 def test_plan_takes_the_cut_of_the_checkpoints_split(monkeypatch):
-    from calibration import plan
+    from calibration.planning import closed_loop as plan
 
     class _Module:
         def __init__(self, data):
@@ -146,7 +146,9 @@ def test_plan_takes_the_cut_of_the_checkpoints_split(monkeypatch):
         ({"split": "in_distribution", "cut": 0.8}, 0.8),
         ({"split": "leave_one_out", "cut": 0.7}, None),
     ]:
-        monkeypatch.setattr("calibration.forecaster.load_forecaster", lambda _, d=data: _Module(d))
+        monkeypatch.setattr(
+            "calibration.forecasting.forecaster.load_forecaster", lambda _, d=data: _Module(d)
+        )
         spec, planned_cut = plan.predictor_spec("ignored", "x.ckpt", {}, None)
         assert spec.kind == "checkpoint" and planned_cut == cut
     baseline = compose_config("plan", ["split.cut=0.6"])

@@ -195,8 +195,8 @@ def test_parallel_run_matches_serial():
 
 
 def test_own_scene_writes_the_dataset_modes_columns(tmp_path, capsys):
-    from calibration.config import compose_config
-    from calibration.plan import plan
+    from calibration.core.config import compose_config
+    from calibration.planning.closed_loop import plan
 
     path = _write_tracks(tmp_path / "mine.txt", _crossing())
     cfg = compose_config(

@@ -25,10 +25,10 @@ import numpy as np
 import pandas as pd
 from scipy.stats import ttest_1samp
 
-from calibration.reporting.claim_stats import COMPARISONS, Comparison, differences
-from calibration.reporting.paired import bootstrap_interval, exact_sign_p
-from calibration.reporting.readings import ADE_TOLERANCE, DESV_TOLERANCE
-from calibration.reporting.tables import ARCHS, DATASETS, IN_DIST, method_label
+from calibration.analysis.choices import ADE_TOLERANCE, DESV_TOLERANCE
+from calibration.analysis.claim_stats import COMPARISONS, Comparison, differences
+from calibration.analysis.paired import bootstrap_interval, exact_sign_p
+from calibration.analysis.tables import ARCHS, DATASETS, IN_DIST, method_label
 
 #: Fewer units decide nothing: a bootstrap over 2–5 differences has no sensible interval.
 MIN_UNITS = 6
@@ -388,13 +388,24 @@ def noise_markdown(
         "as claimed / opposite | p sign | p t | outcome |",
         "|---|---|---:|---:|---:|---:|---:|---|",
     ]
-    for t in tests.itertuples():
+    of_claims = tests["claim"].str.match(r"C\d") if len(tests) else pd.Series(dtype=bool)
+    for t in tests[of_claims].itertuples():
         label = t.comparison.replace("|", "\\|")
         out.append(
             f"| {t.claim} | {label} ({t.expected}) | {t.units} ({t.seeds}) | "
             f"{t.mean_difference:+.3f} [{t.ci_low:+.3f}, {t.ci_high:+.3f}] | {t.as_claimed} / "
             f"{t.opposite} | {t.p_sign:.3g} | {t.p_t:.3g} | {t.outcome} |"
         )
+    readings = tests[~of_claims]
+    if len(readings):
+        outcomes = readings["outcome"].value_counts()
+        counts = ", ".join(f"{n} {outcome}" for outcome, n in outcomes.items())
+        kinds = ", ".join(sorted(set(readings["claim"])))
+        out += [
+            "",
+            f"The readings' comparisons ({kinds}; not claims of the paper): {len(readings)}, "
+            f"of which {counts} (each in `tables/noise_tests.csv`).",
+        ]
     if not ensemble.empty:
         wide = ensemble.pivot_table(
             index=["dataset", "architecture", "members"], columns="metric", values="value"

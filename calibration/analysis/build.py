@@ -9,13 +9,18 @@ from pathlib import Path
 
 import pandas as pd
 
-from calibration.config import compose_config
-from calibration.planning.config import PlannerConfig
-from calibration.reporting.claim_stats import claim_statistics
-from calibration.reporting.coverage import coverage_markdown, region_coverage
-from calibration.reporting.figures import write_figures
-from calibration.reporting.history import val_history
-from calibration.reporting.noise import (
+from calibration.analysis.choices import (
+    gaps,
+    profile_records,
+    reading_rows,
+    reading_summary,
+    readings_markdown,
+)
+from calibration.analysis.claim_stats import claim_statistics
+from calibration.analysis.coverage import coverage_markdown, region_coverage
+from calibration.analysis.figures import write_figures
+from calibration.analysis.history import val_history
+from calibration.analysis.noise import (
     cell_spread,
     changed_verdicts,
     ensemble_rows,
@@ -23,28 +28,24 @@ from calibration.reporting.noise import (
     paired_tests,
     wall_times,
 )
-from calibration.reporting.paired import c2_sentences, c2_statistics
-from calibration.reporting.provenance import write_text
-from calibration.reporting.readings import (
-    gaps,
-    profile_records,
-    reading_rows,
-    reading_summary,
-    readings_markdown,
-)
-from calibration.reporting.readme import check_claims, render_readme
-from calibration.reporting.runs import load_runs
-from calibration.reporting.shift import part_speeds, shift_markdown, speed_calibration
-from calibration.reporting.tables import (
+from calibration.analysis.paired import c2_sentences, c2_statistics
+from calibration.analysis.provenance import write_text
+from calibration.analysis.readme import check_claims, render_readme
+from calibration.analysis.runs import load_runs
+from calibration.analysis.shift import part_speeds, shift_markdown, speed_calibration
+from calibration.analysis.tables import (
     TABLES,
     MissingCellsError,
     compare,
     missing_cells,
     paper_values,
     render_latex,
+    render_markdown,
     run_values,
     table_cells,
 )
+from calibration.core.config import compose_config
+from calibration.planning.config import PlannerConfig
 
 log = logging.getLogger(__name__)
 
@@ -68,14 +69,14 @@ def write_report(cfg: Mapping) -> list[Path]:
     ``tables/c2_paired.csv`` (claim C2 episode by episode), ``tables/claims_per_dataset.csv``
     and ``tables/claims_sign_test.csv`` (claims C1 and C3 by dataset and seed),
     ``tables/readings.csv``, ``readings_summary.csv`` and ``gaps.csv`` (the paper's open
-    choices measured, :mod:`calibration.reporting.readings`),
+    choices measured, :mod:`calibration.analysis.choices`),
     ``figures/fig{3..6}_*.pdf|png``, ``figures/val_desv_per_epoch.pdf|png`` (validation
     mean |ΔESV| per epoch), ``README.md`` and ``report.log``. Raises
-    :class:`~calibration.reporting.runs.NoRunsError` when the query matches no run and
-    :class:`~calibration.reporting.tables.MissingCellsError` (before writing anything) when
+    :class:`~calibration.analysis.runs.NoRunsError` when the query matches no run and
+    :class:`~calibration.analysis.tables.MissingCellsError` (before writing anything) when
     a table lacks cells and ``allow_missing`` is false.
     """
-    collect, logger = _Collect(), logging.getLogger("calibration.reporting")
+    collect, logger = _Collect(), logging.getLogger("calibration.analysis")
     level = logger.level
     logger.addHandler(collect)
     logger.setLevel(min(logger.getEffectiveLevel(), logging.INFO))
@@ -106,8 +107,8 @@ def scoped_tables(scope: Mapping) -> dict:
 
 
 def noise_section(values, runs, rows, paper, cfg: Mapping) -> tuple[list[str], dict]:
-    """The README's *Verdicts over seeds* and its tables (:mod:`calibration.reporting.noise`,
-    :mod:`calibration.reporting.shift` where the data is on this machine)."""
+    """The README's *Verdicts over seeds* and its tables (:mod:`calibration.analysis.noise`,
+    :mod:`calibration.analysis.shift` where the data is on this machine)."""
     scope = dict(cfg.get("report") or {})
     spread = cell_spread(values, paper)
     tests = paired_tests(values, rows)
@@ -168,6 +169,8 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     for name, spec in specs.items():
         tex = render_latex(cells[name], spec, allow_missing=True)
         paths.append(write_text(out / "tables" / f"{name}.tex", tex, prov))
+        markdown = f"# {spec.title}\n\n" + render_markdown(cells[name], spec, allow_missing=True)
+        paths.append(write_text(out / "tables" / f"{name}.md", markdown, prov))
         paths.append(
             write_text(out / "tables" / f"{name}.csv", cells[name].to_csv(index=False), prov)
         )

@@ -22,11 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from omegaconf import DictConfig
 
-from calibration import registry
-from calibration.reporting.runs import DefaultCells, _record, _search, source_run
-from calibration.reporting.tables import ARCH_LABEL, DATASET_LABEL, IN_DIST, LOO
-from calibration.tracking import describe
+from calibration.analysis.runs import DefaultCells, _record, _search, source_run
+from calibration.analysis.tables import ARCH_LABEL, DATASET_LABEL, IN_DIST, LOO
+from calibration.core import registry
+from calibration.core.tracking import describe
 
 #: Metrics compared per cell (``test/<key>``) and their names in the paper's tables.
 METRICS = {
@@ -114,7 +115,7 @@ ROW_COLUMNS = [
 
 def profile_records(tracking_uri: str, experiment: str, profile: str) -> pd.DataFrame:
     """Every run of ``experiment`` tagged ``profile`` (any space), one row each (see
-    :func:`calibration.reporting.runs.load_runs` for the columns)."""
+    :func:`calibration.analysis.runs.load_runs` for the columns)."""
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri=tracking_uri)
@@ -354,16 +355,17 @@ def readings_markdown(rows: pd.DataFrame, summary: pd.DataFrame, gap: pd.DataFra
     out += ["### Cells outside the paper's tolerance", ""]
     if gap.empty:
         return [*out, "None."]
-    out += [
-        "| cell | ADE (paper) | mean \\|ΔESV\\| (paper) | epochs | within with |",
-        "|---|---:|---:|---|---|",
+    rescued = [
+        f"{_label(g.architecture, g.loss, g.dataset, g.setting)} ({g.within_by})"
+        for g in gap.itertuples()
+        if g.within_by
     ]
-    for g in gap.itertuples():
-        out.append(
-            f"| {_label(g.architecture, g.loss, g.dataset, g.setting)} | {g.ade:.3f} "
-            f"({g.paper_ade:.2f}, {g.ade_off_pct:+.0f} %) | {g.mean_abs_desv:.3f} "
-            f"({g.paper_mean_abs_desv:.3f}) | {g.budget} | {g.within_by or '—'} |"
-        )
+    out.append(
+        f"{len(gap)} cells lie outside ADE ±{ADE_TOLERANCE:.0%} or mean |ΔESV| "
+        f"±{DESV_TOLERANCE} of the paper's; {len(rescued)} of them come within when read "
+        f"another way{': ' + ', '.join(rescued) if rescued else ''}. Each cell with its "
+        "numbers, epochs and readings: `tables/gaps.csv`."
+    )
     return out
 
 
@@ -374,7 +376,7 @@ def pending_side_evaluations(uri: str, run_id: str, loss: str, split: str) -> li
 
     from mlflow.tracking import MlflowClient
 
-    from calibration.tracking import find_side_run
+    from calibration.core.tracking import find_side_run
 
     client = MlflowClient(tracking_uri=uri)
     tags = client.get_run(run_id).data.tags
@@ -391,3 +393,38 @@ def pending_side_evaluations(uri: str, run_id: str, loss: str, split: str) -> li
         flags = [f"{k}={v}" for k, v in reading.side.items() if k != "ckpt"]
         todo.append((run_id, [f"ckpt={ckpt}", *flags]))
     return todo
+
+
+def side_evaluations(cfg: DictConfig) -> list[tuple[str, list[str]]]:
+    """(run id, ``evaluate`` overrides) of each reading's side evaluation not yet logged, for
+    the cells the report ``cfg`` (``configs/report.yaml``) counts."""
+    from calibration.analysis.runs import load_runs
+
+    uri = str(cfg.paths.tracking_uri)
+    counted = load_runs(
+        uri,
+        cfg.paths.mlflow_experiment,
+        dict(cfg.profile),
+        list(cfg.get("cell_overrides") or ()),
+    ).runs
+    todo = []
+    for cell in counted.itertuples():
+        if isinstance(cell.side_of, str):  # a post-hoc row
+            continue
+        todo += pending_side_evaluations(uri, cell.run_id, cell.loss, cell.split)
+    return todo
+
+
+def run_side_evaluations(cfg: DictConfig) -> None:
+    """Each pending side evaluation of :func:`side_evaluations`, one after the other."""
+    from calibration.core.config import compose_config
+    from calibration.core.console import say
+    from calibration.forecasting.scorecard import evaluate
+
+    todo = side_evaluations(cfg)
+    say(f"{len(todo)} side evaluation(s) for the readings of profile {cfg.profile.name}")
+    for i, (run_id, overrides) in enumerate(todo, 1):
+        say(f"[{i}/{len(todo)}] run {run_id}: {' '.join(overrides)}")
+        eval_cfg = compose_config("evaluate", overrides)
+        eval_cfg.paths = cfg.paths
+        evaluate(eval_cfg)

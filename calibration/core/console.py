@@ -28,8 +28,8 @@ from typing import TextIO
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from calibration.registry import label
-from calibration.sweep import SWEEP_PID, mark_launcher
+from calibration.core.registry import label
+from calibration.core.sweep import SWEEP_PID, mark_launcher
 
 LIBRARY_LOGGERS = ("lightning", "lightning.pytorch", "lightning.fabric", "mlflow")
 #: Metrics shown in a cell's end line, with their digits.

@@ -17,8 +17,8 @@ from torch import Tensor
 from torchmetrics import MeanMetric
 
 from calibration import PRED_LEN
+from calibration.core.gaussian import Gaussian2D
 from calibration.data.datamodule import SceneBatch
-from calibration.gaussian import Gaussian2D
 from calibration.losses import NLLLoss, build_loss
 from calibration.metrics import ADE, FDE, DeltaESV
 from calibration.models import build_model

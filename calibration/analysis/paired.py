@@ -23,8 +23,8 @@ import numpy as np
 import pandas as pd
 from scipy.stats import binomtest
 
+from calibration.analysis.tables import ARCH_LABEL, ARCHS
 from calibration.planning.config import PROTOCOLS, metric_prefix
-from calibration.reporting.tables import ARCH_LABEL, ARCHS
 
 log = logging.getLogger(__name__)
 TWIN = ["arch", "dataset", "split", "seed"]

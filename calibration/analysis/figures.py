@@ -22,11 +22,10 @@ import pandas as pd  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
-from calibration.planning import rollout_stem
-from calibration.reporting.history import VAL_KEY  # noqa: E402
-from calibration.reporting.provenance import Provenance, save_figure  # noqa: E402
-from calibration.reporting.runs import cell_name  # noqa: E402
-from calibration.reporting.tables import (  # noqa: E402
+from calibration.analysis.history import VAL_KEY  # noqa: E402
+from calibration.analysis.provenance import Provenance, save_figure  # noqa: E402
+from calibration.analysis.runs import cell_name  # noqa: E402
+from calibration.analysis.tables import (  # noqa: E402
     ARCH_LABEL,
     ARCHS,
     DATASET_LABEL,
@@ -34,6 +33,7 @@ from calibration.reporting.tables import (  # noqa: E402
     IN_DIST,
     method_label,
 )
+from calibration.planning import rollout_stem
 
 log = logging.getLogger(__name__)
 LOSS_COLOUR = {"nll": "tab:blue", "mhd": "tab:orange", "cdf": "tab:green"}
@@ -83,7 +83,7 @@ def mahalanobis_sq(pred: Mapping[str, np.ndarray]) -> np.ndarray:
     """Squared Mahalanobis distances ``[P · 12]`` of ``gt`` under (``pos_mean``, ``pos_cov``)."""
     import torch
 
-    from calibration.gaussian import Gaussian2D
+    from calibration.core.gaussian import Gaussian2D
 
     gauss = Gaussian2D(
         torch.as_tensor(pred["pos_mean"], dtype=torch.float64),
@@ -97,7 +97,7 @@ def sigma_ellipses(mean: np.ndarray, cov: np.ndarray, points: int = 49) -> np.nd
     mean + L (cos t, sin t) with L the Cholesky factor."""
     import torch
 
-    from calibration.gaussian import Gaussian2D
+    from calibration.core.gaussian import Gaussian2D
 
     chol = Gaussian2D(torch.as_tensor(mean), torch.as_tensor(cov)).cholesky().numpy()
     t = np.linspace(0, 2 * np.pi, points)
@@ -365,7 +365,7 @@ def write_figures(
     prov: Provenance,
     history: pd.DataFrame | None = None,
 ) -> tuple[list[Path], dict[str, str]]:
-    """Figs. 3–6 and, from ``history`` (:func:`calibration.reporting.history.val_history`),
+    """Figs. 3–6 and, from ``history`` (:func:`calibration.analysis.history.val_history`),
     the validation mean |ΔESV| per epoch into ``out_dir`` (PDF + PNG); returns the paths and
     ``{figure: why skipped}``."""
     history = pd.DataFrame(columns=["arch", "dataset"]) if history is None else history

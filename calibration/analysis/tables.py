@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from calibration import registry
-from calibration.budget import FULL as FULL_BUDGET
+from calibration.analysis.runs import source_run
+from calibration.core import registry
+from calibration.core.budget import FULL as FULL_BUDGET
 from calibration.planning.config import metric_prefix
-from calibration.reporting.runs import source_run
 
 PAPER_DIR = Path(__file__).resolve().parent / "paper"
 IN_DIST, LOO = "in_distribution", "leave_one_out"
@@ -63,7 +63,7 @@ DATASET_LABEL = {"eth": "ETH", "hotel": "HOTEL", "zara": "ZARA", "univ": "UNIV",
 SETTING_LABEL = {IN_DIST: "In-distribution", LOO: "Leave-one-out"}
 MISSING = "--"
 
-#: the paper's metric name → the MLflow key it is read from (``calibration.registry``)
+#: the paper's metric name → the MLflow key it is read from (``calibration.core.registry``)
 METRICS = {name: metric.key for name, metric in registry.BY_PAPER.items()}
 #: The planning metrics under the strict protocol: ``strict_<name>`` from ``plan_strict/…``.
 PLANNING_METRICS = [m for m, metric in registry.BY_PAPER.items() if metric.group == "plan"]

@@ -25,10 +25,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from calibration import registry
+from calibration.analysis.provenance import Provenance
+from calibration.core import registry
+from calibration.core.tracking import RUN_TAGS, git_commit
 from calibration.planning.config import PROTOCOLS, metric_prefix
-from calibration.reporting.provenance import Provenance
-from calibration.tracking import RUN_TAGS, git_commit
 
 #: planning metrics per protocol: ``plan/`` (paper, Table III) and ``plan_strict/``
 PLAN_PREFIXES = tuple(metric_prefix(protocol) for protocol in PROTOCOLS)
@@ -88,7 +88,8 @@ def cell_name(row) -> str:
     return f"{tag['arch']}/{tag['loss']}/{tag['dataset']}/{tag['split']} seed {tag['seed']}"
 
 
-#: The parts of a study config that make its cell (see ``calibration.study.cell_key``).
+#: The parts of a study config that make its cell (see
+#: :func:`~calibration.forecasting.fitting.cell_key`).
 CELL_GROUPS = ("model", "loss", "data", "split", "windows", "profile", "seed", "space")
 
 
@@ -97,7 +98,7 @@ def _study_config(arch: str, loss: str, split: str, overrides: tuple[str, ...]):
     """``configs/study.yaml`` for one architecture, loss and split (None if none composes)."""
     from omegaconf import OmegaConf
 
-    from calibration.config import compose_config
+    from calibration.core.config import compose_config
 
     try:
         cfg = compose_config(
@@ -140,7 +141,7 @@ class DefaultCells:
         return cfg
 
     def key(self, row: Mapping) -> str | None:
-        from calibration.study import cell_key
+        from calibration.forecasting.fitting import cell_key
 
         tags = tuple(row.get(t) for t in CELL_TAGS)
         if tags not in self._keys:
@@ -150,7 +151,7 @@ class DefaultCells:
 
     def differing(self, row: Mapping, params: Mapping[str, str]) -> list[str]:
         """``option=run value (default d)`` for each cell option whose logged value differs."""
-        from calibration.config import flat
+        from calibration.core.config import flat
 
         cfg = self.config(row)
         if cfg is None or not params:
@@ -329,7 +330,7 @@ def load_runs(
     ``profile``: the profile config (its ``name`` is the tag; the whole of it enters the
     default cell keys), or the name of one in ``configs/profile/``."""
     if not isinstance(profile, Mapping):
-        from calibration.config import CONFIG_DIR, compose_config
+        from calibration.core.config import CONFIG_DIR, compose_config
 
         known = (CONFIG_DIR / "profile" / f"{profile}.yaml").is_file()
         profile = (

@@ -1,7 +1,8 @@
 """Every metric the project logs, in one table: scoring, planning, the reports and the console
 read their keys, units, directions and paper columns from here.
 
-A metric's MLflow key is ``<group>/<name>``: ``test/`` from :func:`calibration.scoring.score`,
+A metric's MLflow key is ``<group>/<name>``: ``test/`` from
+:func:`calibration.forecasting.scoring.score`,
 ``plan/`` from :func:`calibration.planning.metrics.summarise` (``plan_strict/`` under the
 strict planning protocol: same names; a prefix is ``<group>[_<variant>]``). Both emit through
 :func:`record`, so they log exactly the registered names of their group. ``direction`` says
@@ -106,7 +107,7 @@ def record(group: str, values: Mapping[str, float], prefix: str | None = None) -
     unknown, missing = sorted(set(values) - set(registered)), sorted(set(registered) - set(values))
     if unknown or missing:
         raise KeyError(
-            f"{group} metrics out of step with calibration.registry: "
+            f"{group} metrics out of step with calibration.core.registry: "
             f"unregistered {unknown}, not computed {missing}"
         )
     return {f"{prefix or group}/{name}": float(values[name]) for name in registered}

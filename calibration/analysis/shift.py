@@ -116,9 +116,9 @@ def shift_markdown(speeds: pd.DataFrame, calibration: pd.DataFrame) -> list[str]
     ]
     if not calibration.empty:
         summary = (
-            calibration.groupby(["dataset", "architecture", "loss", "group"])
+            calibration.groupby(["dataset", "loss", "group"])
             .agg(
-                seeds=("seed", "nunique"),
+                runs=("seed", "size"),
                 tracks=("tracks", "mean"),
                 desv2=("dESV2", "mean"),
                 desv2_std=("dESV2", "std"),
@@ -129,14 +129,14 @@ def shift_markdown(speeds: pd.DataFrame, calibration: pd.DataFrame) -> list[str]
         out += [
             "",
             "Calibration of the test pedestrians observed at most as fast as the training "
-            "part's 95th percentile (*seen*) and faster (*faster*), mean ± std over seeds "
-            "(`tables/noise_speed_calibration.csv`):",
+            "part's 95th percentile (*seen*) and faster (*faster*), mean ± std over the runs of "
+            "every architecture and seed (per run: `tables/noise_speed_calibration.csv`):",
             "",
-            "| dataset | model | loss | group | seeds | tracks | ΔESV₂ | mean \\|ΔESV\\| |",
-            "|---|---|---|---|---:|---:|---:|---:|",
+            "| dataset | loss | group | runs | tracks | ΔESV₂ | mean \\|ΔESV\\| |",
+            "|---|---|---|---:|---:|---:|---:|",
         ]
         out += [
-            f"| {r.dataset.upper()} | {r.architecture} | {r.loss} | {r.group} | {r.seeds} | "
+            f"| {r.dataset.upper()} | {r.loss} | {r.group} | {r.runs} | "
             f"{r.tracks:.0f} | {r.desv2:+.3f} ± {np.nan_to_num(r.desv2_std):.3f} | {r.mad:.3f} |"
             for r in summary.itertuples()
         ]

@@ -9,6 +9,7 @@ run RUNNING. A sqlite store keeps its artifacts beside it (``runs/mlflow.db`` â†
 
 from __future__ import annotations
 
+import platform
 import subprocess
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
@@ -47,7 +48,7 @@ def end_status(error: BaseException | None) -> str:
 def git_commit() -> str:
     """The current commit (with ``-dirty`` when the tree has changes), or ``unknown``."""
     try:
-        root = Path(__file__).resolve().parent.parent
+        root = Path(__file__).resolve().parents[2]
         sha = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
         ).stdout.strip()
@@ -216,3 +217,13 @@ def log_to_run(
         client.set_tag(run_id, key, str(value))
     for path in artifacts:
         client.log_artifact(run_id, str(path))
+
+
+def machine_tags(accelerator: str) -> dict[str, str]:
+    """The training run's provenance tags: host, torch version, device."""
+    import torch
+
+    device = "cpu"
+    if accelerator in ("gpu", "cuda", "auto") and torch.cuda.is_available():
+        device = f"cuda ({torch.cuda.get_device_name(0)})"
+    return {"host": platform.node(), "torch_version": torch.__version__, "device": device}

@@ -5,6 +5,6 @@ calibration.report``); pieces: :mod:`.runs` (query, exclusions), :mod:`.tables` 
 II–IV, appendix, ours vs the paper), :mod:`.figures` (Figs. 3–6), :mod:`.readme` (claims).
 """
 
-from calibration.reporting.build import write_report
+from calibration.analysis.build import write_report
 
 __all__ = ["write_report"]

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from calibration.reporting.claim_stats import claim_markdown
-from calibration.reporting.paired import c2_sentences
-from calibration.reporting.tables import (
+from calibration.analysis.claim_stats import claim_markdown
+from calibration.analysis.paired import c2_sentences
+from calibration.analysis.tables import (
     ARCH_LABEL,
     ARCHS,
     DATASETS,
@@ -386,6 +386,10 @@ def protocol_paragraph(paper: pd.DataFrame, strict: pd.DataFrame) -> str:
     )
 
 
+#: The one table the README shows whole; the others are files beside it.
+HEADLINE = "tp_result"
+
+
 def left_out_line(excluded: pd.DataFrame) -> str:
     """One line: how many runs the query matched but the tables leave out, by reason (the
     runs themselves in ``tables/runs_left_out.csv``)."""
@@ -421,10 +425,10 @@ def render_readme(
     specs: Mapping | None = None,
 ) -> str:
     """The README's markdown (without its provenance header); ``c2``: the paired statistics
-    of :func:`calibration.reporting.paired.c2_statistics`; ``per_dataset``: claims C1 and
-    C3 by dataset, :func:`calibration.reporting.claim_stats.claim_statistics`; ``readings``:
-    the lines of :func:`calibration.reporting.readings.readings_markdown`; ``verdicts``: the
-    lines of :func:`calibration.reporting.noise.noise_markdown` (first, when given);
+    of :func:`calibration.analysis.paired.c2_statistics`; ``per_dataset``: claims C1 and
+    C3 by dataset, :func:`calibration.analysis.claim_stats.claim_statistics`; ``readings``:
+    the lines of :func:`calibration.analysis.choices.readings_markdown`; ``verdicts``: the
+    lines of :func:`calibration.analysis.noise.noise_markdown` (after the claims, when given);
     ``specs``: the tables as the report scoped them (default ``TABLES``)."""
     out = [
         "# Reproduction of “Rethinking Gaussian Trajectory Predictors”",
@@ -433,7 +437,6 @@ def render_readme(
         "",
         left_out_line(excluded),
         "",
-        *([*verdicts, ""] if verdicts else []),
         "## The paper's claims",
         "",
         "Each claim is tested on our numbers and, as a check of the test, on the paper's.",
@@ -454,6 +457,7 @@ def render_readme(
         if one_seed
         else "None of our verdicts rests on one seed.",
         "",
+        *([*verdicts, ""] if verdicts else []),
         "## Claims C1 and C3 dataset by dataset",
         "",
         "C1 (the CDF loss lowers mean |ΔESV|) and C3 (SLSTM+MHD is under-confident) per "
@@ -492,14 +496,22 @@ def render_readme(
         + notes(latex=False, budget=any(on_budget(c) for c in cells.values())),
         "",
     ]
-    for name, spec in (specs or TABLES).items():
+    specs = specs or TABLES
+    if HEADLINE in specs:
         out += [
-            f"### {spec.title}",
+            f"### {specs[HEADLINE].title}",
             "",
-            render_markdown(cells[name], spec, allow_missing=True),
-            f"LaTeX: `tables/{name}.tex`; numbers: `tables/{name}.csv`.",
+            render_markdown(cells[HEADLINE], specs[HEADLINE], allow_missing=True),
+            f"Markdown: `tables/{HEADLINE}.md`; LaTeX: `tables/{HEADLINE}.tex`; numbers: "
+            f"`tables/{HEADLINE}.csv`.",
             "",
         ]
+    others = [name for name in specs if name != HEADLINE]
+    if others:
+        out += ["The other tables, each as Markdown, LaTeX and CSV (`tables/<name>.md|tex|csv`):"]
+        out.append("")
+        out += [f"- {specs[name].title}: `tables/{name}.md`" for name in others]
+        out.append("")
     out += [
         "## Ours beside the paper",
         "",

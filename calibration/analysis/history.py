@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-from calibration.reporting.tables import IN_DIST
+from calibration.analysis.tables import IN_DIST
 
 VAL_KEY = "val/mean_abs_desv"
 RUN_COLUMNS = ["run_id", "arch", "loss", "dataset", "split", "seed"]

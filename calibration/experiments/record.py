@@ -32,7 +32,6 @@ import gzip
 import hashlib
 import json
 import os
-import platform
 import shutil
 import subprocess
 import tempfile
@@ -64,7 +63,7 @@ PATH_TAGS = (
 ARTIFACT_DIRS = {"predictions": "", "plan_dir": "plan", "plan_strict_dir": "plan_strict"}
 LEFT_OUT = (".png", ".pdf")  # rollout figures
 ROOT = "@ckpt_dir"  # the training run's checkpoint folder, in a record's path tags
-#: Groups of a Hydra override that can change a cell (``calibration.study.cell_key``).
+#: Groups of a Hydra override that can change a cell (``calibration.forecasting.fitting.cell_key``).
 CELL_GROUPS = ("model", "loss", "data", "split", "windows", "profile", "seed", "space")
 PROVENANCE_TAGS = {"host": "host", "torch": "torch_version", "device": "device"}
 
@@ -89,7 +88,7 @@ def _override_value(value) -> str:
 def _cell_leaves(cfg) -> dict:
     from omegaconf import OmegaConf
 
-    from calibration.config import flat
+    from calibration.core.config import flat
 
     return flat(
         {
@@ -106,7 +105,7 @@ def overrides_of(cfg) -> list[str]:
     data, split, space, seed and profile, then every cell leaf (``CELL_GROUPS``) that differs
     from what those give. Recorded with the run, so a results record can be checked against
     today's configuration (:func:`load_records`)."""
-    from calibration.config import compose_config
+    from calibration.core.config import compose_config
 
     base = [
         f"model={cfg.model.name}",
@@ -330,16 +329,6 @@ def provenance(run) -> dict:
     return out
 
 
-def machine_tags(accelerator: str) -> dict[str, str]:
-    """The training run's provenance tags: host, torch version, device."""
-    import torch
-
-    device = "cpu"
-    if accelerator in ("gpu", "cuda", "auto") and torch.cuda.is_available():
-        device = f"cuda ({torch.cuda.get_device_name(0)})"
-    return {"host": platform.node(), "torch_version": torch.__version__, "device": device}
-
-
 def export_profile(tracking_uri: str, experiment: str, profile: str, out: Path) -> list[Path]:
     """Records of every complete, finished training run of ``profile`` (a study cell), and of
     every cell whose training diverged (FAILED, tag ``failure``: a seed that diverges is a
@@ -378,7 +367,7 @@ class Loaded:
 def _commit_known(commit: str) -> bool:
     """Whether ``commit`` (``-dirty`` stripped) is in this checkout's history (True outside a
     git checkout: nothing to check against)."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     if not (root / ".git").exists():
         return True
     sha = commit.removesuffix("-dirty")
@@ -414,7 +403,7 @@ def read_record(folder: Path) -> dict:
             )
             if part
         )
-        raise RecordError(f"{path}: {what}; it was not written by calibration.records")
+        raise RecordError(f"{path}: {what}; it was not written by calibration.experiments.record")
     if record["format"] != FORMAT:
         raise RecordError(f"{path}: format {record['format']!r}, this code reads {FORMAT}")
     for rel, digest in record["files"].items():
@@ -434,8 +423,8 @@ def read_record(folder: Path) -> dict:
 
 @cache
 def _expected_key(overrides: tuple[str, ...]) -> str:
-    from calibration.config import compose_config
-    from calibration.study import cell_key
+    from calibration.core.config import compose_config
+    from calibration.forecasting.fitting import cell_key
 
     return cell_key(compose_config("study", list(overrides)))
 
@@ -567,7 +556,7 @@ def import_records(
     """Import every usable record under ``folder`` that the store lacks (see module)."""
     from mlflow.tracking import MlflowClient
 
-    from calibration.tracking import prepare_experiment
+    from calibration.core.tracking import prepare_experiment
 
     loaded = load_records(folder)
     if not loaded.records:
@@ -611,3 +600,32 @@ def load_into_store(cfg: Mapping) -> list[str]:
         Path(paths["checkpoints_dir"]),
     )
     return summary(result, folder)
+
+
+def run_action(action: str, cfg) -> int:
+    """``python -m calibration.results <action>`` on the record of ``cfg.profile``: the exit
+    code (1 when a record is refused)."""
+    folder = results_dir(cfg, cfg.profile.name)
+    refused = 0
+    if action == "export":
+        paths = cfg.paths
+        written = export_profile(
+            str(paths.tracking_uri), paths.mlflow_experiment, cfg.profile.name, folder
+        )
+        print(f"results record {folder}: {len(written)} cell(s) written")
+    elif action == "import":
+        for line in load_into_store(cfg) or [f"no results record at {folder}"]:
+            refused += line.startswith("error:")
+            print(line)
+    else:
+        loaded = load_records(folder)
+        print(
+            f"results record {folder}: {len(loaded.records)} usable, {len(loaded.stale)} stale, "
+            f"{len(loaded.refused)} refused"
+        )
+        for cell, why in loaded.stale:
+            print(f"stale record {cell} (not counted): {why}")
+        for message in loaded.refused:
+            print(f"error: {message}")
+        refused = len(loaded.refused)
+    return 1 if refused else 0

@@ -1,6 +1,6 @@
 """Score a predictor on a split's scenes and collect its predictions for export.
 
-Metrics (flat keys, exactly the ``test`` group of :mod:`calibration.registry`): ``test/ade``,
+Metrics (flat keys, exactly the ``test`` group of :mod:`calibration.core.registry`): ``test/ade``,
 ``test/fde`` (mean trajectory), ``test/bon_ade``, ``test/bon_fde`` (best of ``n_samples``),
 ``test/desv_{1,2,3}``, ``test/mean_abs_desv`` and ``test/nll`` (in the configured space).
 
@@ -8,7 +8,7 @@ Dropout at scoring (``dropout=True``, the ``eval_dropout`` option): the predicto
 layers (``nn.Dropout*``, and DSTIGCN's ``always_dropout`` flag) stay active while every other
 layer (BatchNorm) is in eval mode, as the original DSTIGCN scores; the dropout masks are drawn
 from ``seed``. A ``recalibrator`` rescales the position Gaussians' covariances before scoring
-(the planner's space; :mod:`calibration.recalibration`); means, ADE / FDE and the best-of-N
+(the planner's space; :mod:`calibration.forecasting.posthoc`); means, ADE / FDE and the best-of-N
 samples (drawn from the model's displacement Gaussians) are unchanged.
 """
 
@@ -17,22 +17,27 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 from torchmetrics import MeanMetric
 
-from calibration import registry
+from calibration.core import registry
+from calibration.core.gaussian import Gaussian2D
 from calibration.data.datamodule import scene_loader
 from calibration.data.windows import SceneSet
-from calibration.gaussian import Gaussian2D
 from calibration.losses import NLLLoss
 from calibration.metrics import ADE, FDE, BestOfN, DeltaESV
 
-if TYPE_CHECKING:
-    from calibration.recalibration import Recalibrator
+
+class Rescaling(Protocol):
+    """What scoring needs of a recalibrator (:mod:`calibration.forecasting.posthoc`)."""
+
+    def transform(self, pos: Gaussian2D) -> Gaussian2D:
+        """Position Gaussians ``[..., T]`` with rescaled covariances."""
+
 
 #: ``(obs [B, N, 8, 2], mask [B, N]) -> displacement Gaussians [B, N, 12]``
 PredictFn = Callable[[Tensor, Tensor], Gaussian2D]
@@ -77,7 +82,7 @@ def score(
     n_samples: int = 20,
     seed: int = 0,
     dropout: bool = False,
-    recalibrator: Recalibrator | None = None,
+    recalibrator: Rescaling | None = None,
 ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
     """Metrics over every (pedestrian, step) of ``scenes`` and the per-pedestrian predictions
     (``dropout`` and ``recalibrator``: see the module docstring)."""

@@ -13,9 +13,9 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
-from calibration.tracking import Interrupted
+from calibration.core.tracking import Interrupted
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 
 
 def compose_config(name: str, overrides: list[str] = ()) -> DictConfig:
@@ -74,7 +74,7 @@ def training_errors(cfg: DictConfig) -> list[str]:
     if cfg.profile.get("epoch_scale"):
         from omegaconf import OmegaConf
 
-        from calibration.budget import check_rules
+        from calibration.core.budget import check_rules
 
         errors += check_rules(OmegaConf.to_container(cfg.profile.epoch_scale))
     positive_int(errors, f"{prefix}.epochs", optim.epochs)

@@ -3,7 +3,7 @@
 A :class:`Comparison` is one metric of one architecture: loss ``loss`` against loss
 ``against`` (or against 0). Its *units* are the (dataset, seed) pairs of in-distribution runs
 where both have the metric; per unit the difference ``loss − against`` (the same seed trained
-with both losses; runs of one cell and seed are unique, :mod:`calibration.reporting.runs`).
+with both losses; runs of one cell and seed are unique, :mod:`calibration.analysis.runs`).
 
 - per dataset: the mean, the std over seeds (NaN for one seed) and the seed count;
 - over all units (datasets × seeds): the exact two-sided sign test, the binomial test at ½ of
@@ -17,7 +17,7 @@ weighs the datasets where calibration errs most, and the signed-rank null (diffe
 symmetric about 0) is not credible across such units. The sign test asks only whether the
 claimed direction holds in more units than chance, which is what "lowers" and "more positive"
 say, assuming nothing but independent units; it is the exact binomial test that claim C2's
-McNemar test already uses (:func:`~calibration.reporting.paired.exact_sign_p`). Its cost is
+McNemar test already uses (:func:`~calibration.analysis.paired.exact_sign_p`). Its cost is
 power: with one seed a comparison has at most 4 units and p ≥ 0.125, so it cannot decide.
 Seeds of one dataset share its test set: the test speaks of these datasets, not of others.
 """
@@ -29,8 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from calibration.reporting.paired import exact_sign_p
-from calibration.reporting.tables import (
+from calibration.analysis.paired import exact_sign_p
+from calibration.analysis.tables import (
     ARCHS,
     COLUMNS,
     DATASET_LABEL,
@@ -126,7 +126,7 @@ def claim_statistics(
     values: pd.DataFrame, comparisons=COMPARISONS, alpha: float = 0.05
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(``CELL_COLUMNS`` per comparison × dataset, ``TEST_COLUMNS`` per comparison) from
-    :func:`calibration.reporting.tables.run_values` rows; comparisons without a unit are
+    :func:`calibration.analysis.tables.run_values` rows; comparisons without a unit are
     left out."""
     cells, tests = [], []
     for c in comparisons:

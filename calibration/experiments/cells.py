@@ -1,0 +1,309 @@
+"""One study cell (``python -m calibration.study``): train, evaluate, plan and the post-hoc rows
+of one architecture × loss × dataset × split × space × seed × profile, resumed where a previous
+attempt stopped, then written to the results record.
+
+A cell is identified by :func:`calibration.forecasting.fitting.cell_key`; its MLflow run carries
+the key as tag ``cell_key``. Re-running a sweep
+
+- skips a cell whose run is FINISHED and tagged ``cell_complete`` (and planned under each of
+  ``study.protocols``, if asked);
+- resumes an interrupted training from its ``last.ckpt`` in the same run;
+- evaluates / plans a trained cell that lacks test / planning metrics (per protocol);
+- never reuses a run that failed before writing any checkpoint (a new run is started);
+- refuses a cell whose run diverged (the same settings would diverge again).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from calibration.core.config import compose_config, refuse, training_errors
+from calibration.core.console import say
+from calibration.core.tracking import prepare_experiment, prepare_tracking_uri
+from calibration.forecasting.fitting import cell_key
+from calibration.planning.config import metric_prefix
+
+
+class PrepareTrackingStore(Callback):
+    """Hydra callback: before any job starts, check the launcher and the tracking store
+    (one line and exit code 1 when SLURM's ``sbatch`` is missing or a tracking server does not
+    answer), then create / migrate the MLflow store and the experiment once (each job would
+    also do it under the store's lock)."""
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        launcher = str(OmegaConf.select(config, "hydra.launcher._target_", default=""))
+        partition = OmegaConf.select(config, "hydra.launcher.partition", default=None)
+        problem = launcher_problem(launcher, partition) or tracking_problem(
+            str(config.paths.tracking_uri)
+        )
+        if problem:
+            print(f"error: {problem}", file=sys.stderr)
+            sys.exit(1)
+        prepare_experiment(config.paths.tracking_uri, config.paths.mlflow_experiment)
+
+    def on_run_start(self, config: DictConfig, **kwargs) -> None:
+        self.on_multirun_start(config)
+
+
+def launcher_problem(target: str, partition: str | None = None) -> str | None:
+    """Why the sweep's launcher cannot submit (None: it can): SLURM without ``sbatch``, or a
+    partition SLURM does not know."""
+    import shutil
+    import subprocess
+
+    if not target.endswith("SlurmLauncher"):
+        return None
+    if shutil.which("sbatch") is None:
+        return (
+            "hydra/launcher=slurm submits with sbatch, which is not on the PATH; run on a SLURM "
+            "login node, or drop hydra/launcher=slurm to run on this machine's cores."
+        )
+    if partition:
+        known = subprocess.run(["sinfo", "-h", "-o", "%R"], capture_output=True, text=True)
+        names = set(known.stdout.split())
+        if known.returncode == 0 and partition not in names:
+            return (
+                f"hydra.launcher.partition={partition}: SLURM has no such partition (it has "
+                f"{', '.join(sorted(names)) or 'none'})."
+            )
+    return None
+
+
+def tracking_problem(uri: str, timeout_s: float = 5.0) -> str | None:
+    """Why the tracking server ``uri`` cannot be used (None: it answers, or is no server)."""
+    import urllib.error
+    import urllib.request
+
+    if not uri.startswith(("http://", "https://")):
+        return None
+    try:
+        with urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=timeout_s):
+            return None
+    except (urllib.error.URLError, OSError) as err:
+        reason = getattr(err, "reason", err)
+        return (
+            f"the MLflow tracking server {uri} does not answer ({reason}); start it "
+            "(`mlflow server --host ... --port ...`) or point MLFLOW_TRACKING_URI elsewhere."
+        )
+
+
+def latest_cell_run(client, experiment: str, key: str):
+    """The most recent MLflow run of the cell ``key``, or None."""
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return None
+    runs = client.search_runs(
+        [exp.experiment_id],
+        filter_string=f"tags.cell_key = '{key}'",
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+    )
+    return runs[0] if runs else None
+
+
+def readable(path: str | Path) -> bool:
+    """Whether ``path`` is a checkpoint torch can read (not missing, truncated or corrupted)."""
+    import torch
+
+    try:
+        torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # noqa: BLE001 - any unreadable file counts the same
+        return False
+    return True
+
+
+def resumable_checkpoint(run) -> str | None:
+    """``last.ckpt`` of an unfinished run, when it exists and is readable."""
+    last = Path(run.data.tags.get("ckpt_dir", "")) / "last.ckpt"
+    return str(last) if run.data.tags.get("ckpt_dir") and readable(last) else None
+
+
+def evaluation_config(cfg: DictConfig, ckpt: str, overrides: list[str] = ()) -> DictConfig:
+    """The composed ``evaluate`` config of ``ckpt`` (its own evaluation, or a side evaluation's
+    ``overrides``) with this job's paths and batch size."""
+    evaluation = compose_config("evaluate", [f"batch_size={cfg.study.eval_batch_size}", *overrides])
+    evaluation.ckpt = ckpt
+    evaluation.paths = OmegaConf.to_container(cfg.paths, resolve=True)
+    return evaluation
+
+
+def stale(run) -> bool:
+    """Whether the run's ``test/*`` scored another checkpoint than its current best (its
+    training was resumed after the evaluation)."""
+    tags = run.data.tags
+    return "eval_step" in tags and "best_step" in tags and tags["eval_step"] != tags["best_step"]
+
+
+def run_cell(cfg: DictConfig) -> str:
+    """Bring one cell to completion; returns its MLflow run id."""
+    import mlflow
+
+    from calibration.experiments.record import overrides_of
+    from calibration.forecasting.fitting import train
+    from calibration.forecasting.scorecard import evaluate
+
+    refuse(training_errors(cfg))
+    started = time.monotonic()
+    key = cell_key(cfg)
+    uri = prepare_tracking_uri(cfg.paths.tracking_uri)
+    client = mlflow.MlflowClient(tracking_uri=uri)
+    run = latest_cell_run(client, cfg.paths.mlflow_experiment, key)
+    cell = f"{cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/{cfg.split.name}/seed {cfg.seed}"
+
+    protocols = row_protocols(cfg, cfg.loss.name) if cfg.study.plan else ()
+
+    def planned(r, protocol: str) -> bool:  # the tag is written last (older runs lack it)
+        return r.data.tags.get(f"{metric_prefix(protocol)}_protocol") == protocol
+
+    def done(r) -> bool:
+        return (
+            r.info.status == "FINISHED"
+            and r.data.tags.get("cell_complete") == "true"
+            and not stale(r)
+            and all(planned(r, p) for p in protocols)
+        )
+
+    if run is not None and done(run):
+        say(f"skip {cell}: finished in run {run.info.run_id}")
+        added = posthoc_rows(cfg, run.data.tags["ckpt_best"])
+        write_record(cfg, uri, client.get_run(run.info.run_id), only_if_missing=not added)
+        return run.info.run_id
+    if run is not None and run.data.tags.get("failure", "").startswith("diverged"):
+        raise ValueError(
+            f"run {run.info.run_id} {run.data.tags['failure']}; the same settings would "
+            "diverge again: change them (a new cell) or delete that run."
+        )
+    best = run.data.tags.get("ckpt_best") if run is not None else None
+    if best and not readable(best):
+        say(
+            f"cell {cell}: checkpoint {best} of run {run.info.run_id} is missing or corrupted; "
+            "that run is marked incomplete and the cell is trained again in a new run"
+        )
+        client.set_tag(run.info.run_id, "cell_error", f"unreadable checkpoint {best}")
+        client.set_tag(run.info.run_id, "cell_complete", "false")
+        run = None
+    if run is None or "ckpt_best" not in run.data.tags:
+        resume = resumable_checkpoint(run) if run is not None else None
+        train_cfg = cfg.copy()
+        OmegaConf.update(train_cfg, "ckpt_path", resume)
+        say(f"{'resume' if resume else 'train'} {cell}")
+        identity = {"cell_key": key, "cell_overrides": json.dumps(overrides_of(cfg))}
+        trained = train(train_cfg, extra_tags=identity)
+        run_id = trained["run_id"]
+        if uri.startswith(("http://", "https://")):  # the nodes' disks are not the client's
+            client.log_artifact(run_id, trained["ckpt_best"], "checkpoints")
+        run = client.get_run(run_id)
+    else:
+        say(f"finish {cell}: evaluate / plan run {run.info.run_id}")
+    run_id, tags = run.info.run_id, run.data.tags
+    rescore = stale(run)  # trained on after its evaluation: score and plan best.ckpt again
+    if "test/mean_abs_desv" not in run.data.metrics or rescore:
+        evaluate(evaluation_config(cfg, tags["ckpt_best"]))
+    current = client.get_run(run_id)
+    for protocol in protocols:
+        if rescore or not planned(current, protocol):
+            from calibration.planning.closed_loop import plan_checkpoint
+
+            plan_checkpoint(cfg, tags["ckpt_best"], cfg.data.name, protocol)
+    client.set_tag(run_id, "cell_complete", "true")
+    client.update_run(run_id, status="FINISHED")
+    posthoc_rows(cfg, tags["ckpt_best"])
+    if cfg.study.readings:
+        side_readings(cfg, uri, run_id)
+    spent = float(client.get_run(run_id).data.tags.get("cell_wall_s", 0))  # earlier tries
+    client.set_tag(run_id, "cell_wall_s", f"{spent + time.monotonic() - started:.1f}")
+    write_record(cfg, uri, client.get_run(run_id))
+    return run_id
+
+
+def side_readings(cfg: DictConfig, uri: str, run_id: str) -> None:
+    """The readings' side evaluations of the cell (its ``last.ckpt``, dropout at scoring), as
+    ``python -m calibration.readings`` runs them after a study: here, while ``last.ckpt`` is
+    still on this machine (the results record does not carry it)."""
+    from calibration.analysis.choices import pending_side_evaluations
+    from calibration.forecasting.scorecard import evaluate
+
+    for _, overrides in pending_side_evaluations(uri, run_id, cfg.loss.name, cfg.split.name):
+        say(f"side evaluation {' '.join(overrides)}")
+        ckpt = overrides[0].removeprefix("ckpt=")  # the side evaluation's checkpoint comes first
+        evaluate(evaluation_config(cfg, ckpt, overrides[1:]))
+
+
+def write_record(cfg: DictConfig, uri: str, run, only_if_missing: bool = False) -> None:
+    """Write the cell's results record (``calibration.experiments.record``) under
+    ``paths.results_dir/<profile>``; ``only_if_missing``: only when it has none yet."""
+    from calibration.experiments.record import RECORD, export_cell, record_name, results_dir
+
+    out = results_dir(cfg, cfg.profile.name)
+    if "cell_key" not in run.data.tags or "side_of" in run.data.tags:
+        return
+    if only_if_missing and (out / record_name(run) / RECORD).is_file():
+        return
+    folder = export_cell(uri, run.info.run_id, out)
+    say(f"record {folder}")
+
+
+def row_protocols(cfg: DictConfig, row: str) -> list[str]:
+    """The protocols a table row (a loss, or ``<loss>+<recalibration or online>``) is planned
+    under: ``study.protocols`` for the rows of the tables with both (Table III, ``tp_online``),
+    ``study.beyond_protocols`` for the rest (only the paper-protocol ``tp_recal`` reads them)."""
+    from calibration.analysis.tables import BOTH_PROTOCOL_ROWS
+
+    return list(cfg.study.protocols if row in BOTH_PROTOCOL_ROWS else cfg.study.beyond_protocols)
+
+
+def posthoc_rows(cfg: DictConfig, ckpt: str) -> bool:
+    """The cell's post-hoc rows, each in one side run of the cell's run (``tracking.side_run``,
+    which planning joins), tagged ``cell_complete``: each of ``study.recalibrations`` (cells
+    whose loss is in ``study.recalibrate_losses``) scored and planned (``study.plan``), and each
+    of ``study.online`` (cells of ``study.online_losses``; ``planning.sim.calibration``)
+    planned, under its protocols (:func:`row_protocols`). Returns whether it added a row."""
+    import mlflow
+
+    from calibration.core.tracking import find_side_run
+    from calibration.forecasting.forecaster import read_tracking
+    from calibration.forecasting.posthoc import recalibration_differs
+    from calibration.forecasting.scorecard import evaluate
+    from calibration.planning.closed_loop import plan_checkpoint
+
+    loss = cfg.loss.name
+    rows = [("recalibration", m) for m in cfg.study.recalibrations] * (
+        loss in cfg.study.recalibrate_losses
+    )
+    rows += [("online", m) for m in cfg.study.online] * (
+        cfg.study.plan and loss in cfg.study.online_losses
+    )
+    if not rows:
+        return False
+    tracking = read_tracking(ckpt)
+    uri = prepare_tracking_uri(tracking.get("tracking_uri") or cfg.paths.tracking_uri)
+    client = mlflow.MlflowClient(tracking_uri=uri)
+    added = False
+    for kind, method in rows:
+        plan_cfg, eval_cfg = cfg.copy(), evaluation_config(cfg, ckpt)
+        if kind == "recalibration":
+            eval_cfg.recalibration = method
+            differs = recalibration_differs(eval_cfg)
+            with open_dict(plan_cfg):
+                plan_cfg.recalibration = method
+        else:
+            differs = {"online": method}
+            OmegaConf.update(plan_cfg, "planning.sim.calibration", method)
+        side = find_side_run(uri, tracking["run_id"], differs)
+        if side is not None and client.get_run(side).data.tags.get("cell_complete") == "true":
+            continue
+        say(f"{kind} {method} of {ckpt}")
+        scored = side is not None and "test/mean_abs_desv" in client.get_run(side).data.metrics
+        if kind == "recalibration" and not scored:
+            evaluate(eval_cfg)
+        for protocol in row_protocols(cfg, f"{loss}+{method}") if cfg.study.plan else ():
+            plan_checkpoint(plan_cfg, ckpt, cfg.data.name, protocol)
+        client.set_tag(find_side_run(uri, tracking["run_id"], differs), "cell_complete", "true")
+        added = True
+    return added

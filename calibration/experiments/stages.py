@@ -1,0 +1,249 @@
+"""The stages of ``make reproduce`` (``python -m calibration.reproduce``): the record imported,
+the experiment sweeps, a pool of one-cell sweeps (checks, readings, the profile's stages seed by
+seed), the readings' side evaluations, the record exported, the report."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+EXPERIMENTS = ("table3", "table2", "table4", "appendix")
+RESUME = "re-run `make reproduce` to resume it."
+POLL_S = 1.0  # how often the pool looks for a free slot
+#: Each pool slot's sweep folder: its cells' output apart from the other slot's.
+SLOT_DIR = "${paths.runs_dir}/hydra/study/slot"
+
+
+def profile_file(name: str) -> dict:
+    """The profile ``configs/profile/<name>.yaml`` as a plain dict (a one-line error when the
+    profile does not exist)."""
+    from omegaconf import OmegaConf
+
+    from calibration.core.config import CONFIG_DIR
+
+    known = sorted(p.stem for p in (CONFIG_DIR / "profile").glob("*.yaml"))
+    if name not in known:
+        raise ValueError(f"unknown profile {name!r}; use profile=<one of {', '.join(known)}>.")
+    return OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / "profile" / f"{name}.yaml"))
+
+
+def parse(argv: list[str]) -> tuple[str, str, list[str]]:
+    """(profile, seeds, remaining overrides) of the command line; seeds default to the
+    profile's own (``reproduce.seeds`` of its file)."""
+    profile, seeds, rest = "quick", None, []
+    for arg in argv:
+        key, _, value = arg.partition("=")
+        if key == "profile":
+            profile = value
+        elif key == "seeds":
+            seeds = value
+        elif arg in ("-v", "--verbose"):
+            rest.append("verbose=true")
+        else:
+            rest.append(arg)
+    seeds = seeds or str(profile_file(profile)["reproduce"]["seeds"])
+    if not all(s.strip().isdigit() for s in seeds.split(",")):
+        raise ValueError(f"seeds={seeds!r} must be integers separated by commas, e.g. seeds=0,1,2.")
+    return profile, seeds, rest
+
+
+def paper_cells() -> list[tuple[str, str, str, str]]:
+    """The distinct (model, loss, data, split) training cells of the paper's sweeps, from
+    ``configs/experiment`` (one seed)."""
+    from itertools import product
+
+    from omegaconf import OmegaConf
+
+    from calibration.core.config import CONFIG_DIR
+
+    cells = {}
+    for experiment in EXPERIMENTS:
+        params = OmegaConf.load(CONFIG_DIR / "experiment" / f"{experiment}.yaml").hydra
+        grid = {k: str(v).split(",") for k, v in params.sweeper.params.items()}
+        for values in product(*(grid.get(k, [d]) for k, d in CELL_DEFAULTS.items())):
+            cells[values] = None
+    return list(cells)
+
+
+#: The sweep keys that make a training cell, with their value when a sweep leaves them out.
+CELL_DEFAULTS = {"model": "", "loss": "", "data": "", "split": "in_distribution"}
+
+
+def cell_training_seconds(arch: str, loss: str, batch_s: float, epoch_batches: int) -> float:
+    """Training time of one cell at the paper's epochs: seconds per batch × batches per epoch
+    × the model's epochs for the loss's regime."""
+    from calibration.core.config import compose_config
+
+    cell = compose_config("train", [f"model={arch}", f"loss={loss}"])
+    return batch_s * epoch_batches * cell.model.train[cell.loss.regime].epochs
+
+
+def projected_paper_hours(tracking_uri: str, experiment: str, profile: str) -> str:
+    """Project the ``paper`` profile's training time from this profile's measured batch times,
+    one run per paper cell (:func:`paper_cells`)."""
+    import mlflow
+
+    client = mlflow.MlflowClient(tracking_uri=tracking_uri)
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return "no runs to project from"
+    runs = client.search_runs([exp.experiment_id], filter_string=f"tags.profile = '{profile}'")
+    paper, timed = set(paper_cells()), {}
+    for run in runs:  # one run per paper cell: variants and checks of a cell cost the same
+        m, tags = run.data.metrics, run.data.tags
+        if "time/batch_s" not in m or "cell_key" not in tags:
+            continue
+        cell = (tags["arch"], tags["loss"], tags["dataset"], tags["split"])
+        if cell in paper:
+            timed.setdefault(cell, (m["time/batch_s"], m["time/full_epoch_batches"]))
+    counted = len(timed)
+    if not counted:
+        return "no timed runs to project from"
+    total_s = sum(cell_training_seconds(c[0], c[1], *t) for c, t in timed.items())
+    seeds = len(str(profile_file("paper")["reproduce"]["seeds"]).split(","))
+    jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
+    hours = total_s * seeds / 3600
+    return (
+        f"about {hours / jobs:,.0f} h wall on {jobs} parallel jobs ({hours:,.0f} job-hours) of "
+        f"training: {counted} cells × {seeds} seeds at the paper's epochs, from the batch times "
+        "measured in this run; planning every scenario comes on top"
+    )
+
+
+def study_command(sweep: list[str], common: list[str], *hydra: str) -> list[str]:
+    """The command of one study sweep (printed as it starts)."""
+    cmd = [sys.executable, "-m", "calibration.study", "-m", *sweep, *common, *hydra]
+    print(f"== {' '.join(cmd[2:])}", flush=True)
+    return cmd
+
+
+def run_sweep(sweep: list[str], common: list[str]) -> None:
+    """Run one study sweep (with the overrides ``common``); exit when it fails."""
+    if subprocess.run(study_command(sweep, common)).returncode != 0:
+        print(f"error: the sweep {' '.join(sweep)} failed; {RESUME}", file=sys.stderr)
+        sys.exit(1)
+
+
+def cells_of(sweep: list[str]) -> list[list[str]]:
+    """The single cells of a sweep's overrides, its comma-separated values expanded as Hydra
+    reads them (``["model=a,b", "loss=cdf"]`` → ``[["model=a", "loss=cdf"], ["model=b", ...]]``)."""
+    from itertools import product
+
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    choices = [
+        [f"{o.get_key_element()}={v}" for v in o.sweep_string_iterator()]
+        if o.is_sweep_override()
+        else [o.input_line]
+        for o in OverridesParser.create().parse_overrides(sweep)
+    ]
+    return [list(cell) for cell in product(*choices)]
+
+
+def run_pool(sweeps: list[list[str]], common: list[str], jobs: int) -> None:
+    """Run sweeps as one-job sweeps, at most ``jobs`` at a time in the order given (a slot takes
+    the next as soon as it is free, so one long cell does not hold the others back); after a
+    failure start no more, let the running ones end, and exit."""
+    queue, running, failed = list(sweeps), {}, []
+    while running or (queue and not failed):
+        for slot in range(jobs):
+            if slot in running or not queue or failed:
+                continue
+            sweep = queue.pop(0)
+            one_job = ["hydra.launcher.n_jobs=1", f"hydra.sweep.dir={SLOT_DIR}-{slot}"]
+            running[slot] = (sweep, subprocess.Popen(study_command(sweep, common, *one_job)))
+        time.sleep(POLL_S)
+        for slot, (sweep, proc) in list(running.items()):
+            if proc.poll() is not None:
+                del running[slot]
+                if proc.returncode != 0:
+                    failed.append(sweep)
+    if failed:
+        names = "; ".join(" ".join(sweep) for sweep in failed)
+        print(f"error: the sweeps {names} failed; {RESUME}", file=sys.stderr)
+        sys.exit(1)
+
+
+def staged_cells(stages: list[list[list[str]]], seeds: str) -> list[list[str]]:
+    """One-cell overrides of a profile's ``reproduce.stages``: stage after stage, within a
+    stage seed by seed, each seed's cells in the order of the stage's sweeps."""
+    return [
+        [*cell, f"seed={seed}"]
+        for stage in stages
+        for seed in seeds.split(",")
+        for sweep in stage
+        for cell in cells_of(sweep)
+    ]
+
+
+class Laps:
+    """The wall time of each stage of a run, for the line ``reproduce`` ends with."""
+
+    def __init__(self) -> None:
+        self.start = self.last = time.monotonic()
+        self.laps: list[tuple[str, float]] = []
+
+    def lap(self, stage: str) -> None:
+        now = time.monotonic()
+        self.laps.append((stage, now - self.last))
+        self.last = now
+
+    def __str__(self) -> str:
+        laps = [f"{stage} {seconds / 60:.0f} min" for stage, seconds in self.laps]
+        return f"{', '.join(laps)}; {(self.last - self.start) / 60:.0f} min in all"
+
+
+def reproduce(argv: list[str]) -> None:
+    """The whole study of ``argv`` (``[profile=…] [seeds=…] [-v] [<override> …]``), then the
+    report; exits with the report's code."""
+    from calibration.core.config import compose_config
+    from calibration.experiments.record import export_profile, load_into_store, results_dir
+
+    try:
+        profile, seeds, rest = parse(argv)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(1)
+    plan = profile_file(profile)["reproduce"]
+    cfg = compose_config("study", [f"profile={profile}"])
+    for line in load_into_store(cfg):  # the committed results record first
+        print(line, flush=True)
+    experiments = [[f"experiment={e}"] for e in plan.get("experiments", EXPERIMENTS)]
+    checks = [[*check, "profile.epoch_scale=[]"] for check in plan["budget_checks"]]
+    common = [f"profile={profile}", *rest]
+    every_seed = [f"seed={seeds}"]
+    laps = Laps()
+    if experiments:
+        run_sweep([*experiments[0], *every_seed], common)  # Table III: the later tables' cells
+        laps.lap(" ".join(experiments[0]))
+    # then one-job sweeps on a pool of the launcher's jobs: each check and reading cell alone,
+    # the later tables whole (their new cells are few), the profile's own cells seed by seed
+    reading_cells = [cell for sweep in plan["readings"] for cell in cells_of(sweep)]
+    own_cells = staged_cells(plan.get("stages", []), seeds)
+    jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
+    pool = [
+        [*sweep, *every_seed] for sweep in [*checks, *experiments[1:], *reading_cells]
+    ] + own_cells
+    run_pool(pool, common, jobs)
+    laps.lap("the pool (the later tables, checks, readings and cells)")
+    if plan["side_readings"]:
+        readings = [sys.executable, "-m", "calibration.readings", f"profile={profile}"]
+        if subprocess.run(readings).returncode != 0:
+            print(
+                "error: the readings' side evaluations failed; re-run to resume.", file=sys.stderr
+            )
+            sys.exit(1)
+        laps.lap("side evaluations")
+    out = results_dir(cfg, profile)
+    written = export_profile(cfg.paths.tracking_uri, cfg.paths.mlflow_experiment, profile, out)
+    print(f"results record {out}: {len(written)} cell(s) written", flush=True)
+    report = subprocess.run([sys.executable, "-m", "calibration.report", f"profile={profile}"])
+    laps.lap("report")
+    print(
+        f"projected paper profile on this machine: "
+        f"{projected_paper_hours(cfg.paths.tracking_uri, cfg.paths.mlflow_experiment, profile)}"
+    )
+    print(f"wall time: {laps}")
+    sys.exit(report.returncode)

@@ -1,0 +1,256 @@
+"""A predictor (a checkpoint, or constant velocity) planned in closed loop over a dataset's test
+part, tracked: :func:`plan` (``python -m calibration.plan``), :func:`plan_checkpoint` (a study
+cell), :func:`plan_own_scene` (one user-supplied tracks file)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from calibration.core.tracking import joined_side_run, log_to_run, new_run, prepare_tracking_uri
+from calibration.planning.config import from_node, metric_prefix
+
+
+def scenario_cut(split: str, cut: float | None) -> float | None:
+    """The temporal cut whose later frames are the test part of ``split`` (``None``: whole
+    files, as under leave-one-out)."""
+    return None if split == "leave_one_out" else float(cut)
+
+
+def predictor_spec(predictor: str, ckpt: str | None, params: dict, split) -> tuple:
+    """``(picklable predictor recipe, test cut)``: a checkpoint, planned after the cut of its
+    own training split, or the constant-velocity baseline under the config's ``split``."""
+    from calibration.planning.predictors import PredictorSpec
+
+    if ckpt:
+        from calibration.forecasting.forecaster import load_forecaster
+
+        data = load_forecaster(ckpt).hparams.meta["data"]  # refuses a non-predictor checkpoint
+        cut = scenario_cut(data["split"], data.get("cut"))
+        return PredictorSpec(kind="checkpoint", checkpoint=str(ckpt)), cut
+    if predictor != "constant_velocity":
+        raise ValueError(
+            f"unknown predictor {predictor!r}; pass ckpt=<checkpoint> or "
+            "predictor=constant_velocity."
+        )
+    spec = PredictorSpec(kind="constant_velocity", params=params)
+    return spec, scenario_cut(split.name, split.get("cut"))
+
+
+def plan_dataset(
+    spec,
+    dataset: str,
+    cut: float | None,
+    planning: DictConfig,
+    protocol: str | None,
+    data_dir: str,
+    out_dir: Path,
+    max_scenarios: int | None,
+) -> dict[str, float]:
+    """Episodes of ``dataset`` under ``protocol`` (default: the config's) → ``episodes.csv``,
+    figures, ``planning.json`` in ``out_dir``; returns the ``<prefix>/*`` summary."""
+    from calibration.planning import rollout_stem
+    from calibration.planning.metrics import summarise
+    from calibration.planning.plots import plot_rollout
+    from calibration.planning.runner import configured_scenarios, run_scenarios
+    from calibration.planning.scenarios import start_goal
+    from calibration.planning.simulator import ARTEFACT_COLUMNS, Episode
+
+    planner_cfg, sim_cfg = from_node(planning, protocol)
+    scenarios = configured_scenarios(dataset, data_dir, cut, planner_cfg, sim_cfg)
+    scenarios = scenarios[:max_scenarios]
+    drawn = {
+        (scenarios[i].name, pair)
+        for i in planning.figures.scenarios
+        if i < len(scenarios)
+        for pair in planning.figures.pairs
+    }
+    episodes = run_scenarios(
+        scenarios, spec, planner_cfg, sim_cfg, planning.workers, keep_artefacts=drawn
+    )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    by_name = {scenario.name: scenario for scenario in scenarios}
+    fields = [f.name for f in dataclasses.fields(Episode)]
+    for row in episodes.to_dict("records"):
+        if (row["scenario"], row["pair"]) in drawn:
+            scenario, episode = by_name[row["scenario"]], Episode(**{k: row[k] for k in fields})
+            start, goal = start_goal(scenario.rect, episode.pair)
+            stem = rollout_stem(scenario.name, episode.pair)
+            plot_rollout(scenario, episode, start, goal, out_dir / stem)
+    episodes = episodes.drop(columns=[c for c in ARTEFACT_COLUMNS if c in episodes])
+    episodes.insert(0, "dataset", dataset)
+    write_episodes(episodes, out_dir)
+    summary = summarise(episodes, metric_prefix(sim_cfg.protocol))
+    resolved = OmegaConf.to_container(planning, resolve=True)
+    resolved["sim"]["protocol"], resolved["scenario_cut"] = sim_cfg.protocol, cut
+    (out_dir / "planning.json").write_text(json.dumps(resolved, indent=2) + "\n")
+    return summary
+
+
+def write_episodes(episodes, out_dir: Path) -> Path:
+    """``episodes.csv`` (one row per episode; ``steps`` and ``nav_time_s`` both), atomically."""
+    tmp = out_dir / "episodes.csv.tmp"
+    episodes.to_csv(tmp, index=False)
+    return tmp.replace(out_dir / "episodes.csv")
+
+
+def record(summary: dict[str, float], out_dir: Path, tracking_uri: str, run_id: str) -> None:
+    """Log the summary to ``run_id``, the folder's files under the protocol's prefix, then the
+    tags ``<prefix>_dir`` and ``<prefix>_protocol`` (last: it marks the planning complete)."""
+    import mlflow
+
+    protocol = json.loads((out_dir / "planning.json").read_text())["sim"]["protocol"]
+    prefix = metric_prefix(protocol)
+    log_to_run(tracking_uri, run_id, summary)
+    client = mlflow.MlflowClient(tracking_uri=prepare_tracking_uri(tracking_uri))
+    client.log_artifacts(run_id, str(out_dir), artifact_path=prefix)
+    tags = {f"{prefix}_dir": str(out_dir.resolve()), f"{prefix}_protocol": protocol}
+    log_to_run(tracking_uri, run_id, {}, tags=tags)
+
+
+def online_differs(cfg: DictConfig) -> dict[str, str]:
+    """``{"online": <method>}`` when the planner calibrates in its loop
+    (``planning.sim.calibration``), else empty."""
+    method = OmegaConf.select(cfg, "planning.sim.calibration", default="none")
+    return {} if method == "none" else {"online": method}
+
+
+def recalibrated(cfg: DictConfig, spec, out_dir: Path) -> tuple:
+    """``(spec, differs, out_dir)``: with ``cfg.recalibration``, the checkpoint's ``spec``
+    with its recalibrated covariances; with an online calibration (``online_differs``) of a
+    checkpoint, the same spec; then the side run's ``differs`` and its folder beside the
+    checkpoint. Else unchanged and ``{}``."""
+    from calibration.forecasting.posthoc import planning_spec, recalibration_differs
+    from calibration.forecasting.scorecard import side_folder
+
+    differs = recalibration_differs(cfg)
+    if differs:
+        spec = planning_spec(cfg, spec)  # refuses a predictor that is no checkpoint
+    if spec.kind == "checkpoint":
+        differs |= online_differs(cfg)
+    if not differs:
+        return spec, {}, out_dir
+    folder = Path(spec.checkpoint).parent / "eval" / side_folder(differs) / out_dir.name
+    return spec, differs, folder
+
+
+def record_in(summary, out_dir: Path, tracking_uri: str, run_id: str, differs: dict) -> str:
+    """:func:`record` into ``run_id``, or into its side run of ``differs``; returns the run."""
+    if not differs:
+        record(summary, out_dir, tracking_uri, run_id)
+        return run_id
+    with joined_side_run(tracking_uri, run_id, differs) as side:
+        record(summary, out_dir, tracking_uri, side)
+    return side
+
+
+def plan_checkpoint(cfg: DictConfig, ckpt: str, dataset: str, protocol: str) -> dict[str, float]:
+    """The study's planning stage: plan ``ckpt`` on ``dataset`` under ``protocol`` and log to
+    its training run (with ``recalibration``, to that side run)."""
+    from calibration.forecasting.forecaster import read_tracking
+
+    spec, cut = predictor_spec("checkpoint", ckpt, {}, None)
+    spec, differs, out_dir = recalibrated(cfg, spec, Path(ckpt).parent / metric_prefix(protocol))
+    summary = plan_dataset(
+        spec,
+        dataset,
+        cut,
+        cfg.planning,
+        protocol,
+        str(cfg.paths.data_dir),
+        out_dir,
+        cfg.study.max_scenarios,
+    )
+    tracking = read_tracking(ckpt)
+    uri = tracking.get("tracking_uri") or cfg.paths.tracking_uri
+    record_in(summary, out_dir, uri, tracking["run_id"], differs)
+    return summary
+
+
+def plan(cfg: DictConfig) -> dict[str, float]:
+    from calibration.forecasting.forecaster import read_tracking
+
+    if cfg.scene_file:
+        return plan_own_scene(cfg)
+    if "data" not in cfg:
+        raise ValueError("pass data=<eth|hotel|univ|zara> (the dataset whose test part to plan).")
+    dataset = cfg.data.name
+    params = OmegaConf.to_container(cfg.constant_velocity, resolve=True)
+    spec, cut = predictor_spec(cfg.predictor, cfg.ckpt, params, cfg.split)
+    name = Path(cfg.ckpt).parent.name if cfg.ckpt else cfg.predictor
+    protocol = from_node(cfg.planning)[1].protocol
+    default_dir = Path(cfg.paths.runs_dir) / "plan" / f"{name}-{dataset}-{protocol}"
+    spec, differs, default_dir = recalibrated(cfg, spec, default_dir)
+    out_dir = Path(cfg.out_dir or default_dir)
+    summary = plan_dataset(
+        spec, dataset, cut, cfg.planning, None, str(cfg.paths.data_dir), out_dir, cfg.max_scenarios
+    )
+    tracking = read_tracking(cfg.ckpt) if cfg.ckpt else {}
+    if tracking.get("run_id"):
+        uri = tracking.get("tracking_uri") or cfg.paths.tracking_uri
+        run_id = record_in(summary, out_dir, uri, tracking["run_id"], differs)
+    else:
+        uri = cfg.paths.tracking_uri
+        tags = {"arch": cfg.predictor, "dataset": dataset, "profile": "planning"}
+        name = f"plan-{cfg.predictor}-{dataset}"
+        with new_run(uri, cfg.paths.mlflow_experiment, tags, name) as run_id:
+            record(summary, out_dir, uri, run_id)
+    for key, value in summary.items():
+        print(f"{key:>36s}  {value: .4f}")
+    print(f"wrote {out_dir / 'episodes.csv'} (protocol {protocol}); logged to run {run_id}")
+    return summary
+
+
+def plan_own_scene(cfg: DictConfig) -> dict:
+    """One episode in a user's tracks file from ``start`` to ``goal``: ``episodes.csv`` (the
+    dataset mode's columns), ``episode.json`` and the rollout figure in ``out_dir``."""
+    import pandas as pd
+
+    from calibration.planning.plots import plot_rollout
+    from calibration.planning.runner import plan_scene_file
+    from calibration.planning.simulator import ARTEFACT_COLUMNS
+
+    if cfg.start is None or cfg.goal is None:
+        raise ValueError("scene_file= needs start=[x,y] and goal=[x,y].")
+    params = OmegaConf.to_container(cfg.constant_velocity, resolve=True)
+    predictor = predictor_spec(cfg.predictor, cfg.ckpt, params, cfg.split)[0]()
+    planner_cfg, sim_cfg = from_node(cfg.planning)
+    start, goal = point("start", cfg.start), point("goal", cfg.goal)
+    scenario, episode, notes = plan_scene_file(
+        cfg.scene_file, start, goal, predictor, planner_cfg, sim_cfg
+    )
+    for note in notes:
+        print(note)
+    out_dir = Path(cfg.out_dir or Path(cfg.paths.runs_dir) / "plan" / Path(cfg.scene_file).stem)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plot_rollout(scenario, episode, start, goal, out_dir / "rollout")
+    row = {"dataset": scenario.name} | {
+        k: v for k, v in episode.record().items() if k not in ARTEFACT_COLUMNS
+    }
+    write_episodes(pd.DataFrame([row]), out_dir)
+    text = json.dumps(json_safe(row), indent=2, default=str, allow_nan=False)
+    (out_dir / "episode.json").write_text(text + "\n")
+    print(text)
+    return row
+
+
+def point(key: str, value):
+    """``start=[x,y]`` / ``goal=[x,y]`` as two finite numbers (metres), or one clear error."""
+    import numpy as np
+
+    try:
+        xy = np.asarray(list(value), dtype=float) if not isinstance(value, str) else None
+    except (TypeError, ValueError):
+        xy = None
+    if xy is None or xy.shape != (2,) or not np.isfinite(xy).all():
+        raise ValueError(f"{key}={value} must be two numbers in metres, e.g. {key}=[3.5,-1.0].")
+    return xy
+
+
+def json_safe(row: dict) -> dict:
+    """``row`` with NaN (an undefined statistic) as null: JSON has no NaN."""
+    return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in row.items()}
