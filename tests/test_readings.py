@@ -113,7 +113,8 @@ def test_readings_pair_each_cell_with_its_variants(tracking_uri):
     lines = "\n".join(readings_markdown(rows, reading_summary(rows), gap))
     assert "**dropout** (dropout at scoring): not measured" in lines
     assert (
-        "| VLSTM NLL HOTEL | 0.190 (0.36, -47 %) | 0.247 (0.106) | full | space=position |" in lines
+        "2 cells lie outside ADE ±15% or mean |ΔESV| ±0.03 of the paper's; 1 of them come within "
+        "when read another way: VLSTM NLL HOTEL (space=position)." in lines
     )
 
 

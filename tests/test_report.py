@@ -496,6 +496,7 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
         "tables/tp_result.tex",
         "tables/tp_result_strict.tex",
         "tables/tp_mhd.csv",
+        "tables/tp_mhd.md",
         "tables/paper_comparison.csv",
         "tables/c2_paired.csv",
         "tables/claims_per_dataset.csv",
@@ -513,7 +514,12 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
     assert row["run_name"] == "crashed" and "status FAILED" in row["reason"]
     assert readme.startswith("<!--\n") and "Runs left out: 1 (1 status)" in readme
     assert "fig3_cdf: skipped" in readme
-    assert "### Table II" in readme and "ours: **holds**" in readme
+    assert "ours: **holds**" in readme
+    # claims first, then the headline table inline, the other tables as files beside it
+    order = ["## The paper's claims", "### Table III:", "## Figures"]
+    assert sorted(order, key=readme.index) == order and len(readme.splitlines()) <= 300
+    assert "### Table II:" not in readme and "`tables/tp_mhd.md`" in readme
+    assert (out / "tables" / "tp_mhd.md").read_text().count("| HOTEL |") >= 3
     assert "-- | --" in (out / "README.md").read_text()
     assert "Over the 31 Table III cells planned under both protocols: SR" in readme
     assert "No NLL / CDF twins with planned episodes." in readme  # no planner folders here
