@@ -325,6 +325,15 @@ def check_claims(
     return [(c, c.check(on_ours, opts), c.check(on_paper, opts)) for c in CLAIMS]
 
 
+def _brief(evidence: str, shown: int = 3) -> str:
+    """``evidence`` with its list of missing cells cut after ``shown`` (all in ``report.log``)."""
+    head, sep, cells = evidence.partition(" missing cell(s): ")
+    names = cells.split(", ")
+    if not sep or len(names) <= shown:
+        return evidence
+    return f"{head}{sep}{', '.join(names[:shown])}, … (every one in `report.log`)"
+
+
 def _seeds(n: int) -> str:
     return "rests on one seed" if n == 1 else f"{n} seeds"
 
@@ -447,7 +456,7 @@ def render_readme(
         seeds = f" ({_seeds(ours.seeds)})" if ours.seeds else ""
         out += [
             f"{i}. {claim.text} ({claim.source})",
-            f"   - ours: **{ours.word}**{seeds} — {ours.evidence}",
+            f"   - ours: **{ours.word}**{seeds} — {_brief(ours.evidence)}",
             f"   - paper's numbers: {paper.word} — {paper.evidence}",
         ]
         one_seed += [str(i)] * (ours.seeds == 1)
