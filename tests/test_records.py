@@ -55,10 +55,15 @@ def report_tables(tmp_path, uri: str, name: str) -> dict[str, str]:
     out = tmp_path / name
     overrides = [f"paths.tracking_uri={uri}", f"out_dir={out}", "allow_missing=true"]
     write_report(compose_config("report", overrides))
-    return {
-        p.name: "".join(line for line in p.open() if not line.startswith(("#", "%")))
-        for p in sorted((out / "tables").glob("*"))
-    }
+    return {p.name: without_provenance(p) for p in sorted((out / "tables").glob("*"))}
+
+
+def without_provenance(path: Path) -> str:
+    """A report file's body: its ``#`` / ``%`` comment lines or ``<!-- -->`` header left out."""
+    text = path.read_text()
+    if text.startswith("<!--"):
+        return text.split("-->\n", 1)[1]
+    return "".join(line for line in text.splitlines(True) if not line.startswith(("#", "%")))
 
 
 def test_export_import_gives_the_same_report(
