@@ -23,11 +23,13 @@ from calibration.analysis.tables import (
     IN_DIST,
     KEYS,
     LOO,
+    STANDARD_ERRORS,
     TABLES,
     notes,
     on_budget,
     render_markdown,
 )
+from calibration.core import registry
 
 
 class _Missing(Exception):
@@ -343,7 +345,8 @@ def _cell(text: str) -> str:
 
 
 def _agreement(comparison: pd.DataFrame) -> str:
-    """Per metric over the distinct cells (no AVE): how many we have and how far from the paper."""
+    """Per metric over the distinct cells (no AVE; the ± columns in the CSV only): how many we
+    have and how far from the paper, with the metric's unit."""
     cells = comparison[comparison["dataset"] != "ave"].drop_duplicates(
         ["setting", "dataset", "architecture", "loss", "metric"]
     )
@@ -352,6 +355,10 @@ def _agreement(comparison: pd.DataFrame) -> str:
         "|---|---:|---:|---:|---:|",
     ]
     for metric, g in cells.groupby("metric", sort=False):
+        if metric in STANDARD_ERRORS:
+            continue
+        unit = registry.BY_PAPER[metric].unit if metric in registry.BY_PAPER else ""
+        label = f"{metric} [{unit}]" if unit else metric
         have = g.dropna(subset=["ours"])
         numbers = (
             [
@@ -362,7 +369,7 @@ def _agreement(comparison: pd.DataFrame) -> str:
             if len(have)
             else ["--"] * 3
         )
-        lines.append(f"| {metric} | {len(have)} / {len(g)} | " + " | ".join(numbers) + " |")
+        lines.append(f"| {label} | {len(have)} / {len(g)} | " + " | ".join(numbers) + " |")
     return "\n".join(lines) + "\n"
 
 
