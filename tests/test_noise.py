@@ -12,6 +12,7 @@ from calibration.analysis.noise import (
     cell_spread,
     ensemble_metrics,
     moment_match,
+    noise_markdown,
     paired_test,
     tolerance,
 )
@@ -56,6 +57,20 @@ def test_agreement_tolerance_and_spread_flags():
     assert not tight["spread_exceeds_tolerance"]
     one = cell_spread(values("ADE", [0.3]), paper("ADE", 0.3)).iloc[0]
     assert pd.isna(one["agrees"]) and one["within_tolerance"]
+
+
+def test_the_verdict_table_shows_mean_std_and_the_seed_range_beside_the_paper():
+    cells = pd.concat(
+        [values("ADE", [0.30, 0.31, 0.29]), values("mean_abs_dESV", [0.11, 0.195, 0.054])]
+    )
+    papers = pd.concat([paper("ADE", 0.36), paper("mean_abs_dESV", 0.106)])
+    empty = pd.DataFrame()
+    lines = noise_markdown(cell_spread(cells, papers), empty, empty, empty)
+    row = next(line for line in lines if line.startswith("| HOTEL | VLSTM |"))
+    assert (
+        "| 3 | 0.300 ± 0.010 [0.290, 0.310] | 0.36 | 0.120 ± 0.071 [0.054, 0.195] | 0.106 |" in row
+    )
+    assert row.endswith("| no, yes | no, yes |")  # ADE outside 2 std; |ΔESV|'s spread > 0.03
 
 
 def test_paired_test_interval_decides_the_outcome():

@@ -309,10 +309,14 @@ def changed_verdicts(spread: pd.DataFrame, one_seed_report: Path) -> pd.DataFram
 # --------------------------------------------------------------------------- markdown
 
 
-def _fmt(mean: float, std: float, n: int, digits: int) -> str:
-    if not np.isfinite(mean):
+def _fmt(row: pd.Series, digits: int) -> str:
+    """``mean ± std [min, max]`` over a cell's seeds (the mean alone for one seed)."""
+    if not np.isfinite(row["mean"]):
         return "--"
-    return f"{mean:.{digits}f} ± {std:.{digits}f}" if n > 1 else f"{mean:.{digits}f}"
+    if row["n_seeds"] < 2:
+        return f"{row['mean']:.{digits}f}"
+    low, high = f"{row['min']:.{digits}f}", f"{row['max']:.{digits}f}"
+    return f"{row['mean']:.{digits}f} ± {row['std']:.{digits}f} [{low}, {high}]"
 
 
 def wall_times(runs: pd.DataFrame) -> pd.DataFrame:
@@ -356,8 +360,8 @@ def noise_markdown(
         f"of {len(within)}; in {int(noisy.sum())} of {len(noisy)} the std over seeds alone "
         "exceeds that tolerance (`tables/noise_cells.csv`).",
         "",
-        "| dataset | model | seeds | ADE (mean ± std) [m] | paper | mean \\|ΔESV\\| | paper "
-        "| agrees (ADE, \\|ΔESV\\|) | spread > tolerance |",
+        "| dataset | model | seeds | ADE (mean ± std [min, max]) [m] | paper "
+        "| mean \\|ΔESV\\| | paper | agrees (ADE, \\|ΔESV\\|) | spread > tolerance |",
         "|---|---|---:|---:|---:|---:|---:|---|---|",
     ]
     keys = ["setting", "dataset", "architecture", "loss"]
@@ -372,8 +376,8 @@ def noise_markdown(
         yes = {True: "yes", False: "no"}
         out.append(
             f"| {a['dataset'].upper()} | {method_label(a['architecture'], a['loss'])} | "
-            f"{a['n_seeds']} | {_fmt(a['mean'], a['std'], a['n_seeds'], 3)} | "
-            f"{a['paper']:.2f} | {_fmt(d['mean'], d['std'], d['n_seeds'], 3)} | "
+            f"{a['n_seeds']} | {_fmt(a, 3)} | "
+            f"{a['paper']:.2f} | {_fmt(d, 3)} | "
             f"{d['paper']:.3f} | {yes.get(a['agrees'], '--')}, {yes.get(d['agrees'], '--')} | "
             f"{yes.get(a['spread_exceeds_tolerance'], '--')}, "
             f"{yes.get(d['spread_exceeds_tolerance'], '--')} |"
