@@ -43,3 +43,6 @@ reproduce:
       - [experiment=fidelity, "study.recalibrations=[scale,conformal]", "study.online=[aci]", "model=dstigcn,social_stgcnn,slstm,vlstm", "loss=cdf,nll", "data=eth,hotel"]
     - # our variant: the CDF loss on the confidence-level grid
       - [experiment=fidelity, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=cdf_level, "data=eth,hotel"]
+    - # the space reading over seeds (the disagreement no seed explains, issue 18's candidate):
+      # the NLL baselines trained in position space (default: displacement), not planned
+      - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=nll, "data=eth,hotel", space=position]
