@@ -22,7 +22,7 @@ from torch import Tensor
 from calibration.data.datamodule import SceneDataset, collate_scenes
 from calibration.data.splits import build_split
 from calibration.models import ARCHITECTURES, build_model
-from calibration.models.social_lstm import social_tensor
+from calibration.models.social_lstm import neighbours, occupancy
 
 
 def best_time(repeats: int, fn, *args) -> float:
@@ -37,6 +37,17 @@ def best_time(repeats: int, fn, *args) -> float:
 
 def forwards(model, batches: list) -> list[Tensor]:
     return [model(b.obs, b.mask) for b in batches]
+
+
+def social_tensor(
+    pos: Tensor, hidden: Tensor, mask: Tensor, grid_size: int = 4, neighborhood: float = 8.0
+) -> Tensor:
+    """The model's social tensor ``[B, N, G² · H]``: hidden states ``[B, N, H]`` summed by grid
+    cell through the occupancy grids of :func:`calibration.models.social_lstm.occupancy`."""
+    n = pos.shape[-2]
+    grids = occupancy(pos, neighbours(mask), grid_size, neighborhood)
+    pooled = torch.einsum("bijc,bjh->bich", grids.unflatten(-1, (n, grid_size**2)), hidden)
+    return pooled.flatten(2)
 
 
 def loop_social_tensor(
