@@ -1,8 +1,10 @@
-"""MLflow runs → tidy DataFrames → the paper's LaTeX tables, figures and ``reports/README.md``.
+"""MLflow runs → tidy DataFrames → the paper's tables (LaTeX, Markdown, CSV), the claims and
+their statistics, figures and ``reports/<profile>/README.md``.
 
-The only package that queries MLflow. Entry: :func:`write_report` (``python -m
-calibration.report``); pieces: :mod:`.runs` (query, exclusions), :mod:`.tables` (Tables
-II–IV, appendix, ours vs the paper), :mod:`.figures` (Figs. 3–6), :mod:`.readme` (claims).
+Entry: :func:`write_report` (``python -m calibration.report``); pieces: :mod:`.runs` (query,
+exclusions), :mod:`.tables` (Tables II–IV, appendix, ours vs the paper), :mod:`.readme`
+(claims, the README), :mod:`.noise` and :mod:`.shift` (verdicts over seeds), :mod:`.choices`
+(the paper's open choices), :mod:`.figures` (Figs. 3–6).
 """
 
 from calibration.analysis.build import write_report
