@@ -188,7 +188,7 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
     paths += figures
     claims = check_claims(every_cell, paper, cfg["claims"])
     for claim, ours, _ in claims:
-        log.info("claim %r: %s (%s)", claim.text, ours.word, ours.evidence)
+        log.info("claim %r: %s (%s)", claim.text, ours.word, ours.told())
     summary = (
         f"Profile `{cfg['profile']['name']}`: {prov.used} of "
         f"{prov.matched} runs matched by `{prov.query}` in experiment "

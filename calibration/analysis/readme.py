@@ -90,10 +90,21 @@ class Verdict:
     holds: bool | None  # None: not evaluated (a number is missing)
     evidence: str
     seeds: int | None = None  # the fewest seeds of the cells it read (None: unknown)
+    missing: tuple[str, ...] = ()  # the cells it had to do without
 
     @property
     def word(self) -> str:
         return {True: "holds", False: "does not hold", None: "not evaluated"}[self.holds]
+
+    def told(self, shown: int | None = None) -> str:
+        """The evidence with the missing cells, after ``shown`` of them cut (all in
+        ``report.log``)."""
+        if not self.missing:
+            return self.evidence
+        names = list(self.missing[:shown])
+        if shown is not None and len(self.missing) > shown:
+            names.append("… (every one in `report.log`)")
+        return f"{self.evidence}; without {len(self.missing)} missing cell(s): {', '.join(names)}"
 
 
 @dataclass(frozen=True)
@@ -107,11 +118,8 @@ class Claim:
         values.skipped.clear()
         try:
             holds, evidence = self.test(values, opts)
-            if values.skipped:
-                evidence += f"; without {len(values.skipped)} missing cell(s): " + ", ".join(
-                    sorted(set(values.skipped))
-                )
-            return Verdict(bool(holds), evidence, values.fewest_seeds())
+            missing = tuple(sorted(set(values.skipped)))
+            return Verdict(bool(holds), evidence, values.fewest_seeds(), missing)
         except _Missing as missing:
             return Verdict(None, f"no value for {missing}")
 
@@ -327,15 +335,6 @@ def check_claims(
     return [(c, c.check(on_ours, opts), c.check(on_paper, opts)) for c in CLAIMS]
 
 
-def _brief(evidence: str, shown: int = 3) -> str:
-    """``evidence`` with its list of missing cells cut after ``shown`` (all in ``report.log``)."""
-    head, sep, cells = evidence.partition(" missing cell(s): ")
-    names = cells.split(", ")
-    if not sep or len(names) <= shown:
-        return evidence
-    return f"{head}{sep}{', '.join(names[:shown])}, … (every one in `report.log`)"
-
-
 def _seeds(n: int) -> str:
     return "rests on one seed" if n == 1 else f"{n} seeds"
 
@@ -463,7 +462,7 @@ def render_readme(
         seeds = f" ({_seeds(ours.seeds)})" if ours.seeds else ""
         out += [
             f"{i}. {claim.text} ({claim.source})",
-            f"   - ours: **{ours.word}**{seeds} — {_brief(ours.evidence)}",
+            f"   - ours: **{ours.word}**{seeds} — {ours.told(3)}",
             f"   - paper's numbers: {paper.word} — {paper.evidence}",
         ]
         one_seed += [str(i)] * (ours.seeds == 1)
