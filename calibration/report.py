@@ -22,11 +22,12 @@ from calibration.core.config import user_errors_exit
 def main(cfg: DictConfig) -> None:
     from calibration.analysis import write_report
     from calibration.experiments.record import load_into_store
+    from calibration.experiments.stages import stage_progress
 
     with user_errors_exit():
         for line in load_into_store(cfg):  # the committed results record, if any
             print(line)
-        paths = write_report(cfg)
+        paths = write_report(cfg, stage_progress(cfg))
     print(f"wrote {len(paths)} files; start at {Path(cfg.out_dir) / 'README.md'}")
 
 

@@ -16,9 +16,10 @@ windows:
   min_peds: 2            # a window needs this many pedestrians present in all 20 frames
 monitor: val/loss        # checkpoint selection metric (lower is better)
 verbose: false           # true: library notices and the model summary on the console too
-# divergence.max_ade_ratio (set by the profile: paper 5, quick 50): a training whose final val
-# ADE exceeds this × the constant-velocity predictor's on the same split (or that turns
-# non-finite at any step) ends FAILED with the reason in tag `failure`.
+# divergence.max_ade_ratio (set by the profile: paper 5, quick 50): a training whose best
+# epoch (by `monitor`, the checkpoint it is scored on) has a val ADE above this × the
+# constant-velocity predictor's on the same split (or that turns non-finite at any step) ends
+# FAILED with the reason in tag `failure`.
 
 hydra:
   run:

@@ -249,6 +249,31 @@ def test_divergence_fails_the_run_and_the_report_says_why(tmp_path, tracking_uri
     assert runs(tracking_uri)[0].info.status == "FAILED"
 
 
+def test_the_divergence_check_judges_the_best_epoch_not_the_last():
+    """A run whose last epoch wanders off is judged by its best checkpoint (by val/loss), the
+    model the cell scores; the judgement survives a resume (the callback's state)."""
+    from types import SimpleNamespace
+
+    from calibration.forecasting.forecaster import Diverged, DivergenceCheck
+
+    def validate(check, trainer, epoch, loss, ade):
+        trainer.current_epoch, trainer.callback_metrics = epoch, {"val/loss": loss, "val/ade": ade}
+        check.on_validation_end(trainer, None)
+
+    trainer = SimpleNamespace()
+    check = DivergenceCheck(reference_ade=1.0, max_ratio=10.0)
+    validate(check, trainer, 0, 2.0, 3.0)
+    validate(check, trainer, 1, 1.0, 4.0)  # the best epoch: ADE 4 m < 10 m
+    validate(check, trainer, 2, 9.0, 50.0)  # the last epoch far off
+    trainer.current_epoch = 3
+    check.on_train_end(trainer, None)  # passes: the best checkpoint is sound
+
+    resumed = DivergenceCheck(reference_ade=1.0, max_ratio=3.0)
+    resumed.load_state_dict(check.state_dict())
+    with pytest.raises(Diverged, match=r"val ADE 4 m > 3 × .* best epoch by val/loss \(2 of 3\)"):
+        resumed.on_train_end(trainer, None)
+
+
 def test_non_finite_training_fails_at_once(tmp_path, tracking_uri, data_dir):
     from calibration.forecasting.forecaster import Diverged
 

@@ -250,6 +250,26 @@ def test_claims_on_the_papers_numbers():
     assert missing.holds is None and "no value for appendix_vlstm" in missing.evidence
 
 
+def test_claims_on_two_datasets_read_the_paper_over_the_same_two():
+    """A report scoped to ETH and HOTEL (the fidelity profile's) tests each claim on those two
+    only, for ours and the paper's alike: with the paper's numbers as our runs both verdicts
+    agree, and no claim misses a ZARA or UNIV cell."""
+    from calibration.analysis.build import scoped_tables
+
+    scope = ("eth", "hotel")
+    values = run_values(paper_runs())
+    specs = scoped_tables({"datasets": list(scope)})
+    cells = pd.concat([table_cells(values, spec) for spec in specs.values()])
+    claims = check_claims(cells, paper_values(), {"ade_tolerance": 0.1}, scope)
+    assert [o.holds for _, o, _ in claims] == [p.holds for _, _, p in claims]
+    assert not any(o.missing for _, o, _ in claims)
+    cells = cells[cells["table"] != "tp_ood"]
+    without_ood = check_claims(cells, paper_values(), {"ade_tolerance": 0.1}, scope, ("tp_ood",))
+    ours_ood = without_ood[8][1]  # claim 9 reads Table IV (tp_ood), left out of the report
+    assert ours_ood.holds is None and ours_ood.evidence.startswith("outside this report (tp_ood")
+    assert "1/2 datasets" in claims[0][2].evidence or "2/2 datasets" in claims[0][2].evidence
+
+
 def _predictions(path, seed: int, scale: float):
     """A predictions.npz of 4 windows × 3 pedestrians with covariances ``scale`` × truth."""
     rng = np.random.default_rng(seed)

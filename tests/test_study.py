@@ -11,8 +11,8 @@ import pandas as pd
 
 from calibration.analysis.build import write_report
 from calibration.core.config import compose_config
-from calibration.experiments.cells import run_cell
-from calibration.experiments.stages import run_pool
+from calibration.experiments.cells import run_cell, settled
+from calibration.experiments.stages import run_pool, stage_progress, unsettled
 from calibration.forecasting.fitting import cell_key
 
 TINY = [
@@ -54,7 +54,10 @@ def test_cell_runs_once_then_is_skipped_and_planned_on_demand(
     assert run_cell(cfg) == run_id and "skip" in capsys.readouterr().out
     planned = study_cfg(tmp_path, tracking_uri, data_dir, "loss=nll", "study.plan=true")
     assert cell_key(planned) == cell_key(cfg)  # planning does not change the trained cell
+    scaled = study_cfg(tmp_path, tracking_uri, data_dir, "loss=nll", "study.recalibrations=[scale]")
+    assert settled(cfg) and not settled(planned) and not settled(scaled)  # work left: no skip
     assert run_cell(planned) == run_id
+    assert settled(planned)
     run = client.get_run(run_id)
     for prefix, protocol in (("plan", "paper"), ("plan_strict", "strict")):  # both protocols
         assert {f"{prefix}/success_rate", f"{prefix}/nav_time_s_mean"} <= set(run.data.metrics)
@@ -78,7 +81,7 @@ def test_interrupted_training_resumes_in_the_same_run(tmp_path, tracking_uri, da
     assert run.info.status == "FINISHED" and run.data.tags["cell_complete"] == "true"
 
 
-def test_two_job_sweep_then_report(tmp_path, tracking_uri, data_dir, capfd):
+def test_two_job_sweep_then_report(tmp_path, tracking_uri, data_dir, capfd, _results_record):
     common = [
         "model=vlstm",
         f"paths.runs_dir={tmp_path}/runs",
@@ -103,6 +106,19 @@ def test_two_job_sweep_then_report(tmp_path, tracking_uri, data_dir, capfd):
     runs = client.search_runs([exp.experiment_id], "tags.cell_complete = 'true'")
     assert sorted(r.data.tags["loss"] for r in runs) == ["cdf", "nll"]
 
+    # reproduce starts no job for a finished cell, one for a cell without a run
+    assert unsettled([["loss=nll"], ["loss=cdf"], ["loss=mhd"]], common) == [["loss=mhd"]]
+    # and the report says so, stage by stage
+    stages = [[["loss=nll,cdf,mhd", *common[:1], *TINY]]]
+    folders = {"runs_dir": f"{tmp_path}/runs", "data_dir": str(data_dir)}
+    report_cfg = {
+        "reproduce": {"stages": stages, "seeds": "0"},
+        "profile": {"name": "quick"},
+        "paths": {"tracking_uri": tracking_uri, **folders, "results_dir": str(_results_record)},
+    }
+    progress = stage_progress(report_cfg)
+    assert "| 1 | loss=nll,cdf,mhd model=vlstm data=eth" in progress[-2]
+    assert progress[-2].endswith("| 3 | 2 | 0 | 1 |")
     # again through reproduce's pool (one-job sweeps, a folder per slot): both cells skipped
     capfd.readouterr()
     run_pool([["loss=nll"], ["loss=cdf"]], common, jobs=2)

@@ -34,6 +34,7 @@ from calibration.analysis.readme import check_claims, render_readme
 from calibration.analysis.runs import load_runs
 from calibration.analysis.shift import part_speeds, shift_markdown, speed_calibration
 from calibration.analysis.tables import (
+    DATASETS,
     TABLES,
     MissingCellsError,
     compare,
@@ -62,7 +63,7 @@ class _Collect(logging.Handler):
         self.lines.append(self.format(record))
 
 
-def write_report(cfg: Mapping) -> list[Path]:
+def write_report(cfg: Mapping, progress: list[str] | None = None) -> list[Path]:
     """Write the report of the runs ``cfg`` selects (``configs/report.yaml``); return the paths.
 
     Under ``<out_dir>``: ``tables/<table>.tex|csv``, ``tables/paper_comparison.csv``,
@@ -74,14 +75,15 @@ def write_report(cfg: Mapping) -> list[Path]:
     mean |ΔESV| per epoch), ``README.md`` and ``report.log``. Raises
     :class:`~calibration.analysis.runs.NoRunsError` when the query matches no run and
     :class:`~calibration.analysis.tables.MissingCellsError` (before writing anything) when
-    a table lacks cells and ``allow_missing`` is false.
+    a table lacks cells and ``allow_missing`` is false. ``progress``: markdown lines on what
+    the study still lacks (``experiments.stages.stage_progress``), printed before the claims.
     """
     collect, logger = _Collect(), logging.getLogger("calibration.analysis")
     level = logger.level
     logger.addHandler(collect)
     logger.setLevel(min(logger.getEffectiveLevel(), logging.INFO))
     try:
-        return _write(cfg, Path(cfg["out_dir"]), collect)
+        return _write(cfg, Path(cfg["out_dir"]), collect, progress or [])
     finally:
         logger.removeHandler(collect)
         logger.setLevel(level)
@@ -142,7 +144,7 @@ def noise_section(values, runs, rows, paper, cfg: Mapping) -> tuple[list[str], d
     return lines, files
 
 
-def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
+def _write(cfg: Mapping, out: Path, collect: _Collect, progress: list[str]) -> list[Path]:
     runset = load_runs(
         str(cfg["paths"]["tracking_uri"]),
         cfg["paths"]["mlflow_experiment"],
@@ -186,7 +188,13 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
         runset.runs, cells["tp_result"], cfg["figures"], out / "figures", prov, history
     )
     paths += figures
-    claims = check_claims(every_cell, paper, cfg["claims"])
+    claims = check_claims(
+        every_cell,
+        paper,
+        cfg["claims"],
+        tuple(scope.get("datasets") or DATASETS),
+        tuple(scope.get("skip_tables") or ()),
+    )
     for claim, ours, _ in claims:
         log.info("claim %r: %s (%s)", claim.text, ours.word, ours.told())
     summary = (
@@ -233,6 +241,7 @@ def _write(cfg: Mapping, out: Path, collect: _Collect) -> list[Path]:
         readings_markdown(rows, summary_rows, gap) + coverage_markdown(coverage, p_col),
         verdicts,
         specs,
+        progress,
     )
     paths.append(write_text(out / "README.md", readme, prov))
     log.info("wrote %d files under %s", len(paths) + 1, out)

@@ -40,9 +40,11 @@ class Values:
     """``values(table, dataset, arch, loss, metric, setting)`` → the number (raises if absent).
 
     ``read`` collects the keys looked up; with an ``n_seeds`` column, :meth:`fewest_seeds`
-    says how many seeds the least-seeded of them has."""
+    says how many seeds the least-seeded of them has. ``datasets``: those a claim reads
+    dataset by dataset (the report's)."""
 
-    def __init__(self, frame: pd.DataFrame, column: str):
+    def __init__(self, frame: pd.DataFrame, column: str, datasets: tuple[str, ...] = DATASETS):
+        self.datasets = datasets
         keys = list(frame[KEYS].itertuples(index=False, name=None))
         self._values = {k: v for k, v in zip(keys, frame[column], strict=True) if np.isfinite(v)}
         seeds = frame["n_seeds"] if "n_seeds" in frame else [None] * len(keys)
@@ -57,11 +59,11 @@ class Values:
         self.read.add(key)
         return self._values[key]
 
-    def twins(self, table, arch, losses, metric, datasets=DATASETS, setting=IN_DIST) -> dict:
-        """{dataset: (value per loss)} over the datasets where every loss has ``metric``;
+    def twins(self, table, arch, losses, metric, setting=IN_DIST) -> dict:
+        """{dataset: (value per loss)} over :attr:`datasets` where every loss has ``metric``;
         the others are noted in ``skipped`` (raises when none has them all)."""
         out = {}
-        for d in datasets:
+        for d in self.datasets:
             try:
                 out[d] = tuple(self(table, d, arch, loss, metric, setting) for loss in losses)
             except _Missing as missing:
@@ -229,10 +231,10 @@ def _ood_esv(v, _):
     def esv(d, loss):
         return v("tp_ood", d, "dstigcn", loss, "mean_abs_dESV", LOO)
 
-    per = sum(esv(d, "cdf") < esv(d, "nll") for d in DATASETS)
+    per = sum(esv(d, "cdf") < esv(d, "nll") for d in v.datasets)
     nll, cdf = esv("ave", "nll"), esv("ave", "cdf")
-    return per >= 3 and cdf < nll, (
-        f"lower with cdf on {per}/4 datasets; AVE {cdf:.3f} vs {nll:.3f}"
+    return per > len(v.datasets) / 2 and cdf < nll, (
+        f"lower with cdf on {per}/{len(v.datasets)} datasets; AVE {cdf:.3f} vs {nll:.3f}"
     )
 
 
@@ -240,8 +242,9 @@ def _ood_higher(v, _):
     def esv(d, loss, s):
         return v("tp_ood", d, "dstigcn", loss, "mean_abs_dESV", s)
 
-    up = sum(esv(d, lo, LOO) > esv(d, lo, IN_DIST) for d in DATASETS for lo in ("nll", "cdf"))
-    return up > 4, f"mean |ΔESV| higher under leave-one-out in {up}/8 (dataset, loss) cells"
+    up = sum(esv(d, lo, LOO) > esv(d, lo, IN_DIST) for d in v.datasets for lo in ("nll", "cdf"))
+    n = 2 * len(v.datasets)
+    return up > n / 2, f"mean |ΔESV| higher under leave-one-out in {up}/{n} (dataset, loss) cells"
 
 
 def _cdf_beats_scaling(v, _):
@@ -328,11 +331,38 @@ CLAIMS = (
 
 
 def check_claims(
-    ours: pd.DataFrame, paper: pd.DataFrame, opts: Mapping
+    ours: pd.DataFrame,
+    paper: pd.DataFrame,
+    opts: Mapping,
+    datasets: tuple[str, ...] = DATASETS,
+    skipped_tables: tuple[str, ...] = (),
 ) -> list[tuple[Claim, Verdict, Verdict]]:
-    """Each claim with its verdict on our cells (``mean``) and on the paper's (``paper``)."""
-    on_ours, on_paper = Values(ours, "mean"), Values(paper, "paper")
-    return [(c, c.check(on_ours, opts), c.check(on_paper, opts)) for c in CLAIMS]
+    """Each claim with its verdict on our cells (``mean``, already scoped to ``datasets``) and
+    on the paper's (``paper``) over the same ``datasets`` (:func:`on_datasets`); a claim on a
+    table the report leaves out (``skipped_tables``) is said to be outside it."""
+    on_ours = Values(ours, "mean", datasets)
+    on_paper = Values(on_datasets(paper, "paper", datasets), "paper", datasets)
+
+    def outside(verdict: Verdict) -> Verdict:
+        table = verdict.evidence.removeprefix("no value for ").split(" ")[0]
+        if verdict.holds is None and table in skipped_tables:
+            return Verdict(None, f"outside this report ({table} is in `report.skip_tables`)")
+        return verdict
+
+    return [(c, outside(c.check(on_ours, opts)), c.check(on_paper, opts)) for c in CLAIMS]
+
+
+def on_datasets(frame: pd.DataFrame, column: str, datasets: tuple[str, ...]) -> pd.DataFrame:
+    """``frame``'s cells on ``datasets`` only, its AVE cells the mean of ``column`` over them
+    where all have it (the paper's printed AVE is over all four), so a claim reads the paper
+    over the datasets it reads ours."""
+    if set(datasets) == set(DATASETS):
+        return frame
+    kept = frame[frame["dataset"].isin(datasets)]
+    group = [k for k in KEYS if k != "dataset"]
+    full = kept.groupby(group).filter(lambda g: g["dataset"].nunique() == len(datasets))
+    ave = full.groupby(group, as_index=False)[column].mean().assign(dataset="ave")
+    return pd.concat([kept, ave], ignore_index=True)
 
 
 def _seeds(n: int) -> str:
@@ -438,13 +468,22 @@ def render_readme(
     readings: list[str] | None = None,
     verdicts: list[str] | None = None,
     specs: Mapping | None = None,
+    progress: list[str] | None = None,
 ) -> str:
     """The README's markdown (without its provenance header); ``c2``: the paired statistics
     of :func:`calibration.analysis.paired.c2_statistics`; ``per_dataset``: claims C1 and
     C3 by dataset, :func:`calibration.analysis.claim_stats.claim_statistics`; ``readings``:
     the lines of :func:`calibration.analysis.choices.readings_markdown`; ``verdicts``: the
     lines of :func:`calibration.analysis.noise.noise_markdown` (after the claims, when given);
-    ``specs``: the tables as the report scoped them (default ``TABLES``)."""
+    ``specs``: the tables as the report scoped them (default ``TABLES``); ``progress``: what
+    the study still lacks, before the claims."""
+    scope = (specs or TABLES)[HEADLINE].datasets
+    over = (
+        ""
+        if set(scope) == set(DATASETS)
+        else f", on {' and '.join(d.upper() for d in scope)} only (the paper's averages "
+        "recomputed over them)"
+    )
     out = [
         "# Reproduction of “Rethinking Gaussian Trajectory Predictors”",
         "",
@@ -452,9 +491,10 @@ def render_readme(
         "",
         left_out_line(excluded),
         "",
+        *(progress or []),
         "## The paper's claims",
         "",
-        "Each claim is tested on our numbers and, as a check of the test, on the paper's.",
+        f"Each claim is tested on our numbers and, as a check of the test, on the paper's{over}.",
         "",
     ]
     one_seed = []

@@ -18,16 +18,27 @@ from calibration.core.tracking import Interrupted
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 
 
+@contextmanager
+def composing() -> Iterator[None]:
+    """Hydra initialized on ``configs/`` for the :func:`compose_config` calls inside (once for
+    many: a loop over cells); a no-op inside one of our ``@hydra.main`` entry points."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():
+        yield
+        return
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        yield
+
+
 def compose_config(name: str, overrides: list[str] = ()) -> DictConfig:
     """The composed config ``name`` (train | evaluate | ...) with Hydra command-line overrides."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
+    from hydra import compose
 
     import calibration.planning.config  # noqa: F401 - registers the config group ``planning``
 
-    if GlobalHydra.instance().is_initialized():  # inside one of our @hydra.main entry points
-        return compose(name, overrides=list(overrides))
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+    with composing():
         return compose(name, overrides=list(overrides))
 
 

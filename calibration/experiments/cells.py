@@ -140,6 +140,45 @@ def stale(run) -> bool:
     return "eval_step" in tags and "best_step" in tags and tags["eval_step"] != tags["best_step"]
 
 
+def planned(run, protocol: str) -> bool:
+    """Whether ``run`` was planned under ``protocol`` (the tag is written last)."""
+    return run.data.tags.get(f"{metric_prefix(protocol)}_protocol") == protocol
+
+
+def cell_protocols(cfg: DictConfig) -> list[str]:
+    """The protocols the cell's own row is planned under (none with ``study.plan=false``)."""
+    return row_protocols(cfg, cfg.loss.name) if cfg.study.plan else []
+
+
+def finished(cfg: DictConfig, run) -> bool:
+    """Whether ``run`` completed the cell itself: FINISHED, tagged ``cell_complete``, scored on
+    its current best checkpoint and planned under each of :func:`cell_protocols`."""
+    return (
+        run.info.status == "FINISHED"
+        and run.data.tags.get("cell_complete") == "true"
+        and not stale(run)
+        and all(planned(run, p) for p in cell_protocols(cfg))
+    )
+
+
+def settled(cfg: DictConfig) -> bool:
+    """Whether the cell has nothing left to do: its latest run :func:`finished`, every post-hoc
+    row complete and its results record written (a study need not start a job for it)."""
+    import mlflow
+
+    from calibration.experiments.record import RECORD, record_name, results_dir
+
+    uri = prepare_tracking_uri(cfg.paths.tracking_uri)
+    client = mlflow.MlflowClient(tracking_uri=uri)
+    run = latest_cell_run(client, cfg.paths.mlflow_experiment, cell_key(cfg))
+    return (
+        run is not None
+        and finished(cfg, run)
+        and not pending_rows(cfg, run.data.tags["ckpt_best"])
+        and (results_dir(cfg, cfg.profile.name) / record_name(run) / RECORD).is_file()
+    )
+
+
 def run_cell(cfg: DictConfig) -> str:
     """Bring one cell to completion; returns its MLflow run id."""
     import mlflow
@@ -156,20 +195,7 @@ def run_cell(cfg: DictConfig) -> str:
     run = latest_cell_run(client, cfg.paths.mlflow_experiment, key)
     cell = f"{cfg.model.name}/{cfg.loss.name}/{cfg.data.name}/{cfg.split.name}/seed {cfg.seed}"
 
-    protocols = row_protocols(cfg, cfg.loss.name) if cfg.study.plan else ()
-
-    def planned(r, protocol: str) -> bool:  # the tag is written last (older runs lack it)
-        return r.data.tags.get(f"{metric_prefix(protocol)}_protocol") == protocol
-
-    def done(r) -> bool:
-        return (
-            r.info.status == "FINISHED"
-            and r.data.tags.get("cell_complete") == "true"
-            and not stale(r)
-            and all(planned(r, p) for p in protocols)
-        )
-
-    if run is not None and done(run):
+    if run is not None and finished(cfg, run):
         say(f"skip {cell}: finished in run {run.info.run_id}")
         added = posthoc_rows(cfg, run.data.tags["ckpt_best"])
         write_record(cfg, uri, client.get_run(run.info.run_id), only_if_missing=not added)
@@ -206,7 +232,7 @@ def run_cell(cfg: DictConfig) -> str:
     if "test/mean_abs_desv" not in run.data.metrics or rescore:
         evaluate(evaluation_config(cfg, tags["ckpt_best"]))
     current = client.get_run(run_id)
-    for protocol in protocols:
+    for protocol in cell_protocols(cfg):
         if rescore or not planned(current, protocol):
             from calibration.planning.closed_loop import plan_checkpoint
 
@@ -258,19 +284,16 @@ def row_protocols(cfg: DictConfig, row: str) -> list[str]:
     return list(cfg.study.protocols if row in BOTH_PROTOCOL_ROWS else cfg.study.beyond_protocols)
 
 
-def posthoc_rows(cfg: DictConfig, ckpt: str) -> bool:
-    """The cell's post-hoc rows, each in one side run of the cell's run (``tracking.side_run``,
-    which planning joins), tagged ``cell_complete``: each of ``study.recalibrations`` (cells
-    whose loss is in ``study.recalibrate_losses``) scored and planned (``study.plan``), and each
-    of ``study.online`` (cells of ``study.online_losses``; ``planning.sim.calibration``)
-    planned, under its protocols (:func:`row_protocols`). Returns whether it added a row."""
+def pending_rows(cfg: DictConfig, ckpt: str) -> list[tuple[str, str, dict]]:
+    """The cell's post-hoc rows not yet complete, as ``(kind, method, differs)``: each of
+    ``study.recalibrations`` (cells whose loss is in ``study.recalibrate_losses``) and each of
+    ``study.online`` (planned cells of ``study.online_losses``) whose side run of ``ckpt``'s run
+    (``tracking.side_run``, which planning joins) is not tagged ``cell_complete``."""
     import mlflow
 
     from calibration.core.tracking import find_side_run
     from calibration.forecasting.forecaster import read_tracking
     from calibration.forecasting.posthoc import recalibration_differs
-    from calibration.forecasting.scorecard import evaluate
-    from calibration.planning.closed_loop import plan_checkpoint
 
     loss = cfg.loss.name
     rows = [("recalibration", m) for m in cfg.study.recalibrations] * (
@@ -280,30 +303,56 @@ def posthoc_rows(cfg: DictConfig, ckpt: str) -> bool:
         cfg.study.plan and loss in cfg.study.online_losses
     )
     if not rows:
+        return []
+    tracking = read_tracking(ckpt)
+    uri = prepare_tracking_uri(tracking.get("tracking_uri") or cfg.paths.tracking_uri)
+    client = mlflow.MlflowClient(tracking_uri=uri)
+    pending = []
+    for kind, method in rows:
+        if kind == "recalibration":
+            scoring = evaluation_config(cfg, ckpt)
+            scoring.recalibration = method
+            differs = recalibration_differs(scoring)
+        else:
+            differs = {"online": method}
+        side = find_side_run(uri, tracking["run_id"], differs)
+        if side is None or client.get_run(side).data.tags.get("cell_complete") != "true":
+            pending.append((kind, method, differs))
+    return pending
+
+
+def posthoc_rows(cfg: DictConfig, ckpt: str) -> bool:
+    """Complete the cell's :func:`pending_rows`, each in one side run of the cell's run, tagged
+    ``cell_complete``: a recalibration scored and planned (``study.plan``), an online method
+    (``planning.sim.calibration``) planned, under its protocols (:func:`row_protocols`).
+    Returns whether it added a row."""
+    import mlflow
+
+    from calibration.core.tracking import find_side_run
+    from calibration.forecasting.forecaster import read_tracking
+    from calibration.forecasting.scorecard import evaluate
+    from calibration.planning.closed_loop import plan_checkpoint
+
+    pending = pending_rows(cfg, ckpt)
+    if not pending:
         return False
     tracking = read_tracking(ckpt)
     uri = prepare_tracking_uri(tracking.get("tracking_uri") or cfg.paths.tracking_uri)
     client = mlflow.MlflowClient(tracking_uri=uri)
-    added = False
-    for kind, method in rows:
+    for kind, method, differs in pending:
         plan_cfg, eval_cfg = cfg.copy(), evaluation_config(cfg, ckpt)
         if kind == "recalibration":
             eval_cfg.recalibration = method
-            differs = recalibration_differs(eval_cfg)
             with open_dict(plan_cfg):
                 plan_cfg.recalibration = method
         else:
-            differs = {"online": method}
             OmegaConf.update(plan_cfg, "planning.sim.calibration", method)
-        side = find_side_run(uri, tracking["run_id"], differs)
-        if side is not None and client.get_run(side).data.tags.get("cell_complete") == "true":
-            continue
         say(f"{kind} {method} of {ckpt}")
+        side = find_side_run(uri, tracking["run_id"], differs)
         scored = side is not None and "test/mean_abs_desv" in client.get_run(side).data.metrics
         if kind == "recalibration" and not scored:
             evaluate(eval_cfg)
-        for protocol in row_protocols(cfg, f"{loss}+{method}") if cfg.study.plan else ():
+        for protocol in row_protocols(cfg, f"{cfg.loss.name}+{method}") if cfg.study.plan else ():
             plan_checkpoint(plan_cfg, ckpt, cfg.data.name, protocol)
         client.set_tag(find_side_run(uri, tracking["run_id"], differs), "cell_complete", "true")
-        added = True
-    return added
+    return True

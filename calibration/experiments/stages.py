@@ -178,6 +178,81 @@ def staged_cells(stages: list[list[list[str]]], seeds: str) -> list[list[str]]:
     ]
 
 
+def unsettled(cells: list[list[str]], common: list[str]) -> list[list[str]]:
+    """The one-cell overrides whose cell has something left to do (not
+    :func:`calibration.experiments.cells.settled`), so a study that loaded its record starts
+    no job for a finished cell; a cell whose config does not compose is kept (its job names
+    the error)."""
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from calibration.core.config import compose_config, composing
+    from calibration.experiments.cells import settled
+
+    overrides = [o for o in common if not o.startswith("hydra")]  # the launcher's, not the cell's
+    left = []
+    with composing():
+        for cell in cells:
+            try:
+                done = settled(compose_config("study", [*cell, *overrides]))
+            except (HydraException, OmegaConfBaseException):
+                done = False
+            if not done:
+                left.append(cell)
+    print(f"{len(cells) - len(left)} of the profile's {len(cells)} cells done; {len(left)} to run")
+    return left
+
+
+def stage_progress(cfg) -> list[str]:
+    """Markdown lines: per stage of the profile's ``reproduce.stages``, its cells (× seeds),
+    how many are done (:func:`calibration.experiments.cells.settled`), how many diverged (never
+    trained again) and how many a study would still run, in the store and record of
+    ``cfg.paths`` (the report's); empty for a profile without stages."""
+    from calibration.core.config import compose_config, composing
+    from calibration.core.tracking import prepare_tracking_uri
+    from calibration.experiments.cells import latest_cell_run, settled
+    from calibration.forecasting.fitting import cell_key
+
+    plan = cfg["reproduce"]
+    stages, seeds, profile = plan.get("stages") or [], str(plan["seeds"]), cfg["profile"]["name"]
+    if not stages:
+        return []
+    import mlflow
+
+    client = mlflow.MlflowClient(tracking_uri=prepare_tracking_uri(cfg["paths"]["tracking_uri"]))
+    overrides = [f"paths.{key}={value}" for key, value in cfg["paths"].items()]
+    rows = []
+    with composing():
+        for number, stage in enumerate(stages, 1):
+            done = diverged = total = 0
+            for cell in staged_cells([stage], seeds):
+                study = compose_config("study", [*cell, f"profile={profile}", *overrides])
+                total += 1
+                if settled(study):
+                    done += 1
+                    continue
+                run = latest_cell_run(client, study.paths.mlflow_experiment, cell_key(study))
+                diverged += run is not None and run.data.tags.get("failure", "").startswith(
+                    "diverged"
+                )
+            what = " + ".join(
+                " ".join(o for o in sweep if not o.startswith("experiment=")) for sweep in stage
+            )
+            left = total - done - diverged
+            rows.append(f"| {number} | {what} | {total} | {done} | {diverged} | {left} |")
+    return [
+        f"## The study's stages (`reproduce.stages` of profile `{profile}`, seeds {seeds})",
+        "",
+        "What the record holds of each stage, and what `make reproduce "
+        f"ARGS=profile={profile}` would still run (a diverged cell is not trained again).",
+        "",
+        "| stage | cells | cells × seeds | done | diverged | still to run |",
+        "|---:|---|---:|---:|---:|---:|",
+        *rows,
+        "",
+    ]
+
+
 class Laps:
     """The wall time of each stage of a run, for the line ``reproduce`` ends with."""
 
@@ -221,7 +296,7 @@ def reproduce(argv: list[str]) -> None:
     # then one-job sweeps on a pool of the launcher's jobs: each check and reading cell alone,
     # the later tables whole (their new cells are few), the profile's own cells seed by seed
     reading_cells = [cell for sweep in plan["readings"] for cell in cells_of(sweep)]
-    own_cells = staged_cells(plan.get("stages", []), seeds)
+    own_cells = unsettled(staged_cells(plan.get("stages", []), seeds), common)
     jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
     pool = [
         [*sweep, *every_seed] for sweep in [*checks, *experiments[1:], *reading_cells]

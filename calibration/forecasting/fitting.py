@@ -264,7 +264,7 @@ def train(
     )
     datamodule.setup()  # fail on bad data before a run is opened
     divergence = DivergenceCheck(
-        constant_velocity_ade(datamodule.parts["val"]), cfg.divergence.max_ade_ratio
+        constant_velocity_ade(datamodule.parts["val"]), cfg.divergence.max_ade_ratio, cfg.monitor
     )
 
     from mlflow.tracking import MlflowClient

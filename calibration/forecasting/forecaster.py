@@ -6,6 +6,7 @@ restores a model under ``torch.load``'s weights-only default.
 
 from __future__ import annotations
 
+import math
 import pickle
 import random
 from pathlib import Path
@@ -335,15 +336,22 @@ def constant_velocity_ade(scenes) -> float:
 
 class DivergenceCheck(L.Callback):
     """Fail a training that diverged: a non-finite training loss or validation metric (at
-    once), or a final validation ADE above ``max_ratio`` × ``reference_ade`` (the
-    constant-velocity predictor's on the same split). Raises :class:`Diverged` with the reason.
+    once), or, when training ends, a validation ADE of the best epoch by ``monitor`` (the
+    checkpoint the cell scores) above ``max_ratio`` × ``reference_ade`` (the constant-velocity
+    predictor's on the same split). Raises :class:`Diverged` with the reason.
+
+    The best epoch, not the last, is judged: a run whose last epochs wander off while its best
+    checkpoint is sound is what checkpoint selection is for, and dropping it would keep only
+    the seeds whose last epoch happened to be good (Social-STGCNN on ETH: three of six).
     """
 
     HINT = "lower the learning rate (model.train.<regime>.lr) or clip gradients"
 
-    def __init__(self, reference_ade: float, max_ratio: float) -> None:
+    def __init__(self, reference_ade: float, max_ratio: float, monitor: str = "val/loss") -> None:
         self.reference_ade = reference_ade
         self.max_ratio = max_ratio
+        self.monitor = monitor
+        self.best = {"score": math.inf, "ade": None, "epoch": None}  # kept in the checkpoint
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         loss = outputs["loss"] if isinstance(outputs, dict) else outputs
@@ -361,16 +369,28 @@ class DivergenceCheck(L.Callback):
                 f"diverged: non-finite {', '.join(bad)} at epoch {trainer.current_epoch}; "
                 f"{self.HINT}."
             )
+        score = metrics.get(self.monitor)
+        if score is not None and score < self.best["score"]:  # as ModelCheckpoint(mode="min")
+            epoch = trainer.current_epoch
+            self.best = {"score": score, "ade": metrics.get("val/ade"), "epoch": epoch}
 
     def on_train_end(self, trainer, pl_module) -> None:
         """The ADE test judges the trained model (early epochs may lag any yardstick)."""
-        ade = self._val_metrics(trainer).get("val/ade")
+        ade, epoch = self.best["ade"], self.best["epoch"]
+        if ade is None:  # no validation by the monitor: the last one
+            ade, epoch = self._val_metrics(trainer).get("val/ade"), trainer.current_epoch - 1
         if ade is not None and ade > self.max_ratio * self.reference_ade:
             raise Diverged(
                 f"diverged: val ADE {ade:.3g} m > {self.max_ratio:g} × the constant-velocity "
-                f"predictor's {self.reference_ade:.3g} m after epoch {trainer.current_epoch}; "
-                f"{self.HINT}."
+                f"predictor's {self.reference_ade:.3g} m at the best epoch by {self.monitor} "
+                f"({epoch + 1} of {trainer.current_epoch}); {self.HINT}."
             )
+
+    def state_dict(self) -> dict:
+        return dict(self.best)
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.best = dict(state_dict)
 
     @staticmethod
     def _val_metrics(trainer) -> dict[str, float]:

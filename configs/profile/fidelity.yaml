@@ -1,8 +1,9 @@
 # @package _global_
 # Fidelity under seed noise (docs/fidelity.md): the paper's Table II and III cells on ETH and
 # HOTEL at the paper's full epochs over six seeds, every scenario planned under both protocols;
-# then the CDF loss's pooling per scene and the level-grid CDF loss on the same cells. Each
-# finished cell leaves its results record in results/fidelity/ (calibration/records.py).
+# then the CDF loss's pooling per scene and the level-grid CDF loss on the same cells (issue
+# 18's order when compute runs short), then the shift rows and the space reading. Each
+# finished cell leaves its results record in results/fidelity/ (calibration/experiments/record.py).
 profile:
   name: fidelity
   max_epochs: null
@@ -38,11 +39,11 @@ reproduce:
       - [experiment=fidelity, model=slstm, loss=mhd, "data=eth,hotel"]
     - # the pooling reading: the CDF loss pooled per scene (not planned)
       - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=cdf, "data=eth,hotel", loss.pooling=scene]
+    - # our variant: the CDF loss on the confidence-level grid
+      - [experiment=fidelity, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=cdf_level, "data=eth,hotel"]
     - # calibration under shift (no training: rows added to the paper cells' checkpoints):
       # NLL + conformal, NLL + ACI and CDF + ACI, planned under both protocols
       - [experiment=fidelity, "study.recalibrations=[scale,conformal]", "study.online=[aci]", "model=dstigcn,social_stgcnn,slstm,vlstm", "loss=cdf,nll", "data=eth,hotel"]
-    - # our variant: the CDF loss on the confidence-level grid
-      - [experiment=fidelity, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=cdf_level, "data=eth,hotel"]
     - # the space reading over seeds (the disagreement no seed explains, issue 18's candidate):
       # the NLL baselines trained in position space (default: displacement), not planned
       - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=nll, "data=eth,hotel", space=position]
