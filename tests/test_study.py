@@ -11,7 +11,7 @@ import pandas as pd
 
 from calibration.analysis.build import write_report
 from calibration.core.config import compose_config
-from calibration.experiments.cells import run_cell, settled
+from calibration.experiments.cells import cell_state, run_cell
 from calibration.experiments.stages import run_pool, stage_progress, unsettled
 from calibration.forecasting.fitting import cell_key
 
@@ -55,9 +55,9 @@ def test_cell_runs_once_then_is_skipped_and_planned_on_demand(
     planned = study_cfg(tmp_path, tracking_uri, data_dir, "loss=nll", "study.plan=true")
     assert cell_key(planned) == cell_key(cfg)  # planning does not change the trained cell
     scaled = study_cfg(tmp_path, tracking_uri, data_dir, "loss=nll", "study.recalibrations=[scale]")
-    assert settled(cfg) and not settled(planned) and not settled(scaled)  # work left: no skip
+    assert [cell_state(c) for c in (cfg, planned, scaled)] == ["done", "open", "open"]
     assert run_cell(planned) == run_id
-    assert settled(planned)
+    assert cell_state(planned) == "done"
     run = client.get_run(run_id)
     for prefix, protocol in (("plan", "paper"), ("plan_strict", "strict")):  # both protocols
         assert {f"{prefix}/success_rate", f"{prefix}/nav_time_s_mean"} <= set(run.data.metrics)
@@ -119,6 +119,17 @@ def test_two_job_sweep_then_report(tmp_path, tracking_uri, data_dir, capfd, _res
     progress = stage_progress(report_cfg)
     assert "| 1 | loss=nll,cdf,mhd model=vlstm data=eth" in progress[-2]
     assert progress[-2].endswith("| 3 | 2 | 0 | 1 |")
+    # a diverged cell is counted apart and no job starts for it
+    mhd = client.create_run(
+        exp.experiment_id,
+        tags={
+            "cell_key": cell_key(compose_config("study", ["loss=mhd", *common])),
+            "failure": "diverged: training loss nan at epoch 0",
+        },
+    )
+    client.set_terminated(mhd.info.run_id, "FAILED")
+    assert unsettled([["loss=nll"], ["loss=mhd"]], common) == []
+    assert stage_progress(report_cfg)[-2].endswith("| 3 | 2 | 1 | 0 |")
     # again through reproduce's pool (one-job sweeps, a folder per slot): both cells skipped
     capfd.readouterr()
     run_pool([["loss=nll"], ["loss=cdf"]], common, jobs=2)

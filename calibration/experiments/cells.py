@@ -161,9 +161,11 @@ def finished(cfg: DictConfig, run) -> bool:
     )
 
 
-def settled(cfg: DictConfig) -> bool:
-    """Whether the cell has nothing left to do: its latest run :func:`finished`, every post-hoc
-    row complete and its results record written (a study need not start a job for it)."""
+def cell_state(cfg: DictConfig) -> str:
+    """``"done"`` when the cell has nothing left to do (its latest run :func:`finished`, every
+    post-hoc row complete, its results record written), ``"diverged"`` when its latest run
+    diverged (never trained again), else ``"open"``: a study starts a job only for an open
+    cell."""
     import mlflow
 
     from calibration.experiments.record import RECORD, record_name, results_dir
@@ -171,12 +173,16 @@ def settled(cfg: DictConfig) -> bool:
     uri = prepare_tracking_uri(cfg.paths.tracking_uri)
     client = mlflow.MlflowClient(tracking_uri=uri)
     run = latest_cell_run(client, cfg.paths.mlflow_experiment, cell_key(cfg))
-    return (
-        run is not None
-        and finished(cfg, run)
+    if run is None:
+        return "open"
+    if run.data.tags.get("failure", "").startswith("diverged"):
+        return "diverged"
+    done = (
+        finished(cfg, run)
         and not pending_rows(cfg, run.data.tags["ckpt_best"])
         and (results_dir(cfg, cfg.profile.name) / record_name(run) / RECORD).is_file()
     )
+    return "done" if done else "open"
 
 
 def run_cell(cfg: DictConfig) -> str:
@@ -284,11 +290,12 @@ def row_protocols(cfg: DictConfig, row: str) -> list[str]:
     return list(cfg.study.protocols if row in BOTH_PROTOCOL_ROWS else cfg.study.beyond_protocols)
 
 
-def pending_rows(cfg: DictConfig, ckpt: str) -> list[tuple[str, str, dict]]:
-    """The cell's post-hoc rows not yet complete, as ``(kind, method, differs)``: each of
-    ``study.recalibrations`` (cells whose loss is in ``study.recalibrate_losses``) and each of
-    ``study.online`` (planned cells of ``study.online_losses``) whose side run of ``ckpt``'s run
-    (``tracking.side_run``, which planning joins) is not tagged ``cell_complete``."""
+def pending_rows(cfg: DictConfig, ckpt: str) -> list[tuple[str, str, dict, str | None]]:
+    """The cell's post-hoc rows not yet complete, as ``(kind, method, differs, side)``: each
+    of ``study.recalibrations`` (cells whose loss is in ``study.recalibrate_losses``) and each
+    of ``study.online`` (planned cells of ``study.online_losses``) whose side run of ``ckpt``'s
+    run (``tracking.side_run``, which planning joins; ``side``, its id or None) is not tagged
+    ``cell_complete``."""
     import mlflow
 
     from calibration.core.tracking import find_side_run
@@ -317,7 +324,7 @@ def pending_rows(cfg: DictConfig, ckpt: str) -> list[tuple[str, str, dict]]:
             differs = {"online": method}
         side = find_side_run(uri, tracking["run_id"], differs)
         if side is None or client.get_run(side).data.tags.get("cell_complete") != "true":
-            pending.append((kind, method, differs))
+            pending.append((kind, method, differs, side))
     return pending
 
 
@@ -339,7 +346,7 @@ def posthoc_rows(cfg: DictConfig, ckpt: str) -> bool:
     tracking = read_tracking(ckpt)
     uri = prepare_tracking_uri(tracking.get("tracking_uri") or cfg.paths.tracking_uri)
     client = mlflow.MlflowClient(tracking_uri=uri)
-    for kind, method, differs in pending:
+    for kind, method, differs, side in pending:
         plan_cfg, eval_cfg = cfg.copy(), evaluation_config(cfg, ckpt)
         if kind == "recalibration":
             eval_cfg.recalibration = method
@@ -348,11 +355,11 @@ def posthoc_rows(cfg: DictConfig, ckpt: str) -> bool:
         else:
             OmegaConf.update(plan_cfg, "planning.sim.calibration", method)
         say(f"{kind} {method} of {ckpt}")
-        side = find_side_run(uri, tracking["run_id"], differs)
         scored = side is not None and "test/mean_abs_desv" in client.get_run(side).data.metrics
         if kind == "recalibration" and not scored:
             evaluate(eval_cfg)
         for protocol in row_protocols(cfg, f"{cfg.loss.name}+{method}") if cfg.study.plan else ():
             plan_checkpoint(plan_cfg, ckpt, cfg.data.name, protocol)
-        client.set_tag(find_side_run(uri, tracking["run_id"], differs), "cell_complete", "true")
+        side = side or find_side_run(uri, tracking["run_id"], differs)  # made by the row itself
+        client.set_tag(side, "cell_complete", "true")
     return True

@@ -179,67 +179,62 @@ def staged_cells(stages: list[list[list[str]]], seeds: str) -> list[list[str]]:
 
 
 def unsettled(cells: list[list[str]], common: list[str]) -> list[list[str]]:
-    """The one-cell overrides whose cell has something left to do (not
-    :func:`calibration.experiments.cells.settled`), so a study that loaded its record starts
-    no job for a finished cell; a cell whose config does not compose is kept (its job names
-    the error)."""
+    """The one-cell overrides whose cell is open (:func:`calibration.experiments.cells.cell_state`:
+    neither done nor diverged), so a study that loaded its record starts no job for a finished
+    or diverged cell; a cell whose config does not compose is kept (its job names the error)."""
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
     from calibration.core.config import compose_config, composing
-    from calibration.experiments.cells import settled
+    from calibration.experiments.cells import cell_state
 
     overrides = [o for o in common if not o.startswith("hydra")]  # the launcher's, not the cell's
     left = []
     with composing():
         for cell in cells:
             try:
-                done = settled(compose_config("study", [*cell, *overrides]))
+                state = cell_state(compose_config("study", [*cell, *overrides]))
             except (HydraException, OmegaConfBaseException):
-                done = False
-            if not done:
+                state = "open"
+            if state == "open":
                 left.append(cell)
-    print(f"{len(cells) - len(left)} of the profile's {len(cells)} cells done; {len(left)} to run")
+    print(
+        f"{len(cells) - len(left)} of the profile's {len(cells)} cells done or diverged; "
+        f"{len(left)} to run"
+    )
     return left
 
 
 def stage_progress(cfg) -> list[str]:
     """Markdown lines: per stage of the profile's ``reproduce.stages``, its cells (× seeds),
-    how many are done (:func:`calibration.experiments.cells.settled`), how many diverged (never
-    trained again) and how many a study would still run, in the store and record of
+    how many are done, how many diverged (never trained again) and how many a study would
+    still run (:func:`calibration.experiments.cells.cell_state`), in the store and record of
     ``cfg.paths`` (the report's); empty for a profile without stages."""
+    from collections import Counter
+
     from calibration.core.config import compose_config, composing
-    from calibration.core.tracking import prepare_tracking_uri
-    from calibration.experiments.cells import latest_cell_run, settled
-    from calibration.forecasting.fitting import cell_key
+    from calibration.experiments.cells import cell_state
 
     plan = cfg["reproduce"]
     stages, seeds, profile = plan.get("stages") or [], str(plan["seeds"]), cfg["profile"]["name"]
     if not stages:
         return []
-    import mlflow
-
-    client = mlflow.MlflowClient(tracking_uri=prepare_tracking_uri(cfg["paths"]["tracking_uri"]))
     overrides = [f"paths.{key}={value}" for key, value in cfg["paths"].items()]
     rows = []
     with composing():
         for number, stage in enumerate(stages, 1):
-            done = diverged = total = 0
-            for cell in staged_cells([stage], seeds):
-                study = compose_config("study", [*cell, f"profile={profile}", *overrides])
-                total += 1
-                if settled(study):
-                    done += 1
-                    continue
-                run = latest_cell_run(client, study.paths.mlflow_experiment, cell_key(study))
-                diverged += run is not None and run.data.tags.get("failure", "").startswith(
-                    "diverged"
-                )
+            states = Counter(
+                cell_state(compose_config("study", [*cell, f"profile={profile}", *overrides]))
+                for cell in staged_cells([stage], seeds)
+            )
             what = " + ".join(
                 " ".join(o for o in sweep if not o.startswith("experiment=")) for sweep in stage
             )
-            left = total - done - diverged
-            rows.append(f"| {number} | {what} | {total} | {done} | {diverged} | {left} |")
+            total = sum(states.values())
+            rows.append(
+                f"| {number} | {what} | {total} | {states['done']} | {states['diverged']} "
+                f"| {states['open']} |"
+            )
     return [
         f"## The study's stages (`reproduce.stages` of profile `{profile}`, seeds {seeds})",
         "",
