@@ -415,8 +415,9 @@ def read_record(folder: Path) -> dict:
     commit = record["provenance"].get("git_commit", "unknown")
     if commit != "unknown" and not _commit_known(commit):
         raise RecordError(
-            f"{path}: commit {commit} is not in this history; fetch it, or export the cell "
-            "from a checkout of this repository"
+            f"{path}: commit {commit} is not in this history; fetch it, export the cell from a "
+            "checkout of this repository, or, if that commit was lost, re-point the record "
+            "(docs/records.md, Lost commits)"
         )
     return record
 
