@@ -33,7 +33,11 @@ from calibration.core import registry
 
 
 class _Missing(Exception):
-    pass
+    """A number a claim needs is absent: ``table`` is the table it belongs to."""
+
+    def __init__(self, table: str, what: str):
+        super().__init__(f"{table} {what}")
+        self.table = table
 
 
 class Values:
@@ -55,7 +59,7 @@ class Values:
     def __call__(self, table, dataset, arch, loss, metric, setting=IN_DIST) -> float:
         key = (table, setting, dataset, arch, loss, metric)
         if key not in self._values:
-            raise _Missing(f"{table} {dataset}/{arch}/{loss}/{setting} {metric}")
+            raise _Missing(table, f"{dataset}/{arch}/{loss}/{setting} {metric}")
         self.read.add(key)
         return self._values[key]
 
@@ -69,7 +73,7 @@ class Values:
             except _Missing as missing:
                 self.skipped.append(str(missing))
         if not out:
-            raise _Missing(f"{table} {arch} {'/'.join(losses)} {metric} on every dataset")
+            raise _Missing(table, f"{arch} {'/'.join(losses)} {metric} on every dataset")
         return out
 
     def average(self, table, arch, losses, metric, setting=IN_DIST) -> tuple[float, ...]:
@@ -115,7 +119,9 @@ class Claim:
     source: str
     test: Callable[[Values, Mapping], tuple[bool, str]]
 
-    def check(self, values: Values, opts: Mapping) -> Verdict:
+    def check(self, values: Values, opts: Mapping, skipped_tables: tuple[str, ...] = ()) -> Verdict:
+        """The claim on ``values``; one that needs a table in ``skipped_tables`` (left out of the
+        report) is said to be outside it."""
         values.read.clear()
         values.skipped.clear()
         try:
@@ -123,6 +129,9 @@ class Claim:
             missing = tuple(sorted(set(values.skipped)))
             return Verdict(bool(holds), evidence, values.fewest_seeds(), missing)
         except _Missing as missing:
+            if missing.table in skipped_tables:
+                why = f"{missing.table} is in `report.skip_tables`"
+                return Verdict(None, f"outside this report ({why})")
             return Verdict(None, f"no value for {missing}")
 
 
@@ -342,14 +351,7 @@ def check_claims(
     table the report leaves out (``skipped_tables``) is said to be outside it."""
     on_ours = Values(ours, "mean", datasets)
     on_paper = Values(on_datasets(paper, "paper", datasets), "paper", datasets)
-
-    def outside(verdict: Verdict) -> Verdict:
-        table = verdict.evidence.removeprefix("no value for ").split(" ")[0]
-        if verdict.holds is None and table in skipped_tables:
-            return Verdict(None, f"outside this report ({table} is in `report.skip_tables`)")
-        return verdict
-
-    return [(c, outside(c.check(on_ours, opts)), c.check(on_paper, opts)) for c in CLAIMS]
+    return [(c, c.check(on_ours, opts, skipped_tables), c.check(on_paper, opts)) for c in CLAIMS]
 
 
 def on_datasets(frame: pd.DataFrame, column: str, datasets: tuple[str, ...]) -> pd.DataFrame:

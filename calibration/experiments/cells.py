@@ -140,6 +140,11 @@ def stale(run) -> bool:
     return "eval_step" in tags and "best_step" in tags and tags["eval_step"] != tags["best_step"]
 
 
+def diverged(run) -> bool:
+    """Whether ``run``'s training diverged (tag ``failure``): the same settings would again."""
+    return run.data.tags.get("failure", "").startswith("diverged")
+
+
 def planned(run, protocol: str) -> bool:
     """Whether ``run`` was planned under ``protocol`` (the tag is written last)."""
     return run.data.tags.get(f"{metric_prefix(protocol)}_protocol") == protocol
@@ -175,7 +180,7 @@ def cell_state(cfg: DictConfig) -> str:
     run = latest_cell_run(client, cfg.paths.mlflow_experiment, cell_key(cfg))
     if run is None:
         return "open"
-    if run.data.tags.get("failure", "").startswith("diverged"):
+    if diverged(run):
         return "diverged"
     done = (
         finished(cfg, run)
@@ -206,7 +211,7 @@ def run_cell(cfg: DictConfig) -> str:
         added = posthoc_rows(cfg, run.data.tags["ckpt_best"])
         write_record(cfg, uri, client.get_run(run.info.run_id), only_if_missing=not added)
         return run.info.run_id
-    if run is not None and run.data.tags.get("failure", "").startswith("diverged"):
+    if run is not None and diverged(run):
         raise ValueError(
             f"run {run.info.run_id} {run.data.tags['failure']}; the same settings would "
             "diverge again: change them (a new cell) or delete that run."
