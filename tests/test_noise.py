@@ -57,6 +57,9 @@ def test_agreement_tolerance_and_spread_flags():
     assert not tight["spread_exceeds_tolerance"]
     one = cell_spread(values("ADE", [0.3]), paper("ADE", 0.3)).iloc[0]
     assert pd.isna(one["agrees"]) and one["within_tolerance"]
+    ours = cell_spread(values("mean_abs_dESV", seeds, loss="cdf_level"), paper("ADE", 0.3))
+    flags = ours.iloc[0][["agrees", "tolerance", "within_tolerance", "spread_exceeds_tolerance"]]
+    assert flags.isna().all()  # no paper number (our variant): no band to count it against
 
 
 def test_the_verdict_table_shows_mean_std_and_the_seed_range_beside_the_paper():

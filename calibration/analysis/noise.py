@@ -40,10 +40,11 @@ PAPER_ORDER += ("tp_mhd", "tp_result", "tp_ood")
 
 
 def tolerance(metric: str, paper: float) -> float:
-    """The half-width of the tolerance band around ``paper`` (NaN: the metric has none)."""
+    """The half-width of the tolerance band around ``paper`` (NaN: the metric has none, or the
+    paper has no number for the cell, as for our variants: nothing to be within)."""
     if metric in ("ADE", "FDE"):
         return ADE_TOLERANCE * abs(paper)
-    if metric == "mean_abs_dESV":
+    if metric == "mean_abs_dESV" and np.isfinite(paper):
         return DESV_TOLERANCE
     return np.nan
 
