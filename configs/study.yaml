@@ -20,6 +20,7 @@ study:
   recalibrate_losses: [nll]   # the losses whose cells get those rows
   online: []                  # rows planned with an online calibration in the loop, e.g. [aci]
   online_losses: [nll, cdf]   # the losses whose cells get those rows
+  ensemble: []                # seeds planned as one moment-matched ensemble of the cell (a side run of the lowest finished seed), e.g. [0,1,2,3,4,5]
   readings: false             # the readings' side evaluations (last.ckpt, dropout) in the cell
   keep_going: true            # a failed cell is reported, the sweep goes on
 

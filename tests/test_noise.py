@@ -11,12 +11,12 @@ import torch
 from calibration.analysis.noise import (
     cell_spread,
     ensemble_metrics,
-    moment_match,
     noise_markdown,
     paired_test,
     tolerance,
 )
 from calibration.metrics.esv import delta_esv
+from calibration.planning.predictors import moment_match
 
 
 def values(metric: str, seeds: list[float], loss: str = "nll") -> pd.DataFrame:

@@ -270,6 +270,14 @@ def test_claims_on_two_datasets_read_the_paper_over_the_same_two():
     assert "1/2 datasets" in claims[0][2].evidence or "2/2 datasets" in claims[0][2].evidence
 
 
+def test_an_opt_in_table_is_only_in_a_report_that_names_it():
+    from calibration.analysis.build import scoped_tables
+
+    assert "tp_ensemble" not in scoped_tables({}) and "tp_result" in scoped_tables({})
+    named = scoped_tables({"add_tables": ["tp_ensemble"], "skip_tables": ["tp_ood"]})
+    assert "tp_ensemble" in named and "tp_ood" not in named
+
+
 def _predictions(path, seed: int, scale: float):
     """A predictions.npz of 4 windows × 3 pedestrians with covariances ``scale`` × truth."""
     rng = np.random.default_rng(seed)

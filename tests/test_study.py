@@ -7,7 +7,10 @@ import subprocess
 import sys
 
 import mlflow
+import numpy as np
 import pandas as pd
+import pytest
+from omegaconf import OmegaConf
 
 from calibration.analysis.build import write_report
 from calibration.core.config import compose_config
@@ -170,3 +173,50 @@ def test_corrupted_checkpoint_is_reported_and_the_cell_retrained(
     old = client.get_run(first)  # FINISHED stays FINISHED; the run no longer counts
     assert old.info.status == "FINISHED" and old.data.tags["cell_complete"] == "false"
     assert client.get_run(second).data.tags["cell_complete"] == "true"
+
+
+def test_a_cells_seeds_are_planned_as_one_ensemble_once_all_trained(
+    tmp_path, tracking_uri, data_dir, _results_record
+):
+    from calibration.analysis.noise import ensemble_metrics
+    from calibration.analysis.runs import load_runs
+    from calibration.core.tracking import find_side_run
+    from calibration.experiments.cells import ensemble_members
+    from calibration.planning.predictors import moment_match
+
+    ensemble = ["loss=nll", "study.plan=true", "study.ensemble=[0,1]"]
+    first, second = (
+        study_cfg(tmp_path, tracking_uri, data_dir, *ensemble, f"seed={s}") for s in (0, 1)
+    )
+    run0 = run_cell(first)
+    assert cell_state(first) == "done"  # seed 1 not trained yet: no ensemble row is due
+    run1 = run_cell(second)  # the second seed's cell holds no ensemble row
+    assert cell_state(second) == "done" and cell_state(first) == "open"
+    assert run_cell(first) == run0 and cell_state(first) == "done"
+
+    client = mlflow.MlflowClient(tracking_uri)
+    assert find_side_run(tracking_uri, run1, {"ensemble": "0,1"}) is None
+    side = client.get_run(find_side_run(tracking_uri, run0, {"ensemble": "0,1"}))
+    assert side.data.tags["cell_complete"] == "true"
+    assert side.data.tags["ensemble_runs"] == f"{run0},{run1}"
+    members = [dict(np.load(client.get_run(r).data.tags["predictions"])) for r in (run0, run1)]
+    expected = ensemble_metrics(members)
+    assert side.data.metrics["test/mean_abs_desv"] == pytest.approx(expected["mean_abs_dESV"])
+    assert side.data.metrics["test/ade"] == pytest.approx(expected["ADE"])
+    mixed = np.load(side.data.tags["predictions"])
+    stacked = (np.stack([m[k] for m in members]).astype(float) for k in ("pos_mean", "pos_cov"))
+    mean, cov = moment_match(*stacked)
+    assert np.allclose(mixed["pos_mean"], mean) and np.allclose(mixed["pos_cov"], cov)
+    for prefix in ("plan", "plan_strict"):  # both protocols, as the NLL row beside it
+        assert f"{prefix}/success_rate" in side.data.metrics
+        assert len(pd.read_csv(f"{side.data.tags[f'{prefix}_dir']}/episodes.csv")) == 4
+    record = next(_results_record.glob("*/*-" + cell_key(first) + "/record.json")).read_text()
+    assert "eval/ensemble-0,1/predictions.npz" in record  # the coverage table reads it
+    profile = OmegaConf.to_container(first.profile, resolve=True)  # TINY's profile.* in it
+    cell = [o for o in TINY if not o.startswith("profile.")]
+    runset = load_runs(tracking_uri, "calibration", profile, cell)
+    assert sorted(runset.runs["loss"]) == ["nll", "nll", "nll+ensemble"], runset.excluded
+
+    # a seed that diverged is left out; fewer than two members make no ensemble
+    client.set_tag(run1, "failure", "diverged: training loss nan at epoch 0")
+    assert ensemble_members(first) == []

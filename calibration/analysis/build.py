@@ -97,11 +97,12 @@ def _budgets(runs: pd.DataFrame) -> dict[tuple, str]:
 
 def scoped_tables(scope: Mapping) -> dict:
     """``TABLES`` as the profile's ``report`` block scopes them: only ``datasets`` (all four
-    by default), without ``skip_tables``."""
+    by default), without ``skip_tables``, with the opt-in tables it names in ``add_tables``."""
     keep = tuple(scope.get("datasets") or ())
     out = {}
     for name, spec in TABLES.items():
-        if name in (scope.get("skip_tables") or ()):
+        skipped = name in (scope.get("skip_tables") or ())
+        if skipped or (spec.opt_in and name not in (scope.get("add_tables") or ())):
             continue
         datasets = tuple(d for d in spec.datasets if d in keep) if keep else spec.datasets
         out[name] = dataclasses.replace(spec, datasets=datasets)

@@ -29,6 +29,7 @@ from calibration.analysis.choices import ADE_TOLERANCE, DESV_TOLERANCE
 from calibration.analysis.claim_stats import COMPARISONS, Comparison, differences
 from calibration.analysis.paired import bootstrap_interval, exact_sign_p
 from calibration.analysis.tables import ARCHS, DATASETS, IN_DIST, method_label
+from calibration.planning.predictors import moment_match
 
 #: Fewer units decide nothing: a bootstrap over 2–5 differences has no sensible interval.
 MIN_UNITS = 6
@@ -204,22 +205,11 @@ def paired_tests(values: pd.DataFrame, rows: pd.DataFrame) -> pd.DataFrame:
 ENSEMBLE_COLUMNS = ["dataset", "architecture", "members", "seeds", "metric", "value"]
 
 
-def moment_match(means: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One Gaussian of the equal mixture of ``means [S, ..., 2]``, ``covs [S, ..., 2, 2]``:
-    the mixture's mean and covariance (mean of Σ + μμᵀ, minus the mean's outer product)."""
-    mean = means.mean(0)
-    second = (covs + means[..., :, None] * means[..., None, :]).mean(0)
-    return mean, second - mean[..., :, None] * mean[..., None, :]
-
-
-def ensemble_metrics(predictions: list[Mapping[str, np.ndarray]]) -> dict[str, float]:
-    """ADE, FDE, ΔESV₁..₃, mean |ΔESV| and NLL (position space) of the moment-matched
-    ensemble of several seeds' ``predictions.npz`` of one cell (the same windows)."""
-    import torch
-
-    from calibration.losses import NLLLoss
-    from calibration.metrics.esv import delta_esv
-
+def ensemble_predictions(predictions: list[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The moment-matched ensemble of several seeds' ``predictions.npz`` of one cell (the same
+    windows), as a ``predictions.npz`` of its own: the first's windows (``obs``, ``gt``,
+    ``scene``, ...) with the mixture's ``pos_mean [N, 12, 2]`` / ``pos_cov [N, 12, 2, 2]``;
+    no displacement Gaussians (a mixture of positions is not the sum of mixed steps)."""
     first = predictions[0]
     for p in predictions[1:]:
         if not (np.array_equal(p["ped_id"], first["ped_id"]) and np.allclose(p["gt"], first["gt"])):
@@ -228,7 +218,21 @@ def ensemble_metrics(predictions: list[Mapping[str, np.ndarray]]) -> dict[str, f
         np.stack([p["pos_mean"] for p in predictions]).astype(np.float64),
         np.stack([p["pos_cov"] for p in predictions]).astype(np.float64),
     )
-    gt = first["gt"].astype(np.float64)
+    kept = {k: np.asarray(v) for k, v in first.items() if not k.startswith("disp_")}
+    return kept | {"pos_mean": mean, "pos_cov": cov}
+
+
+def ensemble_metrics(predictions: list[Mapping[str, np.ndarray]]) -> dict[str, float]:
+    """ADE, FDE, ΔESV₁..₃, mean |ΔESV| and NLL (position space) of the moment-matched
+    ensemble (:func:`ensemble_predictions`) of several seeds' ``predictions.npz``."""
+    import torch
+
+    from calibration.losses import NLLLoss
+    from calibration.metrics.esv import delta_esv
+
+    ensemble = ensemble_predictions(predictions)
+    mean, cov = ensemble["pos_mean"], ensemble["pos_cov"]
+    gt = ensemble["gt"].astype(np.float64)
     errors = np.linalg.norm(mean - gt, axis=-1)  # [N, 12]
     t = {k: torch.as_tensor(v) for k, v in (("mean", mean), ("cov", cov), ("gt", gt))}
     esv = {k: float(v) for k, v in delta_esv(t["mean"], t["cov"], t["gt"]).items()}

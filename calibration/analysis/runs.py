@@ -195,19 +195,21 @@ def _text(value) -> str | None:
 
 
 #: What a post-hoc row's side run may change, in the order its loss label names them.
-POSTHOC_KEYS = ("recalibration", "online")
+POSTHOC_KEYS = ("ensemble", "recalibration", "online")
 
 
 def posthoc_suffix(row) -> str | None:
     """``<recalibration>[+<online>]`` of a post-hoc side run (its changes: a recalibration, an
-    online calibration in the planner's loop, or both), else None."""
+    online calibration in the planner's loop, or both), ``ensemble`` for a cell's seeds as one
+    ensemble (``ensemble=<seeds>``), else None."""
     differs = _text(row.get("differs"))
     if not _text(row.get("side_of")) or not differs:
         return None
     changes = dict(part.split("=", 1) for part in differs.split(", ") if "=" in part)
     if not changes or not set(changes) <= set(POSTHOC_KEYS):
         return None
-    return "+".join(changes[k] for k in POSTHOC_KEYS if k in changes)
+    names = {**changes, "ensemble": "ensemble"}  # the label names the row, not its seeds
+    return "+".join(names[k] for k in POSTHOC_KEYS if k in changes)
 
 
 def _posthoc(row) -> bool:

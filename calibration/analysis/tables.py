@@ -48,6 +48,7 @@ LOSS_SUFFIX = {
     "nll+conformal": " + conformal",
     "nll+aci": " + ACI",
     "cdf+aci": "* + ACI",
+    "nll+ensemble": " ensemble",
 }
 #: Beyond the paper: NLL recalibrated after training (no training) and the level-grid CDF loss.
 RECALIBRATION_LOSSES = ("nll", "nll+scale", "nll+isotonic", "nll+conformal", "cdf", "cdf_level")
@@ -57,8 +58,12 @@ ONLINE_LOSSES = ("nll+aci", "cdf+aci")
 ONLINE_METHODS = ("nll", "nll+scale", "nll+conformal", "nll+aci", "cdf", "cdf+aci")
 #: Table III's rows (either protocol): NLL, NLL + scaling (beyond the paper), CDF.
 TABLE3_METHODS = tuple((a, loss) for a in ARCHS for loss in ("nll", "nll+scale", "cdf"))
-#: The rows the study plans under both protocols (Table III's and ``tp_online``'s).
-BOTH_PROTOCOL_ROWS = frozenset(loss for _, loss in TABLE3_METHODS) | set(ONLINE_METHODS)
+#: The NLL seeds of a cell as one moment-matched ensemble, beside one seed's rows.
+ENSEMBLE_METHODS = ("nll", "nll+scale", "nll+ensemble", "cdf")
+#: The rows the study plans under both protocols (Table III's, ``tp_online``'s, the ensemble's).
+BOTH_PROTOCOL_ROWS = (
+    frozenset(loss for _, loss in TABLE3_METHODS) | set(ONLINE_METHODS) | set(ENSEMBLE_METHODS)
+)
 DATASET_LABEL = {"eth": "ETH", "hotel": "HOTEL", "zara": "ZARA", "univ": "UNIV", "ave": "AVE"}
 SETTING_LABEL = {IN_DIST: "In-distribution", LOO: "Leave-one-out"}
 MISSING = "--"
@@ -141,6 +146,7 @@ class TableSpec:
     datasets: tuple[str, ...] = DATASETS
     extra: tuple[str, ...] = ()
     in_paper: bool = True  # the paper prints it (``paper/<name>.csv``)
+    opt_in: bool = False  # only in a report whose profile names it (``report.add_tables``)
 
     @property
     def metrics(self) -> list[str]:
@@ -209,6 +215,17 @@ TABLES = {
                 for m in ("SR", "CR", "TR", "coverage", "nav_time_mean", "intr_ratio_mean")
             ),
             in_paper=False,
+        ),
+        TableSpec(
+            "tp_ensemble",
+            "A deep ensemble of the NLL seeds beside one seed's NLL, NLL + scaling and CDF rows "
+            "(beyond the paper; one ensemble per cell, so no spread over seeds: the others' "
+            "mean over seeds; protocol paper, the strict protocol's numbers in the CSV)",
+            tuple((a, loss) for a in ARCHS for loss in ENSEMBLE_METHODS),
+            ("mean_abs_dESV", "ADE", "SR", "CR", "TR", "coverage"),
+            extra=tuple(f"strict_{m}" for m in ("SR", "CR", "TR", "coverage")),
+            in_paper=False,
+            opt_in=True,
         ),
         TableSpec(
             "tp_ood",

@@ -297,10 +297,11 @@ def row_protocols(cfg: DictConfig, row: str) -> list[str]:
 
 def pending_rows(cfg: DictConfig, ckpt: str) -> list[tuple[str, str, dict, str | None]]:
     """The cell's post-hoc rows not yet complete, as ``(kind, method, differs, side)``: each
-    of ``study.recalibrations`` (cells whose loss is in ``study.recalibrate_losses``) and each
-    of ``study.online`` (planned cells of ``study.online_losses``) whose side run of ``ckpt``'s
-    run (``tracking.side_run``, which planning joins; ``side``, its id or None) is not tagged
-    ``cell_complete``."""
+    of ``study.recalibrations`` (cells whose loss is in ``study.recalibrate_losses``), each
+    of ``study.online`` (planned cells of ``study.online_losses``) and the ensemble of
+    ``study.ensemble``'s seeds (planned cells, the lowest finished seed's: :func:`ensemble_members`)
+    whose side run of ``ckpt``'s run (``tracking.side_run``, which planning joins; ``side``,
+    its id or None) is not tagged ``cell_complete``."""
     import mlflow
 
     from calibration.core.tracking import find_side_run
@@ -314,6 +315,9 @@ def pending_rows(cfg: DictConfig, ckpt: str) -> list[tuple[str, str, dict, str |
     rows += [("online", m) for m in cfg.study.online] * (
         cfg.study.plan and loss in cfg.study.online_losses
     )
+    members = ensemble_members(cfg) if cfg.study.plan else []
+    if members and members[0][0] == int(cfg.seed):
+        rows.append(("ensemble", ",".join(str(seed) for seed, _ in members)))
     if not rows:
         return []
     tracking = read_tracking(ckpt)
@@ -326,7 +330,7 @@ def pending_rows(cfg: DictConfig, ckpt: str) -> list[tuple[str, str, dict, str |
             scoring.recalibration = method
             differs = recalibration_differs(scoring)
         else:
-            differs = {"online": method}
+            differs = {kind: method}
         side = find_side_run(uri, tracking["run_id"], differs)
         if side is None or client.get_run(side).data.tags.get("cell_complete") != "true":
             pending.append((kind, method, differs, side))
@@ -336,8 +340,9 @@ def pending_rows(cfg: DictConfig, ckpt: str) -> list[tuple[str, str, dict, str |
 def posthoc_rows(cfg: DictConfig, ckpt: str) -> bool:
     """Complete the cell's :func:`pending_rows`, each in one side run of the cell's run, tagged
     ``cell_complete``: a recalibration scored and planned (``study.plan``), an online method
-    (``planning.sim.calibration``) planned, under its protocols (:func:`row_protocols`).
-    Returns whether it added a row."""
+    (``planning.sim.calibration``) planned, the ensemble scored and planned
+    (:func:`ensemble_row`), under its protocols (:func:`row_protocols`). Returns whether it
+    added a row."""
     import mlflow
 
     from calibration.core.tracking import find_side_run
@@ -352,6 +357,11 @@ def posthoc_rows(cfg: DictConfig, ckpt: str) -> bool:
     uri = prepare_tracking_uri(tracking.get("tracking_uri") or cfg.paths.tracking_uri)
     client = mlflow.MlflowClient(tracking_uri=uri)
     for kind, method, differs, side in pending:
+        if kind == "ensemble":
+            say(f"ensemble of seeds {method} of {ckpt}")
+            side = ensemble_row(cfg, uri, tracking["run_id"], differs)
+            client.set_tag(side, "cell_complete", "true")
+            continue
         plan_cfg, eval_cfg = cfg.copy(), evaluation_config(cfg, ckpt)
         if kind == "recalibration":
             eval_cfg.recalibration = method
@@ -368,3 +378,69 @@ def posthoc_rows(cfg: DictConfig, ckpt: str) -> bool:
         side = side or find_side_run(uri, tracking["run_id"], differs)  # made by the row itself
         client.set_tag(side, "cell_complete", "true")
     return True
+
+
+def ensemble_members(cfg: DictConfig) -> list[tuple[int, object]]:
+    """``[(seed, finished run)]`` of this cell at each seed of ``study.ensemble``, lowest
+    first, diverged seeds left out (a deep ensemble of the seeds that trained); empty while a
+    seed is still open (not trained, or not finished), or when fewer than two remain."""
+    import mlflow
+
+    seeds = sorted({int(seed) for seed in cfg.study.ensemble or ()})
+    if int(cfg.seed) not in seeds:
+        return []
+    client = mlflow.MlflowClient(tracking_uri=prepare_tracking_uri(cfg.paths.tracking_uri))
+    members = []
+    for seed in seeds:
+        member = cfg.copy()
+        OmegaConf.update(member, "seed", seed)
+        run = latest_cell_run(client, cfg.paths.mlflow_experiment, cell_key(member))
+        if run is not None and diverged(run):
+            continue
+        if run is None or not finished(member, run):
+            return []
+        members.append((seed, run))
+    return members if len(members) >= 2 else []
+
+
+def ensemble_row(cfg: DictConfig, uri: str, run_id: str, differs: dict) -> str:
+    """The ensemble row of the cell's run ``run_id`` (the lowest seed of
+    :func:`ensemble_members`) in its side run ``differs``: the members' test predictions
+    moment-matched (:func:`calibration.analysis.noise.ensemble_predictions`, written as the side
+    run's ``predictions.npz``) and scored (``test/*``), the members' cell keys and run ids kept
+    (tags ``ensemble_cells``, ``ensemble_runs``), then the ensemble planned under its protocols;
+    returns the side run."""
+    import mlflow
+    import numpy as np
+
+    from calibration.analysis.noise import ensemble_metrics, ensemble_predictions
+    from calibration.core import registry
+    from calibration.core.tracking import joined_side_run, log_to_run
+    from calibration.forecasting.scorecard import side_folder
+    from calibration.planning.closed_loop import plan_ensemble
+
+    runs = [run for _, run in ensemble_members(cfg)]
+    if not runs or runs[0].info.run_id != run_id:
+        raise ValueError(f"run {run_id} is not the first of its cell's ensemble members")
+    ckpts = [r.data.tags["ckpt_best"] for r in runs]
+    client = mlflow.MlflowClient(tracking_uri=uri)
+    with joined_side_run(uri, run_id, differs) as side:
+        if "test/mean_abs_desv" not in client.get_run(side).data.metrics:
+            predictions = [dict(np.load(r.data.tags["predictions"])) for r in runs]
+            path = Path(ckpts[0]).parent / "eval" / side_folder(differs) / "predictions.npz"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(path.with_suffix(".tmp"), "wb") as out:
+                np.savez_compressed(out, **ensemble_predictions(predictions))
+            path.with_suffix(".tmp").replace(path)
+            keys = {name: metric.key for name, metric in registry.BY_PAPER.items()}
+            scored = ensemble_metrics(predictions).items()
+            tags = {
+                "predictions": str(path.resolve()),
+                "ensemble_cells": ",".join(r.data.tags["cell_key"] for r in runs),
+                "ensemble_runs": ",".join(r.info.run_id for r in runs),
+            }
+            metrics = {keys.get(name, f"test/{name}"): value for name, value in scored}
+            log_to_run(uri, side, metrics, tags=tags)
+    for protocol in row_protocols(cfg, f"{cfg.loss.name}+ensemble"):
+        plan_ensemble(cfg, ckpts, differs, cfg.data.name, protocol)
+    return side

@@ -165,7 +165,9 @@ def _run_files(run, root: Path, primary: bool) -> dict[str, str]:
         folder = Path(tags[tag]).parent if tag == "predictions" else Path(tags[tag])
         for path in sorted(folder.glob("*")) if folder.is_dir() else ():
             # the figures read the cell's own predictions, the coverage table a recalibration's
-            if path.name != "predictions.npz" or primary or tags.get("recalibration"):
+            # and an ensemble's
+            scored = primary or tags.get("recalibration") or tags.get("ensemble_runs")
+            if path.name != "predictions.npz" or scored:
                 add(path, artifact_dir)
     if tags.get("recalibration_file"):
         add(Path(tags["recalibration_file"]), "")

@@ -1,6 +1,7 @@
 """A predictor (a checkpoint, or constant velocity) planned in closed loop over a dataset's test
 part, tracked: :func:`plan` (``python -m calibration.plan``), :func:`plan_checkpoint` (a study
-cell), :func:`plan_own_scene` (one user-supplied tracks file)."""
+cell), :func:`plan_ensemble` (a cell's seeds as one ensemble), :func:`plan_own_scene` (one
+user-supplied tracks file)."""
 
 from __future__ import annotations
 
@@ -151,10 +152,36 @@ def record_in(summary, out_dir: Path, tracking_uri: str, run_id: str, differs: d
 def plan_checkpoint(cfg: DictConfig, ckpt: str, dataset: str, protocol: str) -> dict[str, float]:
     """The study's planning stage: plan ``ckpt`` on ``dataset`` under ``protocol`` and log to
     its training run (with ``recalibration``, to that side run)."""
-    from calibration.forecasting.forecaster import read_tracking
-
     spec, cut = predictor_spec("checkpoint", ckpt, {}, None)
     spec, differs, out_dir = recalibrated(cfg, spec, Path(ckpt).parent / metric_prefix(protocol))
+    return plan_into_run(cfg, spec, cut, ckpt, differs, dataset, protocol, out_dir)
+
+
+def plan_ensemble(
+    cfg: DictConfig, ckpts: list[str], differs: dict, dataset: str, protocol: str
+) -> dict[str, float]:
+    """The study's ensemble row: the moment-matched ensemble of ``ckpts`` (one cell's seeds)
+    planned on ``dataset`` under ``protocol``, logged to the side run ``differs`` of the
+    first checkpoint's training run."""
+    from calibration.forecasting.scorecard import side_folder
+    from calibration.planning.predictors import PredictorSpec
+
+    cuts = {predictor_spec("checkpoint", c, {}, None)[1] for c in ckpts}
+    if len(cuts) != 1:
+        raise ValueError(
+            f"the ensemble's checkpoints {ckpts} were trained on different splits (test cuts "
+            f"{sorted(map(str, cuts))}); an ensemble needs one cell's seeds."
+        )
+    spec = PredictorSpec(kind="ensemble", checkpoints=tuple(map(str, ckpts)))
+    out_dir = Path(ckpts[0]).parent / "eval" / side_folder(differs) / metric_prefix(protocol)
+    return plan_into_run(cfg, spec, cuts.pop(), ckpts[0], differs, dataset, protocol, out_dir)
+
+
+def plan_into_run(cfg, spec, cut, ckpt: str, differs: dict, dataset: str, protocol: str, out_dir):
+    """Plan ``spec`` on ``dataset`` after ``cut`` into ``out_dir`` and log it to ``ckpt``'s
+    training run (its side run ``differs``, when not empty); returns the summary."""
+    from calibration.forecasting.forecaster import read_tracking
+
     summary = plan_dataset(
         spec,
         dataset,

@@ -64,21 +64,44 @@ class ScaledPredictor:
         return mean, cov * np.asarray(self.scales)[None, :, None, None]
 
 
+def moment_match(means: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One Gaussian of the equal mixture of ``means [S, ..., 2]``, ``covs [S, ..., 2, 2]``:
+    the mixture's mean and covariance (mean of Σ + μμᵀ, minus the mean's outer product)."""
+    mean = means.mean(0)
+    second = (covs + means[..., :, None] * means[..., None, :]).mean(0)
+    return mean, second - mean[..., :, None] * mean[..., None, :]
+
+
+@dataclass(frozen=True)
+class EnsemblePredictor:
+    """A deep ensemble: the ``members``' forecasts moment-matched into one Gaussian per
+    pedestrian and step (:func:`moment_match`)."""
+
+    members: tuple[Predictor, ...]
+
+    def predict(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        answers = [member.predict(obs) for member in self.members]
+        means = np.stack([np.asarray(m, dtype=np.float64) for m, _ in answers])
+        return moment_match(means, np.stack([np.asarray(c, dtype=np.float64) for _, c in answers]))
+
+
 @dataclass(frozen=True)
 class PredictorSpec:
     """A picklable recipe for a predictor, built inside each worker process.
 
     ``kind``: ``constant_velocity`` (``params`` go to :class:`ConstantVelocityPredictor`) or
     ``checkpoint`` (``checkpoint`` is loaded by
-    ``calibration.forecasting.forecaster.load_predictor``). ``cov_scales``: per-step factors of
-    a post-hoc recalibration (``calibration.forecasting.posthoc``) applied to the covariances;
-    empty = none.
+    ``calibration.forecasting.forecaster.load_predictor``) or ``ensemble`` (the
+    :class:`EnsemblePredictor` of ``checkpoints``, two or more). ``cov_scales``: per-step
+    factors of a post-hoc recalibration (``calibration.forecasting.posthoc``) applied to a
+    checkpoint's covariances; empty = none.
     """
 
     kind: str = "constant_velocity"
     checkpoint: str | None = None
     params: dict[str, Any] = field(default_factory=dict)
     cov_scales: tuple[float, ...] = ()
+    checkpoints: tuple[str, ...] = ()
 
     def __call__(self) -> Predictor:
         if self.kind == "constant_velocity":
@@ -97,8 +120,18 @@ class PredictorSpec:
 
             predictor = load_predictor(self.checkpoint)
             return ScaledPredictor(predictor, self.cov_scales) if self.cov_scales else predictor
+        if self.kind == "ensemble":
+            if len(self.checkpoints) < 2:
+                raise ValueError(
+                    f"predictor kind 'ensemble' needs two or more checkpoints; got "
+                    f"{list(self.checkpoints)}."
+                )
+            from calibration.forecasting.forecaster import load_predictor
+
+            return EnsemblePredictor(tuple(load_predictor(c) for c in self.checkpoints))
         raise ValueError(
-            f"unknown predictor kind {self.kind!r}; choose 'constant_velocity' or 'checkpoint'."
+            f"unknown predictor kind {self.kind!r}; choose 'constant_velocity', 'checkpoint' "
+            "or 'ensemble'."
         )
 
 

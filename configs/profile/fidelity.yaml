@@ -16,6 +16,7 @@ divergence:                 # not part of the cell: it judges a run, it does not
 report:                     # what the report covers (configs/report.yaml)
   datasets: [eth, hotel]
   skip_tables: [tp_ood]     # Table IV is leave-one-out: not in this profile
+  add_tables: [tp_ensemble] # the NLL seeds as one deep ensemble, planned
   allow_missing: true       # a study under way: cells without a run print as --, listed
   compare_with: reports/claims  # the one-seed report whose verdicts it revisits
 figures:                    # the report's figures on this profile's datasets
@@ -47,3 +48,7 @@ reproduce:
     - # the space reading over seeds (the disagreement no seed explains, issue 18's candidate):
       # the NLL baselines trained in position space (default: displacement), not planned
       - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=nll, "data=eth,hotel", space=position]
+    - # the deep ensemble (beyond the paper; no training): each NLL cell's six seeds
+      # moment-matched into one Gaussian per pedestrian and step, scored and planned under both
+      # protocols, in a side run of the lowest seed that trained (the other seeds' jobs are done)
+      - [experiment=fidelity, "study.ensemble=[0,1,2,3,4,5]", "model=dstigcn,social_stgcnn,slstm,vlstm", loss=nll, "data=eth,hotel"]

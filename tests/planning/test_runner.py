@@ -1,4 +1,4 @@
-"""Dataset runs, user scene files, metrics and the rollout figure."""
+"""Dataset runs, user scene files, metrics, the rollout figure and the ensemble predictor."""
 
 from __future__ import annotations
 
@@ -13,7 +13,11 @@ from calibration.data.tracks import DataFileError
 from calibration.planning.config import PlannerConfig, SimConfig
 from calibration.planning.metrics import summarise
 from calibration.planning.plots import plot_rollout
-from calibration.planning.predictors import ConstantVelocityPredictor, PredictorSpec
+from calibration.planning.predictors import (
+    ConstantVelocityPredictor,
+    EnsemblePredictor,
+    PredictorSpec,
+)
 from calibration.planning.runner import plan_scene_file, run_dataset, run_scenarios
 from calibration.planning.scenarios import start_goal
 from calibration.planning.simulator import OUTCOMES, simulate
@@ -247,3 +251,19 @@ def test_pairs_of_a_scenario_share_the_predictors_answers():
     for step in (1, 2):
         small.predict(scenario.observation(step)[1])
     assert len(small._answers) == 2 and small.predict(first)[0] is not mean  # evicted
+
+
+def test_ensemble_predictor_is_the_mixture_of_its_members():
+    obs = _crossing()[:8].transpose(1, 0, 2)  # [2 pedestrians, 8, 2]
+    narrow, wide = ConstantVelocityPredictor(0.1, 0.0), ConstantVelocityPredictor(0.3, 0.0)
+    mean, cov = EnsemblePredictor((narrow, wide)).predict(obs)
+    # the same means: the mixture's covariance is the mean of the members' (0.01 + 0.09) / 2
+    assert np.allclose(mean, narrow.predict(obs)[0])
+    assert np.allclose(cov, 0.05 * np.eye(2))
+    one = EnsemblePredictor((narrow, narrow)).predict(obs)
+    assert all(np.allclose(a, b) for a, b in zip(one, narrow.predict(obs), strict=True))
+
+
+def test_ensemble_spec_needs_two_checkpoints():
+    with pytest.raises(ValueError, match="two or more checkpoints"):
+        PredictorSpec(kind="ensemble", checkpoints=("a.ckpt",))()
