@@ -123,3 +123,16 @@ def test_an_ensemble_refuses_members_of_other_windows():
     b = _predictions(np.random.default_rng(1), 0.3)
     with pytest.raises(ValueError, match="same windows"):
         ensemble_metrics([a, b])
+
+
+def test_the_ensemble_is_set_against_each_seed_of_the_other_row():
+    from calibration.analysis.claim_stats import Comparison, differences
+
+    nll = values("SR", [0.70, 0.80, 0.75])
+    ensemble = values("SR", [0.82], loss="nll+ensemble")  # one row, on the lowest seed
+    c = Comparison("ensemble", "vlstm", "SR", "nll+ensemble", "nll", 1, across_seeds=True)
+    diff = differences(pd.concat([nll, ensemble]), c)
+    assert list(diff.index.get_level_values("seed")) == ["0", "1", "2"]
+    assert np.allclose(diff.to_numpy(), [0.12, 0.02, 0.07])
+    paired = Comparison("ensemble", "vlstm", "SR", "nll+ensemble", "nll", 1)
+    assert len(differences(pd.concat([nll, ensemble]), paired)) == 1  # seed by seed: one unit

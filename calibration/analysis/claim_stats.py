@@ -58,7 +58,9 @@ TEST_COLUMNS = [
 @dataclass(frozen=True)
 class Comparison:
     """``metric`` of ``arch``: ``loss`` − ``against`` (None: against 0); the claim expects
-    the sign ``expect`` (−1: lower, +1: higher)."""
+    the sign ``expect`` (−1: lower, +1: higher). ``across_seeds``: ``loss`` is one row per
+    dataset made of all its seeds (the deep ensemble), set against each seed of ``against``:
+    the ensemble against a single seed drawn at random, on these datasets."""
 
     claim: str
     arch: str
@@ -66,6 +68,7 @@ class Comparison:
     loss: str
     against: str | None
     expect: int
+    across_seeds: bool = False
 
     @property
     def label(self) -> str:
@@ -101,6 +104,12 @@ def differences(values: pd.DataFrame, comparison: Comparison) -> pd.Series:
         return mine[mine["loss"] == loss].set_index(["dataset", "seed"])["value"]
 
     left = of(comparison.loss)
+    if comparison.across_seeds:
+        right = of(comparison.against)
+        one = left.groupby(level="dataset").first()  # the one row of each dataset
+        datasets = right.index.get_level_values("dataset")
+        left = pd.Series(one.reindex(datasets).to_numpy(), right.index)
+        return (left - right).dropna()
     return (left - of(comparison.against) if comparison.against else left).dropna()
 
 

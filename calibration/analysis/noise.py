@@ -111,6 +111,12 @@ NOISE_COMPARISONS = (
     *(Comparison("C11", a, "mean_abs_dESV", "cdf", "nll+scale", -1) for a in ARCHS),
     *(Comparison("C11", a, "SR", "cdf", "nll+scale", 1) for a in ARCHS),
     *(Comparison("level grid", a, "mean_abs_dESV", "cdf_level", "cdf", -1) for a in ARCHS),
+    *(
+        Comparison("ensemble", a, metric, "nll+ensemble", against, expect, across_seeds=True)
+        for a in ARCHS
+        for against in ("nll", "cdf")
+        for metric, expect in (("mean_abs_dESV", -1), ("SR", 1))
+    ),
 )
 READING_COMPARISONS = (
     *(
@@ -286,6 +292,17 @@ def ensemble_rows(runs: pd.DataFrame, loss: str = "nll") -> pd.DataFrame:
     return pd.DataFrame(out, columns=ENSEMBLE_COLUMNS)
 
 
+def _test_rows(tests: pd.DataFrame) -> list[str]:
+    """One markdown table row per paired test of ``TEST_COLUMNS``."""
+    bar = "\\|"
+    return [
+        f"| {t.claim} | {t.comparison.replace('|', bar)} ({t.expected}) | {t.units} "
+        f"({t.seeds}) | {t.mean_difference:+.3f} [{t.ci_low:+.3f}, {t.ci_high:+.3f}] | "
+        f"{t.as_claimed} / {t.opposite} | {t.p_sign:.3g} | {t.p_t:.3g} | {t.outcome} |"
+        for t in tests.itertuples()
+    ]
+
+
 # --------------------------------------------------------------------------- vs one seed
 
 
@@ -398,13 +415,7 @@ def noise_markdown(
         "|---|---|---:|---:|---:|---:|---:|---|",
     ]
     of_claims = tests["claim"].str.match(r"C\d") if len(tests) else pd.Series(dtype=bool)
-    for t in tests[of_claims].itertuples():
-        label = t.comparison.replace("|", "\\|")
-        out.append(
-            f"| {t.claim} | {label} ({t.expected}) | {t.units} ({t.seeds}) | "
-            f"{t.mean_difference:+.3f} [{t.ci_low:+.3f}, {t.ci_high:+.3f}] | {t.as_claimed} / "
-            f"{t.opposite} | {t.p_sign:.3g} | {t.p_t:.3g} | {t.outcome} |"
-        )
+    out += _test_rows(tests[of_claims])
     readings = tests[~of_claims]
     if len(readings):
         outcomes = readings["outcome"].value_counts()
@@ -431,6 +442,19 @@ def noise_markdown(
             f"| {r.dataset.upper()} | {method_label(r.architecture, 'nll')} ensemble | "
             f"{r.members} | {r.ADE:.3f} | {r.mean_abs_dESV:.3f} | {r.dESV2:+.3f} |"
             for r in wide.itertuples()
+        ]
+    planned = tests[tests["claim"] == "ensemble"] if len(tests) else tests
+    if len(planned):
+        out += [
+            "",
+            "The planned ensemble (`tables/tp_ensemble.md`) against a single seed drawn at random: "
+            "per unit (dataset, seed of the other row) the ensemble's number minus that seed's; "
+            "the ensemble is one per dataset, so the spread is the other row's over seeds.",
+            "",
+            "| claim | comparison (expected) | units (seeds) | mean difference [95 % CI] | "
+            "as claimed / opposite | p sign | p t | outcome |",
+            "|---|---|---:|---:|---:|---:|---:|---|",
+            *_test_rows(planned),
         ]
     if not changed.empty:
         flips = changed[changed["changed"]]
