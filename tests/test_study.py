@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import mlflow
 import numpy as np
@@ -216,6 +217,17 @@ def test_a_cells_seeds_are_planned_as_one_ensemble_once_all_trained(
     cell = [o for o in TINY if not o.startswith("profile.")]
     runset = load_runs(tracking_uri, "calibration", profile, cell)
     assert sorted(runset.runs["loss"]) == ["nll", "nll", "nll+ensemble"], runset.excluded
+
+    # a row cut short after one protocol plans only the other when resumed
+    paper_plan = Path(side.data.tags["plan_dir"]) / "episodes.csv"
+    stamp = paper_plan.stat().st_mtime_ns
+    client.delete_tag(side.info.run_id, "plan_strict_protocol")
+    client.set_tag(side.info.run_id, "cell_complete", "false")
+    assert cell_state(first) == "open"
+    run_cell(first)
+    resumed = client.get_run(side.info.run_id)
+    assert resumed.data.tags["plan_strict_protocol"] == "strict"
+    assert paper_plan.stat().st_mtime_ns == stamp and cell_state(first) == "done"
 
     # a seed that diverged is left out; fewer than two members make no ensemble
     client.set_tag(run1, "failure", "diverged: training loss nan at epoch 0")

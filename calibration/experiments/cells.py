@@ -408,8 +408,8 @@ def ensemble_row(cfg: DictConfig, uri: str, run_id: str, differs: dict) -> str:
     :func:`ensemble_members`) in its side run ``differs``: the members' test predictions
     moment-matched (:func:`calibration.analysis.noise.ensemble_predictions`, written as the side
     run's ``predictions.npz``) and scored (``test/*``), the members' cell keys and run ids kept
-    (tags ``ensemble_cells``, ``ensemble_runs``), then the ensemble planned under its protocols;
-    returns the side run."""
+    (tags ``ensemble_cells``, ``ensemble_runs``), then the ensemble planned under each of its
+    protocols not yet planned; returns the side run."""
     import mlflow
     import numpy as np
 
@@ -442,5 +442,6 @@ def ensemble_row(cfg: DictConfig, uri: str, run_id: str, differs: dict) -> str:
             metrics = {keys.get(name, f"test/{name}"): value for name, value in scored}
             log_to_run(uri, side, metrics, tags=tags)
     for protocol in row_protocols(cfg, f"{cfg.loss.name}+ensemble"):
-        plan_ensemble(cfg, ckpts, differs, cfg.data.name, protocol)
+        if not planned(client.get_run(side), protocol):  # an interrupted row resumes
+            plan_ensemble(cfg, ckpts, differs, cfg.data.name, protocol)
     return side
