@@ -193,9 +193,11 @@ def test_a_cells_seeds_are_planned_as_one_ensemble_once_all_trained(
     assert cell_state(first) == "done"  # seed 1 not trained yet: no ensemble row is due
     run1 = run_cell(second)  # the second seed's cell holds no ensemble row
     assert cell_state(second) == "done" and cell_state(first) == "open"
-    assert run_cell(first) == run0 and cell_state(first) == "done"
-
     client = mlflow.MlflowClient(tracking_uri)
+    wall = float(client.get_run(run0).data.tags["cell_wall_s"])
+    assert run_cell(first) == run0 and cell_state(first) == "done"
+    assert float(client.get_run(run0).data.tags["cell_wall_s"]) > wall  # the row's time counts
+
     assert find_side_run(tracking_uri, run1, {"ensemble": "0,1"}) is None
     side = client.get_run(find_side_run(tracking_uri, run0, {"ensemble": "0,1"}))
     assert side.data.tags["cell_complete"] == "true"

@@ -209,6 +209,8 @@ def run_cell(cfg: DictConfig) -> str:
     if run is not None and finished(cfg, run):
         say(f"skip {cell}: finished in run {run.info.run_id}")
         added = posthoc_rows(cfg, run.data.tags["ckpt_best"])
+        if added:  # rows added to a finished cell count in its wall time too
+            add_wall_time(client, run.info.run_id, started)
         write_record(cfg, uri, client.get_run(run.info.run_id), only_if_missing=not added)
         return run.info.run_id
     if run is not None and diverged(run):
@@ -253,10 +255,16 @@ def run_cell(cfg: DictConfig) -> str:
     posthoc_rows(cfg, tags["ckpt_best"])
     if cfg.study.readings:
         side_readings(cfg, uri, run_id)
-    spent = float(client.get_run(run_id).data.tags.get("cell_wall_s", 0))  # earlier tries
-    client.set_tag(run_id, "cell_wall_s", f"{spent + time.monotonic() - started:.1f}")
+    add_wall_time(client, run_id, started)
     write_record(cfg, uri, client.get_run(run_id))
     return run_id
+
+
+def add_wall_time(client, run_id: str, started: float) -> None:
+    """Add the seconds since ``started`` (``time.monotonic``) to the run's tag ``cell_wall_s``
+    (its earlier tries and rows summed)."""
+    spent = float(client.get_run(run_id).data.tags.get("cell_wall_s", 0))
+    client.set_tag(run_id, "cell_wall_s", f"{spent + time.monotonic() - started:.1f}")
 
 
 def side_readings(cfg: DictConfig, uri: str, run_id: str) -> None:
