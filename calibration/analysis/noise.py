@@ -229,16 +229,22 @@ def ensemble_predictions(predictions: list[Mapping[str, np.ndarray]]) -> dict[st
 
 
 def ensemble_metrics(predictions: list[Mapping[str, np.ndarray]]) -> dict[str, float]:
-    """ADE, FDE, ΔESV₁..₃, mean |ΔESV| and NLL (position space) of the moment-matched
-    ensemble (:func:`ensemble_predictions`) of several seeds' ``predictions.npz``."""
+    """:func:`prediction_metrics` of the moment-matched ensemble (:func:`ensemble_predictions`)
+    of several seeds' ``predictions.npz``."""
+    return prediction_metrics(ensemble_predictions(predictions))
+
+
+def prediction_metrics(prediction: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """ADE, FDE, ΔESV₁..₃, mean |ΔESV| and NLL (position space) of one ``predictions.npz``
+    (``pos_mean [N, 12, 2]``, ``pos_cov [N, 12, 2, 2]``, ``gt [N, 12, 2]``)."""
     import torch
 
     from calibration.losses import NLLLoss
     from calibration.metrics.esv import delta_esv
 
-    ensemble = ensemble_predictions(predictions)
-    mean, cov = ensemble["pos_mean"], ensemble["pos_cov"]
-    gt = ensemble["gt"].astype(np.float64)
+    mean = prediction["pos_mean"].astype(np.float64)
+    cov = prediction["pos_cov"].astype(np.float64)
+    gt = prediction["gt"].astype(np.float64)
     errors = np.linalg.norm(mean - gt, axis=-1)  # [N, 12]
     t = {k: torch.as_tensor(v) for k, v in (("mean", mean), ("cov", cov), ("gt", gt))}
     esv = {k: float(v) for k, v in delta_esv(t["mean"], t["cov"], t["gt"]).items()}

@@ -421,7 +421,7 @@ def ensemble_row(cfg: DictConfig, uri: str, run_id: str, differs: dict) -> str:
     import mlflow
     import numpy as np
 
-    from calibration.analysis.noise import ensemble_metrics, ensemble_predictions
+    from calibration.analysis.noise import ensemble_predictions, prediction_metrics
     from calibration.core import registry
     from calibration.core.tracking import joined_side_run, log_to_run
     from calibration.forecasting.scorecard import side_folder
@@ -434,14 +434,16 @@ def ensemble_row(cfg: DictConfig, uri: str, run_id: str, differs: dict) -> str:
     client = mlflow.MlflowClient(tracking_uri=uri)
     with joined_side_run(uri, run_id, differs) as side:
         if "test/mean_abs_desv" not in client.get_run(side).data.metrics:
-            predictions = [dict(np.load(r.data.tags["predictions"])) for r in runs]
+            ensemble = ensemble_predictions(
+                [dict(np.load(r.data.tags["predictions"])) for r in runs]
+            )
             path = Path(ckpts[0]).parent / "eval" / side_folder(differs) / "predictions.npz"
             path.parent.mkdir(parents=True, exist_ok=True)
             with open(path.with_suffix(".tmp"), "wb") as out:
-                np.savez_compressed(out, **ensemble_predictions(predictions))
+                np.savez_compressed(out, **ensemble)
             path.with_suffix(".tmp").replace(path)
             keys = {name: metric.key for name, metric in registry.BY_PAPER.items()}
-            scored = ensemble_metrics(predictions).items()
+            scored = prediction_metrics(ensemble).items()
             tags = {
                 "predictions": str(path.resolve()),
                 "ensemble_cells": ",".join(r.data.tags["cell_key"] for r in runs),

@@ -159,14 +159,14 @@ def _run_files(run, root: Path, primary: bool) -> dict[str, str]:
         if path.is_file() and path.suffix not in LEFT_OUT and path.is_relative_to(root):
             files[path.relative_to(root).as_posix()] = artifact_dir
 
+    # the figures read the cell's own predictions, the coverage table a recalibration's and an
+    # ensemble's
+    scored = primary or tags.get("recalibration") or tags.get("ensemble_runs")
     for tag, artifact_dir in ARTIFACT_DIRS.items():
         if not tags.get(tag):
             continue
         folder = Path(tags[tag]).parent if tag == "predictions" else Path(tags[tag])
         for path in sorted(folder.glob("*")) if folder.is_dir() else ():
-            # the figures read the cell's own predictions, the coverage table a recalibration's
-            # and an ensemble's
-            scored = primary or tags.get("recalibration") or tags.get("ensemble_runs")
             if path.name != "predictions.npz" or scored:
                 add(path, artifact_dir)
     if tags.get("recalibration_file"):
