@@ -24,6 +24,7 @@ from calibration.analysis.noise import (
     cell_spread,
     changed_verdicts,
     ensemble_rows,
+    gap_values,
     noise_markdown,
     paired_tests,
     wall_times,
@@ -32,7 +33,12 @@ from calibration.analysis.paired import c2_sentences, c2_statistics
 from calibration.analysis.provenance import write_text
 from calibration.analysis.readme import check_claims, render_readme
 from calibration.analysis.runs import load_runs
-from calibration.analysis.shift import part_speeds, shift_markdown, speed_calibration
+from calibration.analysis.shift import (
+    part_speeds,
+    shift_markdown,
+    space_markdown,
+    speed_calibration,
+)
 from calibration.analysis.tables import (
     DATASETS,
     TABLES,
@@ -114,7 +120,8 @@ def noise_section(values, runs, rows, paper, cfg: Mapping) -> tuple[list[str], d
     :mod:`calibration.analysis.shift` where the data is on this machine)."""
     scope = dict(cfg.get("report") or {})
     spread = cell_spread(values, paper)
-    tests = paired_tests(values, rows)
+    coverage_rows = gap_values(values, runs, PlannerConfig.p_col)
+    tests = paired_tests(pd.concat([values, coverage_rows], ignore_index=True), rows)
     ensemble = ensemble_rows(runs)
     changed = (
         changed_verdicts(spread, Path(scope["compare_with"]))
@@ -142,6 +149,7 @@ def noise_section(values, runs, rows, paper, cfg: Mapping) -> tuple[list[str], d
         lines += shift_markdown(speeds, calibration)
     else:
         lines += ["", f"(The split's shift is not measured: no ETH/UCY data at {data_dir}.)"]
+    lines += space_markdown(rows)
     return lines, files
 
 

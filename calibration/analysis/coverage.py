@@ -5,7 +5,8 @@ share of test positions inside the (1 − p_col) ellipse of its position Gaussia
 the planner keeps away from, and the one split conformal guarantees — per predicted step,
 pooled over architectures and seeds, with a Clopper–Pearson 95 % interval (binomial over
 the pooled points; windows overlap, so the interval is narrower than the points' dependence
-warrants: see docs/conformal.md).
+warrants: see docs/conformal.md). :func:`coverage_gaps` gives each run's distance from the
+level it claims, the unit of the fidelity report's paired shift verdicts.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from scipy.stats import beta
+
+from calibration.analysis.tables import run_values
 
 COLUMNS = ["dataset", "loss", "step", "runs", "points", "covered", "coverage", "low", "high"]
 
@@ -28,28 +31,43 @@ def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     return float(low), float(high)
 
 
-def region_coverage(runs: pd.DataFrame, p_col: float) -> pd.DataFrame:
-    """``COLUMNS``: per (dataset, loss row, step 1..12) of the in-distribution runs."""
+def _inside(runs: pd.DataFrame, p_col: float):
+    """Per in-distribution run whose ``predictions.npz`` is on disk: (the run's row, ``[N, T]``
+    whether each test position lies inside its (1 − p_col) ellipse)."""
     radius = -2 * math.log(p_col)
-    counts: dict[tuple, list[int]] = {}
     mine = runs[(runs["split"] == "in_distribution") & runs["predictions"].notna()]
-    for run in mine.itertuples():
-        path = Path(run.predictions)
+    for index, run in mine.iterrows():
+        path = Path(run["predictions"])
         if not path.is_file():
             continue
         p = np.load(path)
         d = p["gt"].astype(np.float64) - p["pos_mean"]  # [N, T, 2]
         d2 = np.einsum("nti,ntij,ntj->nt", d, np.linalg.inv(p["pos_cov"].astype(np.float64)), d)
-        inside = (d2 <= radius).sum(0)  # [T]
-        for t in range(d2.shape[1]):
-            cell = counts.setdefault((run.dataset, run.loss, t + 1), [0, 0, 0])
+        yield index, run, d2 <= radius
+
+
+def region_coverage(runs: pd.DataFrame, p_col: float) -> pd.DataFrame:
+    """``COLUMNS``: per (dataset, loss row, step 1..12) of the in-distribution runs."""
+    counts: dict[tuple, list[int]] = {}
+    for _, run, inside in _inside(runs, p_col):
+        for t, k in enumerate(inside.sum(0)):
+            cell = counts.setdefault((run["dataset"], run["loss"], t + 1), [0, 0, 0])
             cell[0] += 1
-            cell[1] += d2.shape[0]
-            cell[2] += int(inside[t])
+            cell[1] += inside.shape[0]
+            cell[2] += int(k)
     rows = []
     for (dataset, loss, step), (n_runs, n, k) in sorted(counts.items()):
         rows.append([dataset, loss, step, n_runs, n, k, k / n, *clopper_pearson(k, n)])
     return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def coverage_gaps(runs: pd.DataFrame, p_col: float) -> pd.DataFrame:
+    """``run_values`` rows of metric ``coverage_gap``: per in-distribution run with predictions,
+    |its coverage over every test point and step − (1 − p_col)| (0: the region covers what it
+    claims)."""
+    gap = {i: abs(inside.mean() - (1 - p_col)) for i, _, inside in _inside(runs, p_col)}
+    frame = runs.loc[list(gap)].assign(coverage_gap=pd.Series(gap, dtype=float))
+    return run_values(frame, {"coverage_gap": "coverage_gap"})
 
 
 def coverage_markdown(table: pd.DataFrame, p_col: float) -> list[str]:

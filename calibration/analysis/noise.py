@@ -5,7 +5,8 @@
   theirs) lies within our mean ± 2 std; the tolerance (ADE ±15 %, mean |ΔESV| ±0.03) is also
   checked on the mean, and a cell whose std over seeds alone exceeds the tolerance is flagged.
 - :func:`paired_tests`: each comparison (claim C1 per architecture, C3, claim 11, the
-  level-grid CDF loss, the readings' pooling and checkpoint rule) as paired differences over
+  level-grid CDF loss, calibration under shift (``SHIFT_PAIRS``, with the coverage gaps of
+  :func:`gap_values`), the readings' pooling, space and checkpoint rule) as paired differences over
   its units, datasets × seeds: the mean difference with a percentile bootstrap 95 % interval,
   the exact sign test and the paired t-test of the mean difference. The outcome follows the
   interval: *supports* / *contradicts* when it excludes 0 on the claimed / the other side
@@ -27,6 +28,7 @@ from scipy.stats import ttest_1samp
 
 from calibration.analysis.choices import ADE_TOLERANCE, DESV_TOLERANCE
 from calibration.analysis.claim_stats import COMPARISONS, Comparison, differences
+from calibration.analysis.coverage import coverage_gaps
 from calibration.analysis.paired import bootstrap_interval, exact_sign_p
 from calibration.analysis.tables import ARCHS, DATASETS, IN_DIST, method_label
 from calibration.planning.predictors import moment_match
@@ -106,6 +108,19 @@ class ReadingComparison:
         )
 
 
+#: Calibration under shift (stage 4's rows against the cells' own): (metric, row, against,
+#: the sign that favours the row). ``coverage_gap``: |coverage − (1 − p_col)| of the planner's
+#: region on the test windows (:func:`calibration.analysis.coverage.coverage_gaps`);
+#: ``loop_coverage_gap``: the same of the coverage measured in the planner's loop.
+SHIFT_PAIRS = (
+    ("coverage_gap", "nll+conformal", "nll", -1),
+    ("coverage_gap", "nll+conformal", "nll+scale", -1),
+    ("loop_coverage_gap", "nll+aci", "nll", -1),
+    ("loop_coverage_gap", "cdf+aci", "cdf", -1),
+    ("SR", "nll+conformal", "nll+scale", 1),
+    ("SR", "nll+aci", "nll", 1),
+    ("SR", "cdf+aci", "cdf", 1),
+)
 NOISE_COMPARISONS = (
     *COMPARISONS,
     *(Comparison("C11", a, "mean_abs_dESV", "cdf", "nll+scale", -1) for a in ARCHS),
@@ -117,10 +132,20 @@ NOISE_COMPARISONS = (
         for against in ("nll", "cdf")
         for metric, expect in (("mean_abs_dESV", -1), ("SR", 1))
     ),
+    *(
+        Comparison("shift", a, metric, loss, against, expect)
+        for a in ARCHS
+        for metric, loss, against, expect in SHIFT_PAIRS
+    ),
 )
 READING_COMPARISONS = (
     *(
         ReadingComparison("pooling", a, "cdf", "pooling", "batch", "scene", m)
+        for a in ARCHS
+        for m in ("mean_abs_desv", "ade")
+    ),
+    *(
+        ReadingComparison("space", a, "nll", "space", "displacement", "position", m)
         for a in ARCHS
         for m in ("mean_abs_desv", "ade")
     ),
@@ -189,6 +214,14 @@ def paired_test(claim: str, label: str, expect: int, diff: pd.Series) -> dict:
         "p_t": p_t,
         "outcome": outcome,
     }
+
+
+def gap_values(values: pd.DataFrame, runs: pd.DataFrame, p_col: float) -> pd.DataFrame:
+    """The ``run_values`` rows of ``SHIFT_PAIRS``' coverage gaps: ``coverage_gap`` of each run
+    with predictions, and ``loop_coverage_gap`` from each planned run's ``coverage``."""
+    loop = values[values["metric"] == "coverage"]
+    loop = loop.assign(metric="loop_coverage_gap", value=(loop["value"] - (1 - p_col)).abs())
+    return pd.concat([coverage_gaps(runs, p_col), loop], ignore_index=True)
 
 
 def paired_tests(values: pd.DataFrame, rows: pd.DataFrame) -> pd.DataFrame:
@@ -298,6 +331,13 @@ def ensemble_rows(runs: pd.DataFrame, loss: str = "nll") -> pd.DataFrame:
     return pd.DataFrame(out, columns=ENSEMBLE_COLUMNS)
 
 
+TEST_HEADER = (
+    "| claim | comparison (expected) | units (seeds) | mean difference [95 % CI] | "
+    "as claimed / opposite | p sign | p t | outcome |",
+    "|---|---|---:|---:|---:|---:|---:|---|",
+)
+
+
 def _test_rows(tests: pd.DataFrame) -> list[str]:
     """One markdown table row per paired test of ``TEST_COLUMNS``."""
     bar = "\\|"
@@ -306,6 +346,20 @@ def _test_rows(tests: pd.DataFrame) -> list[str]:
         f"({t.seeds}) | {t.mean_difference:+.3f} [{t.ci_low:+.3f}, {t.ci_high:+.3f}] | "
         f"{t.as_claimed} / {t.opposite} | {t.p_sign:.3g} | {t.p_t:.3g} | {t.outcome} |"
         for t in tests.itertuples()
+    ]
+
+
+def _test_table(tests: pd.DataFrame, claim: str, intro: str) -> list[str]:
+    """A markdown table of the paired tests of ``claim`` after ``intro`` (none: no lines)."""
+    mine = tests[tests["claim"] == claim] if len(tests) else tests
+    if not len(mine):
+        return []
+    return [
+        "",
+        intro,
+        "",
+        *TEST_HEADER,
+        *_test_rows(mine),
     ]
 
 
@@ -416,9 +470,7 @@ def noise_markdown(
         "with its bootstrap 95 % interval, the sign test and the paired t-test; the outcome "
         f"follows the interval, from {MIN_UNITS} units on (fewer: inconclusive).",
         "",
-        "| claim | comparison (expected) | units (seeds) | mean difference [95 % CI] | "
-        "as claimed / opposite | p sign | p t | outcome |",
-        "|---|---|---:|---:|---:|---:|---:|---|",
+        *TEST_HEADER,
     ]
     of_claims = tests["claim"].str.match(r"C\d") if len(tests) else pd.Series(dtype=bool)
     out += _test_rows(tests[of_claims])
@@ -449,19 +501,21 @@ def noise_markdown(
             f"{r.members} | {r.ADE:.3f} | {r.mean_abs_dESV:.3f} | {r.dESV2:+.3f} |"
             for r in wide.itertuples()
         ]
-    planned = tests[tests["claim"] == "ensemble"] if len(tests) else tests
-    if len(planned):
-        out += [
-            "",
-            "The planned ensemble (`tables/tp_ensemble.md`) against a single seed drawn at random: "
-            "per unit (dataset, seed of the other row) the ensemble's number minus that seed's; "
-            "the ensemble is one per dataset, so the spread is the other row's over seeds.",
-            "",
-            "| claim | comparison (expected) | units (seeds) | mean difference [95 % CI] | "
-            "as claimed / opposite | p sign | p t | outcome |",
-            "|---|---|---:|---:|---:|---:|---:|---|",
-            *_test_rows(planned),
-        ]
+    out += _test_table(
+        tests,
+        "ensemble",
+        "The planned ensemble (`tables/tp_ensemble.md`) against a single seed drawn at random: "
+        "per unit (dataset, seed of the other row) the ensemble's number minus that seed's; "
+        "the ensemble is one per dataset, so the spread is the other row's over seeds.",
+    )
+    out += _test_table(
+        tests,
+        "shift",
+        "Calibration under shift (`tables/tp_online.md`), each row against its cell's own, "
+        "paired per dataset and seed. The coverage gap is |coverage − (1 − p_col)| of the "
+        "planner's region: on the test windows (*test*, from `predictions.npz`) or of the "
+        "positions the robot saw in its loop (*loop*).",
+    )
     if not changed.empty:
         flips = changed[changed["changed"]]
         outside = changed["outside_2std"].dropna()

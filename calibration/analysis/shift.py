@@ -7,6 +7,7 @@ model's calibration on the test part depends on walking faster than anyone in tr
 - :func:`speed_calibration`: per counted run with predictions, ΔESV₂ and mean |ΔESV| of its
   test pedestrians observed at most as fast as the training part's 95th percentile
   (``seen``) and faster (``faster``).
+- :func:`space_markdown`: the other candidate, the NLL baselines' training space, over seeds.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from calibration.analysis.tables import ARCH_LABEL
 
 SLOW_M = 0.1  # a mean step below this: standing or shuffling
 SPEED_COLUMNS = ["dataset", "part", "windows", "tracks", "mean_m", "median_m", "p95_m", "slow"]
@@ -93,6 +96,45 @@ def speed_calibration(runs: pd.DataFrame, speeds: pd.DataFrame) -> pd.DataFrame:
                 }
             )
     return pd.DataFrame(out, columns=CALIBRATION_COLUMNS)
+
+
+def space_markdown(rows: pd.DataFrame) -> list[str]:
+    """The space reading per dataset and architecture over seeds (reading rows of
+    :mod:`calibration.analysis.choices`, in-distribution): the NLL baselines trained on
+    displacements (the default) and on positions, mean ± std of ΔESV₂ and mean |ΔESV|."""
+    mine = rows[(rows["reading"] == "space") & (rows["setting"] == "in_distribution")]
+    if mine.empty:
+        return []
+    out = [
+        "",
+        "The training space, the other candidate: the NLL baselines trained on displacements "
+        "(the default) and on positions, scored alike in position space, mean ± std over seeds "
+        "(`tables/readings.csv`, rows `space`; paired tests: rows `space` of "
+        "`tables/noise_tests.csv`):",
+        "",
+        "| dataset | model | space | seeds | ADE [m] | ΔESV₂ | mean \\|ΔESV\\| |",
+        "|---|---|---|---:|---:|---:|---:|",
+    ]
+    order = {"displacement": 0, "position": 1}
+    groups = mine.groupby(["dataset", "architecture", "variant"], sort=False)
+    summary = groups.agg(
+        seeds=("seed", "size"),
+        ade=("ade", "mean"),
+        desv2=("desv_2", "mean"),
+        desv2_std=("desv_2", "std"),
+        mad=("mean_abs_desv", "mean"),
+        mad_std=("mean_abs_desv", "std"),
+    ).reset_index()
+    summary = summary.assign(o=summary["variant"].map(order)).sort_values(
+        ["dataset", "architecture", "o"], kind="stable"
+    )
+    out += [
+        f"| {r.dataset.upper()} | {ARCH_LABEL[r.architecture]} | {r.variant} | {r.seeds} | "
+        f"{r.ade:.3f} | {r.desv2:+.3f} ± {np.nan_to_num(r.desv2_std):.3f} | "
+        f"{r.mad:.3f} ± {np.nan_to_num(r.mad_std):.3f} |"
+        for r in summary.itertuples()
+    ]
+    return out
 
 
 def shift_markdown(speeds: pd.DataFrame, calibration: pd.DataFrame) -> list[str]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -120,6 +121,9 @@ COLUMNS = {
         # beyond the paper: the share of predicted positions inside the planned region; its
         # target is 1 − p_col, so no value is "best" (none bold)
         Column("coverage", "Cov.", "coverage", "none", 3),
+        # the paired shift verdicts' |coverage − (1 − p_col)| (analysis/noise.py; no table)
+        Column("coverage_gap", "Cov. gap", "test coverage gap", digits=3),
+        Column("loop_coverage_gap", "Loop cov. gap", "loop coverage gap", digits=3),
     )
 }
 COLUMNS |= {
@@ -264,18 +268,19 @@ def method_label(arch: str, loss: str) -> str:
     return ARCH_LABEL[arch] + LOSS_SUFFIX[loss]
 
 
-def run_values(runs: pd.DataFrame) -> pd.DataFrame:
+def run_values(runs: pd.DataFrame, metrics: Mapping[str, str] = METRICS) -> pd.DataFrame:
     """One row per (usable run, metric) with a finite value: setting, dataset, architecture,
-    loss, seed, run_id, epoch_budget (``full`` or ``<epochs>/<model's epochs>``), metric, value."""
+    loss, seed, run_id, epoch_budget (``full`` or ``<epochs>/<model's epochs>``), metric, value.
+    ``metrics``: metric name → the runs' column that holds it."""
     ids = ["setting", "dataset", "architecture", "loss", "seed", "run_id", "epoch_budget"]
     frame = runs.rename(columns={"arch": "architecture", "split": "setting"})
     frame = frame.assign(run_id=[source_run(row) for _, row in frame.iterrows()])
     budget = frame["epoch_budget"] if "epoch_budget" in frame else pd.Series(index=frame.index)
     frame = frame.assign(epoch_budget=budget.fillna(FULL_BUDGET))
-    keys = [key for key in METRICS.values() if key in frame]
+    keys = [key for key in metrics.values() if key in frame]
     long = frame.melt(id_vars=ids, value_vars=keys, var_name="key", value_name="value")
     long["value"] = pd.to_numeric(long["value"], errors="coerce")
-    long["metric"] = long.pop("key").map({key: m for m, key in METRICS.items()})
+    long["metric"] = long.pop("key").map({key: m for m, key in metrics.items()})
     return long[np.isfinite(long["value"])].reset_index(drop=True)
 
 
