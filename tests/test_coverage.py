@@ -1,5 +1,6 @@
 """The coverage of the planner's region (a known ellipse; the exact binomial interval against
-scipy's), and the paired verdicts of calibration under shift and of the training space."""
+scipy's), the paired verdicts of calibration under shift and of the training space, and the
+report's reading of the temporal cut's shift."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from scipy.stats import binomtest
 
 from calibration.analysis.coverage import clopper_pearson, coverage_gaps, region_coverage
 from calibration.analysis.noise import gap_values, paired_tests
-from calibration.analysis.shift import space_markdown
+from calibration.analysis.shift import shift_findings, space_markdown
 
 P_COL = 0.2  # the region is d² ≤ −2 ln 0.2 = 3.22
 
@@ -132,3 +133,27 @@ def test_the_space_reading_is_paired_over_datasets_and_seeds():
         "| ETH | VLSTM | displacement | 6 | 1.000 | -0.400 ± 0.000 | 0.425 ± 0.019 |",
         "| ETH | VLSTM | position | 6 | 1.000 | -0.150 ± 0.000 | 0.200 ± 0.037 |",
     ]
+
+
+def test_the_shift_finding_needs_a_slow_training_part_and_over_confidence_on_both_sides():
+    speeds = pd.DataFrame(
+        {
+            "dataset": ["eth", "eth", "hotel", "hotel", "zara", "zara"],
+            "part": ["train", "test"] * 3,
+            "slow": [0.71, 0.05, 0.49, 0.70, 0.60, 0.10],
+        }
+    )
+    calibration = pd.DataFrame(
+        {
+            "dataset": ["eth", "eth", "eth", "zara", "zara"],
+            "loss": ["nll", "nll", "cdf", "nll", "nll"],
+            "group": ["seen", "faster", "seen", "seen", "faster"],
+            "dESV2": [-0.46, -0.61, 0.5, 0.10, -0.30],
+        }
+    )
+    lines = shift_findings(speeds, calibration)
+    assert [line[:12] for line in lines[1:]] == ["- **ETH**: 7", "- **ZARA**: "]  # not HOTEL
+    eth, zara = lines[1:]
+    assert "71% of the training part's tracks are slow, against 5%" in eth
+    assert "-0.460 on the test pedestrians within" in eth and "-0.610 beyond" in eth
+    assert "Over-confident on both sides" in eth and "both sides" not in zara

@@ -7,6 +7,8 @@ model's calibration on the test part depends on walking faster than anyone in tr
 - :func:`speed_calibration`: per counted run with predictions, ΔESV₂ and mean |ΔESV| of its
   test pedestrians observed at most as fast as the training part's 95th percentile
   (``seen``) and faster (``faster``).
+- :func:`shift_findings`: where a training part holds far more standing tracks than its test
+  part, whether the model is over-confident on both sides of the training speeds.
 - :func:`space_markdown`: the other candidate, the NLL baselines' training space, over seeds.
 """
 
@@ -137,6 +139,42 @@ def space_markdown(rows: pd.DataFrame) -> list[str]:
     return out
 
 
+#: A training part this much more often slow than its test part (share of tracks) is a shift
+#: in who walks, the reading :func:`shift_findings` states.
+SLOW_SHARE_GAP = 0.3
+
+
+def shift_findings(speeds: pd.DataFrame, calibration: pd.DataFrame, loss: str = "nll") -> list[str]:
+    """One line per dataset whose training part is ``SLOW_SHARE_GAP`` more often slow than its
+    test part: the two shares, and ``loss``'s mean ΔESV₂ on the test pedestrians within the
+    training part's speeds and beyond them; where both are over-confident (< 0), the reading
+    that speeds the model never saw do not explain it."""
+    share = speeds.pivot_table(index="dataset", columns="part", values="slow")
+    groups = calibration[calibration["loss"] == loss].groupby(["dataset", "group"])
+    desv2 = groups["dESV2"].mean()
+    out = []
+    for dataset, row in share.iterrows():
+        if not {"train", "test"} <= set(row.index) or row["train"] - row["test"] < SLOW_SHARE_GAP:
+            continue
+        line = (
+            f"- **{dataset.upper()}**: {row['train']:.0%} of the training part's tracks are slow, "
+            f"against {row['test']:.0%} of the test part's."
+        )
+        seen, faster = desv2.get((dataset, "seen")), desv2.get((dataset, "faster"))
+        if seen is not None and faster is not None:
+            line += (
+                f" {loss.upper()} is over-confident where ΔESV₂ < 0: {seen:+.3f} on the test "
+                f"pedestrians within the training part's speeds, {faster:+.3f} beyond them."
+            )
+            if seen < 0 and faster < 0:
+                line += (
+                    " Over-confident on both sides, so speeds it never saw are not the cause: "
+                    "the cut leaves the training part few walkers to learn their spread from."
+                )
+        out.append(line)
+    return ["", *out] if out else []
+
+
 def shift_markdown(speeds: pd.DataFrame, calibration: pd.DataFrame) -> list[str]:
     """The report's lines on the temporal cut's shift."""
     if speeds.empty:
@@ -182,4 +220,5 @@ def shift_markdown(speeds: pd.DataFrame, calibration: pd.DataFrame) -> list[str]
             f"{r.tracks:.0f} | {r.desv2:+.3f} ± {np.nan_to_num(r.desv2_std):.3f} | {r.mad:.3f} |"
             for r in summary.itertuples()
         ]
+        out += shift_findings(speeds, calibration)
     return out
