@@ -67,3 +67,17 @@ def write_tree(root: Path) -> Path:
         _write(root / "train" / f"{scene}_train.txt", tracks[tracks[:, 0] < cut])
         _write(root / "val" / f"{scene}_val.txt", tracks[tracks[:, 0] >= cut])
     return root
+
+
+def run_row(loss: str, seed: str, dataset: str = "eth", **columns) -> dict:
+    """A usable in-distribution VLSTM row of the report's runs frame (``load_runs``), with
+    ``columns`` (its planner folders, predictions, ...) added."""
+    return {
+        "run_id": f"{loss}-{dataset}-{seed}",
+        "arch": "vlstm",
+        "loss": loss,
+        "dataset": dataset,
+        "split": "in_distribution",
+        "seed": seed,
+        **columns,
+    }

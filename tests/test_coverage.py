@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from scipy.stats import binomtest
+from synthetic import run_row
 
 from calibration.analysis.coverage import clopper_pearson, coverage_gaps, region_coverage
 from calibration.analysis.noise import gap_values, paired_tests
@@ -28,26 +29,13 @@ def _predictions(path, radii: list[float]) -> str:
     return str(path)
 
 
-def _run(path: str, loss: str, seed: str, dataset: str = "hotel") -> dict:
-    return {
-        "run_id": f"{loss}-{dataset}-{seed}",
-        "arch": "vlstm",
-        "loss": loss,
-        "dataset": dataset,
-        "split": "in_distribution",
-        "seed": seed,
-        "predictions": path,
-    }
-
-
 def test_the_coverage_of_a_known_ellipse(tmp_path):
     assert 1.0**2 < -2 * math.log(P_COL) < 2.0**2
+    a = _predictions(tmp_path / "a.npz", [1.0, 1.0, 1.0, 2.0])  # 3 of 4 inside
+    b = _predictions(tmp_path / "b.npz", [0.5, 2.5])  # 1 of 2
+    missing = str(tmp_path / "missing.npz")  # not on disk: left out
     runs = pd.DataFrame(
-        [
-            _run(_predictions(tmp_path / "a.npz", [1.0, 1.0, 1.0, 2.0]), "nll", "0"),  # 3 of 4
-            _run(_predictions(tmp_path / "b.npz", [0.5, 2.5]), "nll", "1"),  # 1 of 2
-            _run(str(tmp_path / "missing.npz"), "nll", "2"),  # not on disk: left out
-        ]
+        [run_row("nll", seed, predictions=f) for seed, f in (("0", a), ("1", b), ("2", missing))]
     )
     table = region_coverage(runs, P_COL)
     assert list(table["step"]) == list(range(1, 13))
@@ -87,7 +75,7 @@ def test_adaptive_conformal_is_judged_on_its_loops_distance_from_the_level():
     nll = _loop_coverage("nll", list(0.3 + 0.05 * rng.random(12)))  # far below 0.8
     aci = _loop_coverage("nll+aci", list(0.75 + 0.1 * rng.random(12)))  # within 0.05 of 0.8
     values = pd.concat([nll, aci], ignore_index=True)
-    empty = pd.DataFrame(columns=list(_run("", "nll", "0")))  # no run with predictions
+    empty = pd.DataFrame(columns=list(run_row("nll", "0", predictions="")))  # no predictions
     gaps = gap_values(values, empty, P_COL)
     assert set(gaps["metric"]) == {"loop_coverage_gap"}
     assert gaps["value"].to_numpy() == pytest.approx(np.abs(values["value"] - 0.8))

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+from synthetic import run_row
 
 from calibration.analysis.paired import (
     bootstrap_interval,
@@ -30,16 +31,7 @@ def _twin(tmp_path, loss: str, outcomes: list[str], dataset: str = "eth", seed: 
             "steps": 10,
         }
     ).to_csv(folder / "episodes.csv", index=False)
-    return {
-        "run_id": f"{loss}-{dataset}-{seed}",
-        "arch": "vlstm",
-        "loss": loss,
-        "dataset": dataset,
-        "split": "in_distribution",
-        "seed": seed,
-        "plan_dir": str(folder),
-        "plan_strict_dir": None,
-    }
+    return run_row(loss, seed, dataset, plan_dir=str(folder), plan_strict_dir=None)
 
 
 def test_mcnemar_exact_and_paired_collision_difference(tmp_path):
