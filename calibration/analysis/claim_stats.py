@@ -60,7 +60,8 @@ class Comparison:
     """``metric`` of ``arch``: ``loss`` − ``against`` (None: against 0); the claim expects
     the sign ``expect`` (−1: lower, +1: higher). ``across_seeds``: ``loss`` is one row per
     dataset made of all its seeds (the deep ensemble), set against each seed of ``against``:
-    the ensemble against a single seed drawn at random, on these datasets."""
+    the ensemble against a single seed drawn at random, on these datasets. ``name``: the
+    metric's printed name where it is no table's column (a quantity derived for the test)."""
 
     claim: str
     arch: str
@@ -69,10 +70,11 @@ class Comparison:
     against: str | None
     expect: int
     across_seeds: bool = False
+    name: str | None = None
 
     @property
     def label(self) -> str:
-        metric = COLUMNS[self.metric].text.replace("\\|", "|")
+        metric = self.name or COLUMNS[self.metric].text.replace("\\|", "|")
         left = method_label(self.arch, self.loss)
         return (
             f"{metric}: {left} − {method_label(self.arch, self.against)}"

@@ -121,6 +121,7 @@ SHIFT_PAIRS = (
     ("SR", "nll+aci", "nll", 1),
     ("SR", "cdf+aci", "cdf", 1),
 )
+GAP_NAMES = {"coverage_gap": "test coverage gap", "loop_coverage_gap": "loop coverage gap"}
 NOISE_COMPARISONS = (
     *COMPARISONS,
     *(Comparison("C11", a, "mean_abs_dESV", "cdf", "nll+scale", -1) for a in ARCHS),
@@ -133,7 +134,7 @@ NOISE_COMPARISONS = (
         for metric, expect in (("mean_abs_dESV", -1), ("SR", 1))
     ),
     *(
-        Comparison("shift", a, metric, loss, against, expect)
+        Comparison("shift", a, metric, loss, against, expect, name=GAP_NAMES.get(metric))
         for a in ARCHS
         for metric, loss, against, expect in SHIFT_PAIRS
     ),

@@ -121,9 +121,6 @@ COLUMNS = {
         # beyond the paper: the share of predicted positions inside the planned region; its
         # target is 1 − p_col, so no value is "best" (none bold)
         Column("coverage", "Cov.", "coverage", "none", 3),
-        # the paired shift verdicts' |coverage − (1 − p_col)| (analysis/noise.py; no table)
-        Column("coverage_gap", "Cov. gap", "test coverage gap", digits=3),
-        Column("loop_coverage_gap", "Loop cov. gap", "loop coverage gap", digits=3),
     )
 }
 COLUMNS |= {
