@@ -51,7 +51,9 @@ def test_clopper_pearson_is_the_exact_binomial_interval(k, n):
     assert clopper_pearson(k, n) == pytest.approx((reference.low, reference.high), abs=1e-9)
 
 
-NO_READINGS = pd.DataFrame(columns=["reading", "architecture", "loss", "setting", "variant"])
+NO_READINGS = pd.DataFrame(
+    columns=["reading", "architecture", "loss", "setting", "variant", "dataset"]
+)
 
 
 def _loop_coverage(loss: str, coverages: list[float]) -> pd.DataFrame:
@@ -107,14 +109,20 @@ def _space_rows() -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def test_the_space_reading_is_paired_over_datasets_and_seeds():
+def test_the_space_reading_is_paired_over_each_datasets_seeds():
     rows = _space_rows()
     no_values = pd.DataFrame(columns=["setting", "architecture", "metric", "dataset", "loss"])
     no_values = no_values.assign(seed=[], value=[])
     tests = paired_tests(no_values, rows)
-    row = tests[(tests["claim"] == "space") & tests["comparison"].str.startswith("mean")].iloc[0]
-    assert row["units"] == 12 and row["mean_difference"] == pytest.approx(-0.225)
-    assert row["outcome"] == "supports" and row["as_claimed"] == 12
+    space = tests[(tests["claim"] == "space") & tests["comparison"].str.startswith("mean")]
+    assert list(space["comparison"]) == [
+        "mean |ΔESV|: VLSTM space position − displacement on ETH",
+        "mean |ΔESV|: VLSTM space position − displacement on HOTEL",
+    ]  # per dataset: the seeds of one dataset are the units
+    assert (space["units"] == 6).all() and space["mean_difference"].to_numpy() == pytest.approx(
+        [-0.225, -0.225]
+    )
+    assert (space["outcome"] == "supports").all() and (space["as_claimed"] == 6).all()
     lines = space_markdown(rows)
     eth = [line for line in lines if line.startswith("| ETH | VLSTM |")]
     assert eth == [

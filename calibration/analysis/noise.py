@@ -30,7 +30,7 @@ from calibration.analysis.choices import ADE_TOLERANCE, DESV_TOLERANCE
 from calibration.analysis.claim_stats import COMPARISONS, Comparison, differences
 from calibration.analysis.coverage import coverage_gaps
 from calibration.analysis.paired import bootstrap_interval, exact_sign_p
-from calibration.analysis.tables import ARCHS, DATASETS, IN_DIST, method_label
+from calibration.analysis.tables import ARCHS, DATASET_LABEL, DATASETS, IN_DIST, method_label
 from calibration.planning.predictors import moment_match
 
 #: Fewer units decide nothing: a bootstrap over 2–5 differences has no sensible interval.
@@ -88,7 +88,8 @@ def cell_spread(values: pd.DataFrame, paper: pd.DataFrame) -> pd.DataFrame:
 @dataclass(frozen=True)
 class ReadingComparison:
     """A reading's ``variant`` − ``default`` on ``metric`` (``test/<metric>`` of the reading
-    rows) for ``arch`` and ``loss``; ``expect``: the sign that favours the variant."""
+    rows) for ``arch`` and ``loss``, on ``dataset`` alone where given (units: its seeds);
+    ``expect``: the sign that favours the variant."""
 
     claim: str
     arch: str
@@ -98,13 +99,15 @@ class ReadingComparison:
     variant: str
     metric: str
     expect: int = -1
+    dataset: str | None = None
 
     @property
     def label(self) -> str:
         name = {"mean_abs_desv": "mean |ΔESV|", "ade": "ADE"}[self.metric]
+        where = f" on {DATASET_LABEL[self.dataset]}" if self.dataset else ""
         return (
             f"{name}: {method_label(self.arch, self.loss)} {self.reading} "
-            f"{self.variant} − {self.default}"
+            f"{self.variant} − {self.default}{where}"
         )
 
 
@@ -146,7 +149,9 @@ READING_COMPARISONS = (
         for m in ("mean_abs_desv", "ade")
     ),
     *(
-        ReadingComparison("space", a, "nll", "space", "displacement", "position", m)
+        # per dataset: the candidate cause of one dataset's disagreement (ETH's)
+        ReadingComparison("space", a, "nll", "space", "displacement", "position", m, -1, d)
+        for d in ("eth", "hotel")
         for a in ARCHS
         for m in ("mean_abs_desv", "ade")
     ),
@@ -181,6 +186,7 @@ def reading_differences(rows: pd.DataFrame, c: ReadingComparison) -> pd.Series:
         & (rows["architecture"] == c.arch)
         & (rows["loss"] == c.loss)
         & (rows["setting"] == IN_DIST)
+        & (rows["dataset"] == c.dataset if c.dataset else True)
     ]
     if mine.empty:
         return pd.Series(dtype=float)
