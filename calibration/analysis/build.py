@@ -26,6 +26,7 @@ from calibration.analysis.noise import (
     ensemble_rows,
     gap_values,
     noise_markdown,
+    paired_table,
     paired_tests,
     wall_times,
 )
@@ -149,7 +150,11 @@ def noise_section(values, runs, rows, paper, cfg: Mapping) -> tuple[list[str], d
         lines += shift_markdown(speeds, calibration)
     else:
         lines += ["", f"(The split's shift is not measured: no ETH/UCY data at {data_dir}.)"]
-    lines += space_markdown(rows)
+    lines += space_markdown(rows) + paired_table(
+        tests,
+        "space",
+        "Trained on positions against on displacements, paired per dataset over its seeds:",
+    )
     return lines, files
 
 

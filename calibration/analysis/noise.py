@@ -356,7 +356,7 @@ def _test_rows(tests: pd.DataFrame) -> list[str]:
     ]
 
 
-def _test_table(tests: pd.DataFrame, claim: str, intro: str) -> list[str]:
+def paired_table(tests: pd.DataFrame, claim: str, intro: str) -> list[str]:
     """A markdown table of the paired tests of ``claim`` after ``intro`` (none: no lines)."""
     mine = tests[tests["claim"] == claim] if len(tests) else tests
     if not len(mine):
@@ -508,14 +508,14 @@ def noise_markdown(
             f"{r.members} | {r.ADE:.3f} | {r.mean_abs_dESV:.3f} | {r.dESV2:+.3f} |"
             for r in wide.itertuples()
         ]
-    out += _test_table(
+    out += paired_table(
         tests,
         "ensemble",
         "The planned ensemble (`tables/tp_ensemble.md`) against a single seed drawn at random: "
         "per unit (dataset, seed of the other row) the ensemble's number minus that seed's; "
         "the ensemble is one per dataset, so the spread is the other row's over seeds.",
     )
-    out += _test_table(
+    out += paired_table(
         tests,
         "shift",
         "Calibration under shift (`tables/tp_online.md`), each row against its cell's own, "

@@ -111,8 +111,7 @@ def space_markdown(rows: pd.DataFrame) -> list[str]:
         "",
         "The training space, the other candidate: the NLL baselines trained on displacements "
         "(the default) and on positions, scored alike in position space, mean ± std over seeds "
-        "(`tables/readings.csv`, rows `space`; paired tests: rows `space` of "
-        "`tables/noise_tests.csv`):",
+        "(`tables/readings.csv`, rows `space`):",
         "",
         "| dataset | model | space | seeds | ADE [m] | ΔESV₂ | mean \\|ΔESV\\| |",
         "|---|---|---|---:|---:|---:|---:|",
