@@ -186,8 +186,9 @@ def reading_differences(rows: pd.DataFrame, c: ReadingComparison) -> pd.Series:
         & (rows["architecture"] == c.arch)
         & (rows["loss"] == c.loss)
         & (rows["setting"] == IN_DIST)
-        & (rows["dataset"] == c.dataset if c.dataset else True)
     ]
+    if c.dataset:
+        mine = mine[mine["dataset"] == c.dataset]
     if mine.empty:
         return pd.Series(dtype=float)
     wide = mine.pivot_table(index=["dataset", "seed"], columns="variant", values=c.metric)

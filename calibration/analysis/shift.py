@@ -116,8 +116,7 @@ def space_markdown(rows: pd.DataFrame) -> list[str]:
         "| dataset | model | space | seeds | ADE [m] | ΔESV₂ | mean \\|ΔESV\\| |",
         "|---|---|---|---:|---:|---:|---:|",
     ]
-    order = {"displacement": 0, "position": 1}
-    groups = mine.groupby(["dataset", "architecture", "variant"], sort=False)
+    groups = mine.groupby(["dataset", "architecture", "variant"])  # displacement first
     summary = groups.agg(
         seeds=("seed", "size"),
         ade=("ade", "mean"),
@@ -126,9 +125,6 @@ def space_markdown(rows: pd.DataFrame) -> list[str]:
         mad=("mean_abs_desv", "mean"),
         mad_std=("mean_abs_desv", "std"),
     ).reset_index()
-    summary = summary.assign(o=summary["variant"].map(order)).sort_values(
-        ["dataset", "architecture", "o"], kind="stable"
-    )
     out += [
         f"| {r.dataset.upper()} | {ARCH_LABEL[r.architecture]} | {r.variant} | {r.seeds} | "
         f"{r.ade:.3f} | {r.desv2:+.3f} ± {np.nan_to_num(r.desv2_std):.3f} | "
