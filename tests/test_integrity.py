@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import mlflow
+import pandas as pd
 import pytest
 import torch
 
@@ -437,6 +438,24 @@ def test_report_counts_only_the_default_configuration(tracking_uri):
     assert found.runs["run_id"].tolist() == [ids["default"]]
     (reason,) = found.excluded["reason"]
     assert reason == "not part of this table: model.train.cdf.lr=1 (default 0.001)"
+
+
+def test_runs_started_in_one_millisecond_come_out_in_one_order():
+    """Two post-hoc runs of a sweep can share a start time; MLflow then returns them in the
+    order of their random run ids. The rows, and so every bootstrap over them, must not."""
+    from calibration.analysis.runs import DefaultCells, select_runs
+
+    cells = DefaultCells(dict(compose_config("report").profile))
+    rows = []
+    for i, dataset in enumerate(["eth", "hotel", "univ", "zara1"]):
+        tags = {"arch": "vlstm", "loss": "nll", "dataset": dataset, "split": "in_distribution"}
+        tags |= {"seed": "0", "space": "position", "profile": "quick", "cell_complete": "true"}
+        row = {"run_id": f"id{3 - i}", "run_name": dataset, "status": "FINISHED"}
+        rows.append(tags | row | {"cell_key": cells.key(tags), "nan_metrics": (), "params": {}})
+    rows[0]["start_time"], rows[1]["start_time"] = 2, 2
+    rows[2]["start_time"], rows[3]["start_time"] = 1, 1
+    orders = [select_runs(pd.DataFrame(r), cells)[0]["run_name"].tolist() for r in (rows, rows[::-1])]
+    assert orders == [["eth", "hotel", "univ", "zara1"]] * 2  # newest first, then by name
 
 
 def test_a_byte_order_mark_is_accepted(tmp_path):

@@ -90,6 +90,13 @@ def test_paired_test_interval_decides_the_outcome():
     assert paired_test("C1", "x", -1, few)["outcome"] == "inconclusive"
 
 
+def test_paired_test_does_not_depend_on_the_order_of_its_units():
+    index = pd.MultiIndex.from_product([["eth", "hotel"], list("012345")], names=["d", "seed"])
+    diff = pd.Series(np.random.default_rng(1).normal(-0.02, 0.03, 12), index=index)
+    shuffled = diff.iloc[np.random.default_rng(2).permutation(12)]
+    assert paired_test("C1", "x", -1, shuffled) == paired_test("C1", "x", -1, diff)
+
+
 def test_moment_match_is_the_mixture_moments():
     means = np.array([[0.0, 0.0], [2.0, 0.0]])
     covs = np.array([np.eye(2), 3 * np.eye(2)])

@@ -198,7 +198,9 @@ def reading_differences(rows: pd.DataFrame, c: ReadingComparison) -> pd.Series:
 
 
 def paired_test(claim: str, label: str, expect: int, diff: pd.Series) -> dict:
-    """The ``TEST_COLUMNS`` of one comparison's differences (see module)."""
+    """The ``TEST_COLUMNS`` of one comparison's differences (see module); ``diff`` is indexed by
+    unit (dataset, seed), and its order does not change the result."""
+    diff = diff.sort_index()  # the bootstrap resamples positions: one order for one set of units
     values = diff.to_numpy(float)
     as_claimed = int((np.sign(values) == expect).sum())
     opposite = int((np.sign(values) == -expect).sum())

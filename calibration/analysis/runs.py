@@ -254,7 +254,9 @@ def _reasons(row, cells: DefaultCells, counted: frozenset[str] = frozenset()) ->
 def select_runs(records: pd.DataFrame, cells: DefaultCells) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Split run rows (as :func:`_record` makes them) into (usable, excluded): only runs of
     each cell's default configuration (``cells``) are usable."""
-    records = records.sort_values("start_time", ascending=False, kind="stable")
+    # newest first; runs started in the same millisecond (a sweep's post-hoc runs) by name, so
+    # the rows, and every statistic over them, come out in one order whatever MLflow returns
+    records = records.sort_values(["start_time", "run_name"], ascending=[False, True])
     reasons = {i: _reasons(row, cells) for i, row in records.iterrows()}
     counted = _newest(records, reasons, [i for i in records.index if not _posthoc(records.loc[i])])
     posthoc = [i for i in records.index if _posthoc(records.loc[i])]
