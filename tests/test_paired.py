@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+from scipy.stats import norm
+from scipy.stats import t as student_t
 from synthetic import run_row
 
 from calibration.analysis.paired import (
@@ -73,6 +75,15 @@ def test_bootstrap_interval_matches_the_normal_approximation():
     half = 1.96 * x.std(ddof=1) / math.sqrt(len(x))
     assert low == pytest.approx(x.mean() - half, abs=0.01)
     assert high == pytest.approx(x.mean() + half, abs=0.01)
+
+
+def test_bootstrap_interval_of_a_dozen_units_is_the_t_interval_not_the_normal_one():
+    x = norm.ppf((np.arange(12) + 0.5) / 12)  # a dozen normal differences, mean 0
+    low, high = bootstrap_interval(x)
+    half = student_t.ppf(0.975, 11) * x.std(ddof=1) / math.sqrt(12)
+    assert high == pytest.approx(half, rel=0.05) and low == pytest.approx(-half, rel=0.05)
+    assert high > 1.1 * 1.96 * x.std(ddof=0) / math.sqrt(12)  # wider than the plain percentile
+    assert bootstrap_interval(x[::-1]) == (low, high)  # the order of the units does not matter
 
 
 def test_protocol_paragraph_compares_the_cells_both_protocols_have():

@@ -7,7 +7,8 @@
 - :func:`paired_tests`: each comparison (claim C1 per architecture, C3, claim 11, the
   level-grid CDF loss, calibration under shift (``SHIFT_PAIRS``, with the coverage gaps of
   :func:`gap_values`), the readings' pooling, space and checkpoint rule) as paired differences over
-  its units, datasets × seeds: the mean difference with a percentile bootstrap 95 % interval,
+  its units, datasets × seeds: the mean difference with a bootstrap 95 % interval (expanded
+  for few units, :func:`~calibration.analysis.paired.bootstrap_interval`),
   the exact sign test and the paired t-test of the mean difference. The outcome follows the
   interval: *supports* / *contradicts* when it excludes 0 on the claimed / the other side
   (with at least ``MIN_UNITS`` units), else *inconclusive*.
@@ -200,7 +201,7 @@ def reading_differences(rows: pd.DataFrame, c: ReadingComparison) -> pd.Series:
 def paired_test(claim: str, label: str, expect: int, diff: pd.Series) -> dict:
     """The ``TEST_COLUMNS`` of one comparison's differences (see module); ``diff`` is indexed by
     unit (dataset, seed), and its order does not change the result."""
-    diff = diff.sort_index()  # the bootstrap resamples positions: one order for one set of units
+    diff = diff.sort_index()  # one order, so one float sum, for one set of units
     values = diff.to_numpy(float)
     as_claimed = int((np.sign(values) == expect).sum())
     opposite = int((np.sign(values) == -expect).sum())

@@ -8,8 +8,8 @@ its datasets and seeds pooled) and protocol:
 - paired success: ``nll_only`` / ``cdf_only`` = pairs only that loss's episode succeeded;
   McNemar's exact test is the two-sided binomial test of ``cdf_only`` among the discordant
   pairs at ½ (``p_success``);
-- the paired difference of collision rate, CDF − NLL, with a percentile bootstrap 95 %
-  interval over episode pairs (``cr_low``, ``cr_high``).
+- the paired difference of collision rate, CDF − NLL, with a bootstrap 95 % interval over
+  episode pairs (``cr_low``, ``cr_high``; :func:`bootstrap_interval`).
 
 A difference is significant at ``alpha`` when p < alpha, or when the interval excludes 0.
 """
@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.stats import binomtest
+from scipy.stats import binomtest, norm
+from scipy.stats import t as student_t
 
 from calibration.analysis.tables import ARCH_LABEL, ARCHS
 from calibration.planning.config import PROTOCOLS, metric_prefix
@@ -73,13 +74,20 @@ def paired_outcomes(runs: pd.DataFrame, prefix: str) -> pd.DataFrame:
 
 
 def bootstrap_interval(
-    differences: np.ndarray, n_boot: int = 4000, seed: int = 0, level: float = 0.95
+    differences: np.ndarray, n_boot: int = 20000, seed: int = 0, level: float = 0.95
 ) -> tuple[float, float]:
-    """Percentile bootstrap interval of the mean of ``differences [n]`` (pairs resampled)."""
-    rng = np.random.default_rng(seed)
-    means = differences[rng.integers(0, len(differences), (n_boot, len(differences)))].mean(1)
-    tail = 100 * (1 - level) / 2
-    low, high = np.percentile(means, [tail, 100 - tail])
+    """Expanded percentile bootstrap interval of the mean of ``differences [n]`` (pairs
+    resampled; their order does not matter).
+
+    A plain percentile interval is too narrow for a dozen units: it has the spread of the
+    normal quantile and the n-denominator standard deviation. Its tails are widened so that,
+    for normal differences, it is the t interval (Hesterberg's expanded percentile interval:
+    tail Φ(−√(n/(n−1))·q), q the t quantile at 1 − (1 − level)/2 with n − 1 degrees of
+    freedom); with hundreds of pairs the widening vanishes."""
+    x, n = np.sort(differences), len(differences)
+    means = x[np.random.default_rng(seed).integers(0, n, (n_boot, n))].mean(1)
+    tail = norm.cdf(-np.sqrt(n / (n - 1)) * student_t.ppf(1 - (1 - level) / 2, n - 1))
+    low, high = np.quantile(means, [tail, 1 - tail])
     return float(low), float(high)
 
 
