@@ -478,7 +478,8 @@ def noise_markdown(
     out += [
         "",
         "Paired tests over datasets × seeds (`tables/noise_tests.csv`): the mean difference "
-        "with its bootstrap 95 % interval, the sign test and the paired t-test; the outcome "
+        "with its bootstrap 95 % interval (expanded percentile: as wide as the t interval for "
+        "normal differences), the sign test and the paired t-test; the outcome "
         f"follows the interval, from {MIN_UNITS} units on (fewer: inconclusive).",
         "",
         *TEST_HEADER,
