@@ -384,12 +384,14 @@ def test_a_signal_ends_training_non_zero_and_marks_the_run_killed(
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
+        # unbuffered: through a pipe the notice below could arrive only as training ends
+        env={**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"},
     )
     for line in proc.stdout:  # Lightning's first notice: the run is open, the Trainer built
         if "GPU available" in line:
             break
     time.sleep(1.0)
+    assert proc.poll() is None, "training ended before the signal: make it longer"
     proc.send_signal(sig)
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 128 + sig, out[-2000:]
