@@ -86,6 +86,19 @@ def test_bootstrap_interval_of_a_dozen_units_is_the_t_interval_not_the_normal_on
     assert bootstrap_interval(x[::-1]) == (low, high)  # the order of the units does not matter
 
 
+def test_bootstrap_interval_covers_the_mean_of_a_dozen_normal_units_95_percent_of_the_time():
+    """1000 samples of 12 N(0, 1) differences: the interval holds 0 in about 94 % (a plain
+    percentile interval: about 91 %, the verdicts' old rule)."""
+    rng = np.random.default_rng(7)
+    covered = [
+        low <= 0 <= high
+        for low, high in (
+            bootstrap_interval(rng.normal(0, 1, 12), n_boot=1000, seed=i) for i in range(1000)
+        )
+    ]
+    assert 0.93 <= np.mean(covered) <= 0.97
+
+
 def test_protocol_paragraph_compares_the_cells_both_protocols_have():
     from calibration.analysis.readme import protocol_paragraph
 
