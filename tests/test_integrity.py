@@ -456,7 +456,9 @@ def test_runs_started_in_one_millisecond_come_out_in_one_order():
         rows.append(tags | row | {"cell_key": cells.key(tags), "nan_metrics": (), "params": {}})
     rows[0]["start_time"], rows[1]["start_time"] = 2, 2
     rows[2]["start_time"], rows[3]["start_time"] = 1, 1
-    orders = [select_runs(pd.DataFrame(r), cells)[0]["run_name"].tolist() for r in (rows, rows[::-1])]
+    orders = [
+        select_runs(pd.DataFrame(r), cells)[0]["run_name"].tolist() for r in (rows, rows[::-1])
+    ]
     assert orders == [["eth", "hotel", "univ", "zara1"]] * 2  # newest first, then by name
 
 
