@@ -18,7 +18,7 @@ samples: null       # best-of-N; default the paper's 20
 seed: null          # best-of-N samples and, with eval_dropout, the dropout masks; default the
                     #   checkpoint's training seed (weights: 0)
 eval_dropout: false # true: dropout layers stay active at scoring (as the original DSTIGCN)
-recalibration: null # scale | scale_per_step | isotonic: post-hoc, fitted on fit_split
+recalibration: null # scale | scale_per_step | isotonic | conformal: post-hoc, fitted on fit_split
 fit_split: null     # val (default for checkpoints) | train; published weights must name one
 verbose: false      # true: library notices on the console too (else only in the log file)
 
