@@ -18,6 +18,7 @@ import mlflow
 import pandas as pd
 import pytest
 import torch
+from synthetic import run_row
 
 from calibration.analysis import write_report
 from calibration.analysis.runs import load_runs
@@ -449,11 +450,10 @@ def test_runs_started_in_one_millisecond_come_out_in_one_order():
 
     cells = DefaultCells(dict(compose_config("report").profile))
     rows = []
-    for i, dataset in enumerate(["eth", "hotel", "univ", "zara1"]):
-        tags = {"arch": "vlstm", "loss": "nll", "dataset": dataset, "split": "in_distribution"}
-        tags |= {"seed": "0", "space": "position", "profile": "quick", "cell_complete": "true"}
-        row = {"run_id": f"id{3 - i}", "run_name": dataset, "status": "FINISHED"}
-        rows.append(tags | row | {"cell_key": cells.key(tags), "nan_metrics": (), "params": {}})
+    for dataset in ["eth", "hotel", "univ", "zara1"]:
+        tags = run_row("nll", "0", dataset, space="position", profile="quick", cell_complete="true")
+        row = {"run_name": dataset, "status": "FINISHED", "nan_metrics": (), "params": {}}
+        rows.append(tags | row | {"cell_key": cells.key(tags)})
     rows[0]["start_time"], rows[1]["start_time"] = 2, 2
     rows[2]["start_time"], rows[3]["start_time"] = 1, 1
     orders = [
