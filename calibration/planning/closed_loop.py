@@ -70,10 +70,19 @@ def plan_dataset(
         if i < len(scenarios)
         for pair in planning.figures.pairs
     }
+    record_steps = bool(planning.get("record_steps", False))
     episodes = run_scenarios(
-        scenarios, spec, planner_cfg, sim_cfg, planning.workers, keep_artefacts=drawn
+        scenarios,
+        spec,
+        planner_cfg,
+        sim_cfg,
+        planning.workers,
+        keep_artefacts=drawn,
+        record_steps=record_steps,
     )
     out_dir.mkdir(parents=True, exist_ok=True)
+    if record_steps:
+        write_table(step_table(episodes, dataset), out_dir / "steps.csv")
     by_name = {scenario.name: scenario for scenario in scenarios}
     fields = [f.name for f in dataclasses.fields(Episode)]
     for row in episodes.to_dict("records"):
@@ -94,9 +103,27 @@ def plan_dataset(
 
 def write_episodes(episodes, out_dir: Path) -> Path:
     """``episodes.csv`` (one row per episode; ``steps`` and ``nav_time_s`` both), atomically."""
-    tmp = out_dir / "episodes.csv.tmp"
-    episodes.to_csv(tmp, index=False)
-    return tmp.replace(out_dir / "episodes.csv")
+    return write_table(episodes, out_dir / "episodes.csv")
+
+
+def write_table(table, path: Path) -> Path:
+    """``table`` as the CSV ``path``, atomically (a crash leaves the old file or the new)."""
+    tmp = path.with_name(path.name + ".tmp")
+    table.to_csv(tmp, index=False)
+    return tmp.replace(path)
+
+
+def step_table(episodes, dataset: str):
+    """``steps.csv`` of ``planning.record_steps``: one row per control step of every episode
+    (``dataset, scenario, pair``, then :func:`calibration.planning.simulator.step_row`)."""
+    import pandas as pd
+
+    rows = [
+        {"dataset": dataset, "scenario": e.scenario, "pair": e.pair} | step
+        for e in episodes.itertuples()
+        for step in e.trace
+    ]
+    return pd.DataFrame(rows)
 
 
 def record(summary: dict[str, float], out_dir: Path, tracking_uri: str, run_id: str) -> None:

@@ -28,6 +28,8 @@ from calibration import FRAME_STEP_S, OBS_LEN, PRED_LEN
 #: protocol → (collision check between frames, episode may run past its window)
 PROTOCOLS: dict[str, tuple[bool, bool]] = {"paper": (False, True), "strict": (True, False)}
 SHORT_HISTORY = ("pad", "skip")
+#: Readings of the paper's "the robot freezes" (``planning.sim.freeze``; docs/planning.md).
+FREEZE_RULES = ("motion", "progress", "infeasible", "none")
 ONLINE_CALIBRATIONS = ("none", "aci")
 
 
@@ -114,8 +116,9 @@ class SimConfig:
     max_time_s: float = 30.0  # an episode never runs longer (both protocols)
     goal_tolerance: float = 0.3
     intrusion_radius: float = 0.6
-    freeze_steps: int = 5
-    freeze_distance: float = 0.1
+    freeze: str = "motion"  # motion | progress | infeasible | none (FREEZE_RULES, docs)
+    freeze_window_s: float = 2.0  # the freeze rule looks back this long (s)
+    freeze_distance: float = 0.1  # motion / progress: less than this in the window is frozen
     obs_len: int = OBS_LEN
     short_history: str = "pad"  # pad: repeat the first position seen; skip: leave out
     window_frames: int = 40
@@ -145,11 +148,21 @@ class SimConfig:
             raise ValueError(
                 f"planning.sim.short_history={self.short_history!r}; choose one of {SHORT_HISTORY}."
             )
-        if self.obs_len < 2 or self.freeze_steps < 1 or self.goal_tolerance <= 0:
+        if self.freeze not in FREEZE_RULES:
             raise ValueError(
-                f"planning.sim needs obs_len >= 2, freeze_steps >= 1 and goal_tolerance > 0: "
-                f"{self}."
+                f"planning.sim.freeze={self.freeze!r} is unknown; choose one of {FREEZE_RULES}."
             )
+        if not self.freeze_window_s > 0:
+            raise ValueError(
+                f"planning.sim.freeze_window_s={self.freeze_window_s} must be > 0 seconds "
+                f"(the window of planning.sim.freeze, one of {FREEZE_RULES})."
+            )
+        if self.obs_len < 2 or self.goal_tolerance <= 0:
+            raise ValueError(f"planning.sim needs obs_len >= 2 and goal_tolerance > 0: {self}.")
+
+    def freeze_steps(self, dt: float) -> int:
+        """Control steps of dt seconds in the freeze window (at least 1)."""
+        return max(1, round(self.freeze_window_s / dt))
 
     @property
     def continuous_collision(self) -> bool:
@@ -177,6 +190,7 @@ class PlanningConfig:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     workers: int | None = None  # episode processes (None: all cores)
+    record_steps: bool = False  # true: steps.csv, one row per control step of every episode
     figures: FiguresConfig = field(default_factory=FiguresConfig)
 
 

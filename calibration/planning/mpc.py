@@ -68,7 +68,9 @@ class Plan:
 
     ``controls [H, 2]`` (execute row 0), ``states [H + 1, 3]``; ``fallback``: no convex solve
     succeeded, so the shifted previous plan or a brake was kept; ``kappa_zero`` of
-    ``kappa_total`` (pedestrian, step) pairs had κ = 0.
+    ``kappa_total`` (pedestrian, step) pairs had κ = 0; ``kappa_mean``: their mean κ;
+    ``active``: (pedestrian, step) pairs whose Mahalanobis or Euclidean constraint binds or is
+    violated at the plan (margin ≤ ``ACTIVE_TOL``).
     """
 
     controls: np.ndarray
@@ -81,6 +83,22 @@ class Plan:
     plan_ms: float
     kappa_zero: int
     kappa_total: int
+    kappa_mean: float = 0.0
+    active: int = 0
+
+    @property
+    def feasible(self) -> bool:
+        """Whether the plan meets its own collision constraints (no slack, a convex solve)."""
+        return not self.fallback and self.violation <= 0
+
+    @property
+    def status(self) -> str:
+        """``solved`` (constraints met), ``slack`` (violated: no safe plan) or ``fallback``."""
+        return "fallback" if self.fallback else "slack" if self.violation > 0 else "solved"
+
+
+#: Margin (d_MD − κ, or distance − R, in their units) under which a constraint counts as active.
+ACTIVE_TOL = 1e-3
 
 
 class _Call(NamedTuple):
@@ -250,6 +268,8 @@ class MPC:
             plan_ms=1e3 * (time.perf_counter() - started),
             kappa_zero=int(np.count_nonzero(call.kappa == 0)),
             kappa_total=int(call.kappa.size),
+            kappa_mean=float(call.kappa.mean()) if call.kappa.size else 0.0,
+            active=self._active(best.states, call),
         )
 
     # -- internals ----------------------------------------------------------------------
@@ -281,15 +301,30 @@ class MPC:
         cost += call.inv_d0sq * (cfg.q_p * np.sum(z[:-1] ** 2) + cfg.q_h * np.sum(z[-1] ** 2))
         violation = 0.0
         if len(call.mean):
-            delta = states[None, 1:, :2] - call.mean  # [N, H, 2]
-            d_md = np.sqrt(np.einsum("nhi,nhij,nhj->nh", delta, call.cov_inv, delta))
-            cost += cfg.q_md * np.sum(1.0 / np.maximum(d_md, 1e-9))
-            d_ed = np.linalg.norm(self._substeps @ states[:, :2] - call.samples, axis=-1)
+            cost += cfg.q_md * np.sum(1.0 / np.maximum(self._d_md(states, call), 1e-9))
             # Per step, the largest violation of any of its constraints (as the slack sees it).
-            ed_worst = (cfg.safe_radius - d_ed).reshape(len(d_ed), cfg.horizon, -1).max(axis=2)
-            worst = np.maximum(call.kappa - d_md, ed_worst).max(axis=0)
+            worst = self._shortfall(states, call).max(axis=0)
             violation = float(np.sum(np.maximum(0.0, worst)))
         return _Candidate(float(cost + cfg.slack_penalty * violation), violation, states, controls)
+
+    @staticmethod
+    def _d_md(states: np.ndarray, call: _Call) -> np.ndarray:
+        """Mahalanobis distance ``[N, H]`` of the rollout ``states [H + 1, 3]`` to each mean."""
+        delta = states[None, 1:, :2] - call.mean  # [N, H, 2]
+        return np.sqrt(np.einsum("nhi,nhij,nhj->nh", delta, call.cov_inv, delta))
+
+    def _active(self, states: np.ndarray, call: _Call) -> int:
+        """Pedestrian-step pairs whose constraint binds or is violated (margin ≤ ACTIVE_TOL)."""
+        if not len(call.mean):
+            return 0
+        return int(np.count_nonzero(self._shortfall(states, call) >= -ACTIVE_TOL))
+
+    def _shortfall(self, states: np.ndarray, call: _Call) -> np.ndarray:
+        """``[N, H]``: per pedestrian and step, the larger of κ − d_MD and R − distance (the
+        latter's worst substep); > 0 violates a constraint, 0 binds."""
+        d_ed = np.linalg.norm(self._substeps @ states[:, :2] - call.samples, axis=-1)
+        ed_worst = (self.cfg.safe_radius - d_ed).reshape(len(d_ed), self.cfg.horizon, -1)
+        return np.maximum(call.kappa - self._d_md(states, call), ed_worst.max(axis=2))
 
     def _load(self, state: np.ndarray, about: _Candidate, call: _Call, rho: np.ndarray) -> None:
         """Set every Parameter for the linearisation about the rollout ``about``."""

@@ -47,7 +47,7 @@ def _init_worker(factory: PredictorFactory, planner_cfg: PlannerConfig, sim_cfg:
         _WORKER["predictor"] = exc
 
 
-def _run_episode(scenario: Scenario, pair: str, keep_artefacts: bool) -> dict:
+def _run_episode(scenario: Scenario, pair: str, keep_artefacts: bool, steps: bool) -> dict:
     """One episode as a row; an exception becomes a ``timeout`` row with its message."""
     try:
         if isinstance(_WORKER["predictor"], Exception):
@@ -64,14 +64,17 @@ def _run_episode(scenario: Scenario, pair: str, keep_artefacts: bool) -> dict:
         )
     except Exception as exc:  # noqa: BLE001 - one bad episode must not stop a dataset run
         episode = Episode(scenario.name, pair, _WORKER["sim_cfg"].protocol, error=_describe(exc))
-    return _row(episode, keep_artefacts)
+        episode.timeout_cause = "error"
+    return _row(episode, keep_artefacts, steps)
 
 
-def _row(episode: Episode, keep_artefacts: bool) -> dict:
-    """``Episode.record()``, without the array columns unless ``keep_artefacts``."""
+def _row(episode: Episode, keep_artefacts: bool, steps: bool = False) -> dict:
+    """``Episode.record()``, without the arrays unless ``keep_artefacts`` and without the
+    per-step ``trace`` unless ``steps``."""
     row = episode.record()
-    for column in () if keep_artefacts else ARTEFACT_COLUMNS:
-        del row[column]
+    for column in ARTEFACT_COLUMNS:
+        if not (steps if column == "trace" else keep_artefacts):
+            del row[column]
     return row
 
 
@@ -91,12 +94,14 @@ def run_scenarios(
     pairs: Sequence[str] = PAIRS,
     progress: bool = True,
     keep_artefacts: bool | Collection[tuple[str, str]] = False,
+    record_steps: bool = False,
 ) -> pd.DataFrame:
     """Episodes ``[len(scenarios) × len(pairs)]`` rows, in scenario then pair order.
 
     ``workers``: processes (default all cores); 1 runs in this process. ``keep_artefacts``
     keeps the ``path`` and ``predictions`` columns (arrays, for plots): of every episode
-    (``True``) or of the (scenario name, pair) episodes listed (NaN in the other rows).
+    (``True``) or of the (scenario name, pair) episodes listed (NaN in the other rows);
+    ``record_steps`` keeps every episode's ``trace`` (one dict per control step).
     Episodes that raise become rows with an ``error``; a run in which every episode failed
     raises RuntimeError.
     With ``workers > 1`` the caller's main module must be import-safe (``if __name__ ==
@@ -109,7 +114,11 @@ def run_scenarios(
             return keep_artefacts
         return (scenario.name, pair) in keep_artefacts
 
-    tasks = [(scenario, pair, keep(scenario, pair)) for scenario in scenarios for pair in pairs]
+    tasks = [
+        (scenario, pair, keep(scenario, pair), record_steps)
+        for scenario in scenarios
+        for pair in pairs
+    ]
     workers = max(1, min(workers or os.cpu_count() or 1, len(tasks) or 1))
     rows: list[dict | None] = [None] * len(tasks)
     with Progress(disable=not progress, transient=True) as bar:
@@ -130,14 +139,15 @@ def run_scenarios(
                     try:
                         rows[i] = future.result()
                     except Exception as exc:  # noqa: BLE001 - e.g. a worker that died
-                        scenario, pair, kept = tasks[i]
+                        scenario, pair, kept, _ = tasks[i]
                         episode = Episode(
                             scenario.name, pair, sim_cfg.protocol, error=_describe(exc)
                         )
-                        rows[i] = _row(episode, kept)
+                        episode.timeout_cause = "error"
+                        rows[i] = _row(episode, kept, record_steps)
                     bar.advance(task_bar)
-    any_kept = any(kept for _, _, kept in tasks)
-    episodes = pd.DataFrame(rows, columns=list(_row(Episode("", ""), any_kept)))
+    any_kept = any(kept for _, _, kept, _ in tasks)
+    episodes = pd.DataFrame(rows, columns=list(_row(Episode("", ""), any_kept, record_steps)))
     if len(episodes) and (episodes["error"] != "").all():
         raise RuntimeError(
             f"every one of the {len(episodes)} episodes failed, so there is nothing to score; "

@@ -11,11 +11,15 @@ Collisions (centre distance below ``r_rob + r_ped``) are checked at the frames (
 pedestrian present at both move linearly, and the closest approach of the two motions (closed
 form) is checked; a pedestrian present at only one of the two frames is checked at that frame.
 The episode ends at the first collision; success when the robot's segment passes within
-``goal_tolerance`` of the goal; a timeout when it moved less than ``freeze_distance`` over the
-last ``freeze_steps`` steps (flagged ``frozen``), when the window ends (``strict``) or the
-recording ends (``paper``), or at ``max_time_s``. A predictor that raises or returns NaN, a
-wrong shape or a covariance that is not positive definite ends the episode as
-``predictor_failure`` (its message in ``error``).
+``goal_tolerance`` of the goal; a timeout when the freeze rule fires (``frozen``), when the
+window ends (``strict``), the recording ends (``paper``) or ``max_time_s`` is reached: its
+``timeout_cause`` says which (:data:`TIMEOUT_CAUSES`). The freeze rules
+(``planning.sim.freeze``, over the last ``freeze_window_s`` seconds): ``motion``, the robot
+moved less than ``freeze_distance``; ``progress``, its distance to the goal fell by less than
+``freeze_distance``; ``infeasible``, no plan met its own collision constraints; ``none``, no
+freeze. A predictor that raises or returns NaN, a wrong shape or a covariance that is not
+positive definite ends the episode as ``predictor_failure`` (its message in ``error``); any
+other exception in a step ends it as a timeout with cause ``error``, its steps kept.
 """
 
 from __future__ import annotations
@@ -34,8 +38,10 @@ from calibration.planning.predictors import Predictor
 from calibration.planning.scenarios import Scenario
 
 OUTCOMES = ("success", "collision", "timeout", "predictor_failure")
-#: Episode columns holding arrays (for plots); drop them before writing a table.
-ARTEFACT_COLUMNS = ("path", "predictions")
+#: Why a timeout happened (``Episode.timeout_cause``; empty for the other outcomes).
+TIMEOUT_CAUSES = ("frozen", "window_end", "recording_end", "time_limit", "error")
+#: Episode columns holding arrays (for plots) or per-step rows; drop them before writing a table.
+ARTEFACT_COLUMNS = ("path", "predictions", "trace")
 
 
 class PredictorFailure(ValueError):
@@ -66,6 +72,7 @@ class Episode:
     pair: str
     protocol: str = ""
     outcome: str = "timeout"
+    timeout_cause: str = ""
     steps: int = 0
     nav_time_s: float = 0.0
     path_length_m: float = 0.0
@@ -90,6 +97,7 @@ class Episode:
     error: str = ""
     path: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     predictions: list = field(default_factory=list)
+    trace: list = field(default_factory=list)
 
     def record(self) -> dict:
         """The episode as one flat row (arrays kept as objects) for a DataFrame."""
@@ -147,6 +155,49 @@ def scene_predictions(
     return index, obs, *_checked(*prediction, len(index), horizon)
 
 
+def frozen(
+    rule: str, path: list, goal_distance: list, feasible: list, steps: int, distance: float
+) -> bool:
+    """Whether the last ``steps`` control steps freeze the robot under ``rule`` (module
+    docstring); ``path`` and ``goal_distance`` have one entry per position (the start
+    included), ``feasible`` one per executed plan."""
+    if rule == "none" or len(feasible) < steps:
+        return False
+    if rule == "motion":
+        recent = np.diff(np.asarray(path[-steps - 1 :]), axis=0)
+        return bool(np.linalg.norm(recent, axis=1).sum() < distance)
+    if rule == "progress":
+        return bool(goal_distance[-steps - 1] - goal_distance[-1] < distance)
+    return not any(feasible[-steps:])
+
+
+def step_row(step: int, state: np.ndarray, plan, sensed: int, goal: np.ndarray) -> dict:
+    """One control step of ``planning.record_steps``: the robot's state before it, the control
+    executed, the solver's status, κ and the number of active constraints."""
+    return {
+        "step": step,
+        "x": state[0],
+        "y": state[1],
+        "theta": state[2],
+        "v": plan.controls[0, 0],
+        "omega": plan.controls[0, 1],
+        "goal_distance_m": float(np.linalg.norm(state[:2] - goal)),
+        "sensed": sensed,
+        "status": plan.status,
+        "violation": plan.violation,
+        "kappa_mean": plan.kappa_mean,
+        "active_constraints": plan.active,
+        "plan_ms": plan.plan_ms,
+    }
+
+
+def end_cause(steps: int, scenario: Scenario, planner_cfg: PlannerConfig, sim_cfg: SimConfig):
+    """The timeout cause of an episode that ran out of its ``steps`` (:func:`step_limit`)."""
+    if steps >= math.floor(sim_cfg.max_time_s / planner_cfg.dt + 1e-9):
+        return "time_limit"
+    return "recording_end" if sim_cfg.past_window else "window_end"
+
+
 def step_limit(scenario: Scenario, planner_cfg: PlannerConfig, sim_cfg: SimConfig) -> int:
     """Control steps an episode may take: the window's (``strict``) or the recording's
     (``paper``), and never more than ``max_time_s``."""
@@ -181,18 +232,26 @@ def simulate(
     outcome = "success" if at_goal else "timeout"
     gamma = sim_cfg.aci_gamma if sim_cfg.calibration == "aci" else 0.0
     online = AdaptiveConformal(planner_cfg.p_col, gamma, H)
-    for step in range(0 if at_goal else step_limit(scenario, planner_cfg, sim_cfg)):
+    goal_distance = [float(np.linalg.norm(start - goal))]
+    window, limit = sim_cfg.freeze_steps(planner_cfg.dt), step_limit(scenario, planner_cfg, sim_cfg)
+    cause = "" if at_goal else end_cause(limit, scenario, planner_cfg, sim_cfg)
+    for step in range(0 if at_goal else limit):
         online.observe(step, scenario.at(step))  # frame `step` is observed now
         try:
             index, obs, mean, cov = scene_predictions(predictor, scenario, step, sim_cfg, H)
         except PredictorFailure as failure:
-            outcome, episode.error = "predictor_failure", f"step {step}: {failure}"
+            outcome, episode.error, cause = "predictor_failure", f"step {step}: {failure}", ""
             break
-        cov = online.planned(step, index, mean, cov)
-        sensed = _sense(state[:2], obs, planner_cfg, mpc.n_slots)
-        mean, cov = mean[sensed], cov[sensed]
-        plan = mpc.plan(state, goal, obs[sensed, -1], mean, cov, previous)
+        try:
+            cov = online.planned(step, index, mean, cov)
+            sensed = _sense(state[:2], obs, planner_cfg, mpc.n_slots)
+            mean, cov = mean[sensed], cov[sensed]
+            plan = mpc.plan(state, goal, obs[sensed, -1], mean, cov, previous)
+        except Exception as exc:  # noqa: BLE001 - the steps so far are kept, the error recorded
+            episode.error, cause = f"step {step}: {type(exc).__name__}: {exc}", "error"
+            break
         plans.append(plan)
+        episode.trace.append(step_row(step, state, plan, len(sensed), goal))
         episode.predictions.append((index[sensed], mean.astype(np.float32), cov.astype(np.float32)))
         new_state = rollout(state, plan.controls[:1], planner_cfg.dt)[1]
         if sim_cfg.continuous_collision:
@@ -205,18 +264,19 @@ def simulate(
         step_min.append(nearest)
         step_ms.append(plan.plan_ms)
         path.append(new_state[:2].copy())
+        goal_distance.append(float(np.linalg.norm(new_state[:2] - goal)))
         state, previous = new_state, plan.controls
         if nearest < planner_cfg.collision_radius:
-            outcome = "collision"
+            outcome, cause = "collision", ""
             break
         if segment_point_distance(path[-2], path[-1], goal) < sim_cfg.goal_tolerance:
-            outcome = "success"
+            outcome, cause = "success", ""
             break
-        if len(path) > sim_cfg.freeze_steps:
-            recent = np.diff(np.asarray(path[-sim_cfg.freeze_steps - 1 :]), axis=0)
-            if np.linalg.norm(recent, axis=1).sum() < sim_cfg.freeze_distance:
-                episode.frozen = True
-                break
+        feasible = [p.feasible for p in plans]
+        if frozen(sim_cfg.freeze, path, goal_distance, feasible, window, sim_cfg.freeze_distance):
+            episode.frozen, cause = True, "frozen"
+            break
+    episode.timeout_cause = cause
     trace = np.asarray(path)
     minima = np.asarray(step_min, dtype=np.float64)
     intruding = minima < sim_cfg.intrusion_radius  # NaN compares False

@@ -59,7 +59,12 @@ def test_pedestrian_walking_into_the_robot_is_a_collision():
     runner = np.stack([xs, np.zeros(40)], axis=1)[:, None, :]
     cfg = PlannerConfig(v_max=0.0)  # the robot cannot move at all
     episode = simulate(
-        scenario_of(runner), np.zeros(2), np.array([10.0, 0.0]), CV, cfg, SimConfig(freeze_steps=30)
+        scenario_of(runner),
+        np.zeros(2),
+        np.array([10.0, 0.0]),
+        CV,
+        cfg,
+        SimConfig(freeze_window_s=12.0),
     )
     assert episode.outcome == "collision"
     assert episode.min_distance_m < cfg.r_rob + cfg.r_ped
@@ -73,7 +78,12 @@ def test_protocols_differ_in_the_collision_check_only_between_frames():
     cfg = PlannerConfig(v_max=0.0)
     outcome = {
         protocol: simulate(
-            runner, np.zeros(2), np.array([10.0, 0.0]), CV, cfg, SimConfig(protocol, freeze_steps=9)
+            runner,
+            np.zeros(2),
+            np.array([10.0, 0.0]),
+            CV,
+            cfg,
+            SimConfig(protocol, freeze_window_s=3.6),
         ).outcome
         for protocol in ("paper", "strict")
     }
