@@ -34,6 +34,8 @@ from calibration.planning.simulator import frozen
 READINGS = [
     ("motion 2 s (former default)", "motion", 2.0),
     ("motion 10 s", "motion", 10.0),
+    ("standstill 2 s", "standstill", 2.0),
+    ("standstill 5 s", "standstill", 5.0),
     ("progress 5 s", "progress", 5.0),
     ("progress 10 s", "progress", 10.0),
     ("infeasible 2 s", "infeasible", 2.0),
@@ -43,17 +45,22 @@ READINGS = [
 ARCHS = ("vlstm", "slstm", "social_stgcnn", "dstigcn")
 
 
-def replay(row, rule: str, window_s: float, dt: float, distance: float) -> tuple[str, str, int]:
+def replay(row, rule: str, window_s: float, dt: float) -> tuple[str, str, int]:
     """``(outcome, timeout cause, steps)`` of a no-freeze episode under ``rule``."""
-    trace, path = row.trace, row.path
-    feasible = [step["status"] == "solved" for step in trace]
-    goal_distance = [step["goal_distance_m"] for step in trace] + [row.goal_distance_m]
-    window = SimConfig(freeze=rule, freeze_window_s=window_s).freeze_steps(dt)
+    trace = row.trace
+    sim = SimConfig(freeze=rule, freeze_window_s=window_s)
+    last_turn = trace[-1]["theta"] + dt * trace[-1]["omega"] if trace else 0.0  # Euler
+    full = {
+        "path": list(row.path),
+        "heading": [step["theta"] for step in trace] + [last_turn],
+        "goal_distance": [step["goal_distance_m"] for step in trace] + [row.goal_distance_m],
+        "feasible": [step["status"] == "solved" for step in trace],
+    }
+    window = sim.freeze_steps(dt)
     last = len(trace) if row.outcome == "timeout" else len(trace) - 1
     for k in range(1, last + 1):
-        if frozen(
-            rule, list(path[: k + 1]), goal_distance[: k + 1], feasible[:k], window, distance
-        ):
+        history = {key: values[: k if key == "feasible" else k + 1] for key, values in full.items()}
+        if frozen(rule, history, window, sim):
             return "timeout", "frozen", k
     return row.outcome, row.timeout_cause, len(trace)
 
@@ -103,10 +110,7 @@ def study(data_dir: str, datasets, protocols, record: Path | None, workers: int)
                     scenarios, spec, planner, sim, workers, keep_artefacts=True, record_steps=True
                 )
                 for label, rule, window in READINGS:
-                    replayed = [
-                        replay(r, rule, window, planner.dt, sim.freeze_distance)
-                        for r in episodes.itertuples()
-                    ]
+                    replayed = [replay(r, rule, window, planner.dt) for r in episodes.itertuples()]
                     table = episodes.assign(
                         outcome=[o for o, _, _ in replayed],
                         cause=[c for _, c, _ in replayed],

@@ -34,6 +34,7 @@ def episodes(outcomes: list[str], intruded: bool) -> pd.DataFrame:
             "kappa_zero": np.zeros(n, int),
             "kappa_total": np.full(n, 10),
             "frozen": np.zeros(n, bool),
+            "timeout_cause": [""] * n,
             "region_coverage": np.full(n, 0.8 if intruded else np.nan),  # no check: undefined
             "region_checks": np.full(n, 50 if intruded else 0),
             "region_skipped": np.zeros(n, int),

@@ -52,6 +52,7 @@ from calibration.analysis.tables import (
     run_values,
     table_cells,
 )
+from calibration.analysis.timeouts import cause_table, causes_markdown
 from calibration.core.config import compose_config
 from calibration.planning.config import PlannerConfig
 
@@ -232,6 +233,10 @@ def _write(cfg: Mapping, out: Path, collect: _Collect, progress: list[str]) -> l
     p_col = PlannerConfig.p_col
     coverage = region_coverage(runset.runs, p_col)
     paths.append(write_text(out / "tables" / "coverage.csv", coverage.to_csv(index=False), prov))
+    timeouts = cause_table(runset.runs)
+    paths.append(
+        write_text(out / "tables" / "timeout_causes.csv", timeouts.to_csv(index=False), prov)
+    )
     for name, frame in (("readings", rows), ("readings_summary", summary_rows), ("gaps", gap)):
         paths.append(write_text(out / "tables" / f"{name}.csv", frame.to_csv(index=False), prov))
     verdicts = None
@@ -252,7 +257,9 @@ def _write(cfg: Mapping, out: Path, collect: _Collect, progress: list[str]) -> l
         summary,
         c2,
         per_dataset,
-        readings_markdown(rows, summary_rows, gap) + coverage_markdown(coverage, p_col),
+        readings_markdown(rows, summary_rows, gap)
+        + coverage_markdown(coverage, p_col)
+        + causes_markdown(timeouts),
         verdicts,
         specs,
         progress,

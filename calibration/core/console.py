@@ -111,9 +111,21 @@ def _metrics_text(cfg: DictConfig, run_id: str) -> str:
     import mlflow
 
     metrics = mlflow.MlflowClient(tracking_uri=cfg.paths.tracking_uri).get_run(run_id).data.metrics
-    return "  ".join(
+    shown = [
         f"{label(key)} {metrics[key]:{fmt}}" for key, fmt in KEY_METRICS.items() if key in metrics
-    )
+    ]
+    return "  ".join(shown + ([timeout_split(metrics)] if "plan/timeout_rate" in metrics else []))
+
+
+def timeout_split(metrics: dict[str, float], prefix: str = "plan") -> str:
+    """``TR 0.20 (frozen 0.15, time_limit 0.05)``: the timeout rate and its causes above 0."""
+    causes = {
+        key.removeprefix(f"{prefix}/timeout_").removesuffix("_rate"): value
+        for key, value in metrics.items()
+        if key.startswith(f"{prefix}/timeout_") and key != f"{prefix}/timeout_rate" and value > 0
+    }
+    split = ", ".join(f"{cause} {value:.2f}" for cause, value in sorted(causes.items()))
+    return f"TR {metrics[f'{prefix}/timeout_rate']:.2f}" + (f" ({split})" if split else "")
 
 
 def _progress(seconds: float, cell: str) -> str:

@@ -83,6 +83,11 @@ METRICS: tuple[Metric, ...] = (
             ("errors", "count"),
         )
     ),
+    # the timeout rate split by cause (calibration.planning.simulator.TIMEOUT_CAUSES)
+    *(
+        Metric(f"timeout_{cause}_rate", "plan", "share", "lower", diagnostic=True)
+        for cause in ("frozen", "window_end", "recording_end", "time_limit", "error")
+    ),
 )
 BY_KEY: dict[str, Metric] = {m.key: m for m in METRICS}
 BY_PAPER: dict[str, Metric] = {m.paper: m for m in METRICS if m.paper}

@@ -29,7 +29,7 @@ from calibration import FRAME_STEP_S, OBS_LEN, PRED_LEN
 PROTOCOLS: dict[str, tuple[bool, bool]] = {"paper": (False, True), "strict": (True, False)}
 SHORT_HISTORY = ("pad", "skip")
 #: Readings of the paper's "the robot freezes" (``planning.sim.freeze``; docs/planning.md).
-FREEZE_RULES = ("motion", "progress", "infeasible", "none")
+FREEZE_RULES = ("motion", "standstill", "progress", "infeasible", "none")
 ONLINE_CALIBRATIONS = ("none", "aci")
 
 
@@ -116,9 +116,10 @@ class SimConfig:
     max_time_s: float = 30.0  # an episode never runs longer (both protocols)
     goal_tolerance: float = 0.3
     intrusion_radius: float = 0.6
-    freeze: str = "motion"  # motion | progress | infeasible | none (FREEZE_RULES, docs)
+    freeze: str = "motion"  # FREEZE_RULES: motion | standstill | progress | infeasible | none
     freeze_window_s: float = 2.0  # the freeze rule looks back this long (s)
-    freeze_distance: float = 0.1  # motion / progress: less than this in the window is frozen
+    freeze_distance: float = 0.1  # motion / standstill / progress: less in the window (m)
+    freeze_turn: float = 0.1  # standstill: and turned less than this in the window (rad)
     obs_len: int = OBS_LEN
     short_history: str = "pad"  # pad: repeat the first position seen; skip: leave out
     window_frames: int = 40
@@ -151,6 +152,16 @@ class SimConfig:
         if self.freeze not in FREEZE_RULES:
             raise ValueError(
                 f"planning.sim.freeze={self.freeze!r} is unknown; choose one of {FREEZE_RULES}."
+            )
+        if not (self.freeze_distance > 0 and self.freeze_turn >= 0):
+            raise ValueError(
+                f"planning.sim.freeze_distance={self.freeze_distance} must be > 0 (m) and "
+                f"planning.sim.freeze_turn={self.freeze_turn} >= 0 (rad)."
+            )
+        if not (self.freeze_distance > 0 and self.freeze_turn >= 0):
+            raise ValueError(
+                f"planning.sim.freeze_distance={self.freeze_distance} must be > 0 (m) and "
+                f"planning.sim.freeze_turn={self.freeze_turn} >= 0 (rad)."
             )
         if not self.freeze_window_s > 0:
             raise ValueError(

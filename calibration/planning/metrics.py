@@ -2,12 +2,13 @@
 
 One outcome per episode (success / collision / timeout / predictor failure, rates summing to
 1); navigation time (seconds, and steps) and path length over successful episodes (mean and
-standard error of the mean); intrusion ratio (%) averaged over all episodes; minimum
-intrusion distance averaged over the episodes that had an intrusion; the coverage of the
-planned (1 − p_col) ellipses, pooled over every checked position. Keys follow
-``<prefix>/<name>``: ``plan/`` under the paper protocol, ``plan_strict/`` under the strict one
-(:func:`calibration.planning.config.metric_prefix`); the names are exactly the ``plan`` group
-of :mod:`calibration.core.registry`, which describes each (unit, direction, paper column).
+standard error of the mean); the timeout rate split by its causes; intrusion ratio (%)
+averaged over all episodes; minimum intrusion distance averaged over the episodes that had
+an intrusion; the coverage of the planned (1 − p_col) ellipses, pooled over every checked
+position. Keys follow ``<prefix>/<name>``: ``plan/`` under the paper protocol,
+``plan_strict/`` under the strict one (:func:`calibration.planning.config.metric_prefix`);
+the names are exactly the ``plan`` group of :mod:`calibration.core.registry`, which
+describes each (unit, direction, paper column).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from calibration.core import registry
-from calibration.planning.simulator import OUTCOMES
+from calibration.planning.simulator import OUTCOMES, TIMEOUT_CAUSES
 
 
 def _mean_se(values: pd.Series) -> tuple[float, float]:
@@ -60,6 +61,8 @@ def summarise(episodes: pd.DataFrame, prefix: str = "plan") -> dict[str, float]:
     total = int(episodes["kappa_total"].sum())
     out["kappa_zero_share"] = float(episodes["kappa_zero"].sum() / total) if total else 0.0
     out["freeze_count"] = float(episodes["frozen"].sum())
+    for cause in TIMEOUT_CAUSES:
+        out[f"timeout_{cause}_rate"] = float((episodes["timeout_cause"] == cause).mean())
     none = pd.Series(math.nan, index=episodes.index)  # tables written before the columns
     checked = episodes.get("region_checks", none).fillna(0)
     inside = (episodes.get("region_coverage", none).fillna(0) * checked).sum()

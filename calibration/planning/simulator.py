@@ -15,11 +15,13 @@ The episode ends at the first collision; success when the robot's segment passes
 window ends (``strict``), the recording ends (``paper``) or ``max_time_s`` is reached: its
 ``timeout_cause`` says which (:data:`TIMEOUT_CAUSES`). The freeze rules
 (``planning.sim.freeze``, over the last ``freeze_window_s`` seconds): ``motion``, the robot
-moved less than ``freeze_distance``; ``progress``, its distance to the goal fell by less than
-``freeze_distance``; ``infeasible``, no plan met its own collision constraints; ``none``, no
-freeze. A predictor that raises or returns NaN, a wrong shape or a covariance that is not
-positive definite ends the episode as ``predictor_failure`` (its message in ``error``); any
-other exception in a step ends it as a timeout with cause ``error``, its steps kept.
+moved less than ``freeze_distance``; ``standstill``, it moved less than that and turned less
+than ``freeze_turn`` (turning on the spot is not a freeze); ``progress``, its distance to the
+goal fell by less than ``freeze_distance``; ``infeasible``, no plan met its own collision
+constraints; ``none``, no freeze. A predictor that raises or returns NaN, a wrong shape or a
+covariance that is not positive definite ends the episode as ``predictor_failure`` (its
+message in ``error``); any other exception in a step ends it as a timeout with cause
+``error``, its steps kept.
 """
 
 from __future__ import annotations
@@ -155,20 +157,23 @@ def scene_predictions(
     return index, obs, *_checked(*prediction, len(index), horizon)
 
 
-def frozen(
-    rule: str, path: list, goal_distance: list, feasible: list, steps: int, distance: float
-) -> bool:
+def frozen(rule: str, history: dict[str, list], steps: int, sim_cfg: SimConfig) -> bool:
     """Whether the last ``steps`` control steps freeze the robot under ``rule`` (module
-    docstring); ``path`` and ``goal_distance`` have one entry per position (the start
-    included), ``feasible`` one per executed plan."""
-    if rule == "none" or len(feasible) < steps:
+    docstring). ``history``: ``path`` (positions [2]), ``heading`` (rad) and
+    ``goal_distance``, one entry per pose (the start's included), and ``feasible``, one per
+    executed plan."""
+    if rule == "none" or len(history["feasible"]) < steps:
         return False
-    if rule == "motion":
-        recent = np.diff(np.asarray(path[-steps - 1 :]), axis=0)
-        return bool(np.linalg.norm(recent, axis=1).sum() < distance)
+    if rule in ("motion", "standstill"):
+        moves = np.diff(np.asarray(history["path"][-steps - 1 :]), axis=0)
+        still = bool(np.linalg.norm(moves, axis=1).sum() < sim_cfg.freeze_distance)
+        if rule == "motion" or not still:
+            return still
+        return bool(np.abs(np.diff(history["heading"][-steps - 1 :])).sum() < sim_cfg.freeze_turn)
     if rule == "progress":
-        return bool(goal_distance[-steps - 1] - goal_distance[-1] < distance)
-    return not any(feasible[-steps:])
+        fell = history["goal_distance"][-steps - 1] - history["goal_distance"][-1]
+        return bool(fell < sim_cfg.freeze_distance)
+    return not any(history["feasible"][-steps:])
 
 
 def step_row(step: int, state: np.ndarray, plan, sensed: int, goal: np.ndarray) -> dict:
@@ -213,13 +218,16 @@ def simulate(
     planner_cfg: PlannerConfig,
     sim_cfg: SimConfig,
     pair: str = "custom",
+    heading: float | None = None,
 ) -> Episode:
-    """Run one episode from ``start [2]`` to ``goal [2]`` through ``scenario``."""
+    """Run one episode from ``start [2]`` to ``goal [2]`` through ``scenario``, starting with
+    ``heading`` (rad; default: facing the goal)."""
     start, goal = np.asarray(start, np.float64), np.asarray(goal, np.float64)
     H = planner_cfg.horizon
     present = ~np.isnan(scenario.positions[scenario.history :, :, 0])
     mpc = mpc_for(planner_cfg, planner_cfg.slots_for(int(present.sum(axis=1).max(initial=0))))
-    heading = math.atan2(goal[1] - start[1], goal[0] - start[0])
+    if heading is None:
+        heading = math.atan2(goal[1] - start[1], goal[0] - start[0])
     state = np.array([start[0], start[1], heading])
     v_start = float(np.clip(planner_cfg.v_start, planner_cfg.v_min, planner_cfg.v_max))
     previous = np.tile([v_start, 0.0], (H, 1))
@@ -232,7 +240,8 @@ def simulate(
     outcome = "success" if at_goal else "timeout"
     gamma = sim_cfg.aci_gamma if sim_cfg.calibration == "aci" else 0.0
     online = AdaptiveConformal(planner_cfg.p_col, gamma, H)
-    goal_distance = [float(np.linalg.norm(start - goal))]
+    history = {"path": path, "heading": [heading], "feasible": []}
+    history["goal_distance"] = [float(np.linalg.norm(start - goal))]
     window, limit = sim_cfg.freeze_steps(planner_cfg.dt), step_limit(scenario, planner_cfg, sim_cfg)
     cause = "" if at_goal else end_cause(limit, scenario, planner_cfg, sim_cfg)
     for step in range(0 if at_goal else limit):
@@ -264,7 +273,9 @@ def simulate(
         step_min.append(nearest)
         step_ms.append(plan.plan_ms)
         path.append(new_state[:2].copy())
-        goal_distance.append(float(np.linalg.norm(new_state[:2] - goal)))
+        history["goal_distance"].append(float(np.linalg.norm(new_state[:2] - goal)))
+        history["heading"].append(float(new_state[2]))
+        history["feasible"].append(plan.feasible)
         state, previous = new_state, plan.controls
         if nearest < planner_cfg.collision_radius:
             outcome, cause = "collision", ""
@@ -272,8 +283,7 @@ def simulate(
         if segment_point_distance(path[-2], path[-1], goal) < sim_cfg.goal_tolerance:
             outcome, cause = "success", ""
             break
-        feasible = [p.feasible for p in plans]
-        if frozen(sim_cfg.freeze, path, goal_distance, feasible, window, sim_cfg.freeze_distance):
+        if frozen(sim_cfg.freeze, history, window, sim_cfg):
             episode.frozen, cause = True, "frozen"
             break
     episode.timeout_cause = cause

@@ -109,6 +109,7 @@ def test_summarise_over_successes_only():
             "kappa_zero": [1, 0, 0, 1],
             "kappa_total": [10, 10, 10, 10],
             "frozen": [False, False, False, True],
+            "timeout_cause": ["", "", "", "frozen"],
             "error": ["", "", "", ""],
         }
     )
@@ -125,6 +126,8 @@ def test_summarise_over_successes_only():
     assert s["plan/min_intrusion_m_mean"] == pytest.approx(0.4)
     assert s["plan/kappa_zero_share"] == pytest.approx(0.05)
     assert s["plan/freeze_count"] == 1 and s["plan/solver_failures"] == 1
+    assert s["plan/timeout_frozen_rate"] == s["plan/timeout_rate"] == 0.25
+    assert s["plan/timeout_time_limit_rate"] == 0.0
     assert summarise(rows, "plan_strict")["plan_strict/success_rate"] == 0.5
     with pytest.raises(ValueError, match="no episodes"):
         summarise(rows.iloc[:0])
