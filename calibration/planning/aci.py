@@ -1,24 +1,37 @@
-"""Adaptive conformal inference (Gibbs & Candès, 2021) inside the planner's loop.
+"""Online calibration of the planner's regions inside its loop (``planning.sim.calibration``).
 
-The planner keeps away from each pedestrian's (1 − p_col) ellipse. With ``gamma > 0`` the
-level moves online: at control step ``s`` the robot has observed window frames 0..s, so every
-earlier prediction whose target frame is ``s`` (made at step s − k for its k-th predicted step,
-k = 1..H) is checked. ``err`` is the share of those pedestrians whose observed position fell
-outside the region that prediction was planned with, and
+The planner keeps away from each pedestrian's (1 − p_col) ellipse of c_τ Σ_τ (τ = 1..H the
+predicted step). At control step ``s`` the robot has observed window frames 0..s, so every
+earlier prediction whose target frame is ``s`` (made at step s − τ for its τ-th step) is
+checked: a *miss* when the observed position fell outside the region planned with. The
+methods differ in how the misses move the covariance scales c_τ:
 
-    α ← α + γ (p_col − err)
+- ``aci`` (:class:`AdaptiveConformal`, Gibbs & Candès 2021): one level α for all steps,
+  α ← α + γ (p_col − err) once per frame, err the share of the frame's checks that missed
+  (Gibbs & Candès update once per check, which with 20 pedestrians × 12 steps per frame would
+  move α 240γ a frame);
+- ``aci_horizon`` (:class:`HorizonACI`, Dixit et al. 2023): one α_τ per step, updated once
+  per frame from the checks of step-τ predictions only (lagged: a step-τ prediction is judged
+  τ frames after it was made);
+- ``quantile`` (:class:`QuantileTracker`, Angelopoulos, Candès & Tibshirani 2023): per step,
+  the score r = Mahalanobis radius of the observed position under the predicted Gaussian and
+  its tracked (1 − p_col) quantile q_τ, q_τ ← q_τ + η q_τ (err_τ − p_col) (the step scaled to
+  the score's size by q_τ itself, which keeps q_τ > 0 and makes the tracking scale-free) plus
+  the integrator of conformal PID, K q⁰_τ tan(E_τ ln(t+1) / (C (t+1))) with E_τ the summed
+  err_τ − p_col of its t updates and q⁰_τ the starting quantile.
 
-(one update per frame, over the checks that matured there; Gibbs & Candès update once per
-check, which with 20 pedestrians × 12 steps per frame would move α 240γ a frame). The planner's
-covariance scale follows α: c(α) = ln α / ln p_col, which makes the (1 − p_col) ellipse of
-c Σ the (1 − α) ellipse of Σ. α starts at p_col (c = 1: the model as trained, or as a post-hoc
-recalibration scaled it) and stays unclipped for the update; the planner uses α clipped to
-[``ALPHA_MIN``, ``ALPHA_MAX``] (α ≤ 0 would ask for an infinite region), and each check is
-judged against the region that was actually used.
+ACI's scale is c(α) = ln α / ln p_col, which makes the (1 − p_col) ellipse of c Σ the
+(1 − α) ellipse of Σ; the tracker's is c = q² / (−2 ln p_col), which makes it {r ≤ q}. Both
+start at c = 1 (the model as trained, or as a post-hoc recalibration scaled it) unless warm
+started (:meth:`OnlineCalibrator.start_from`); the level is updated unclipped, the planner uses
+c clipped to [c(``ALPHA_MAX``), ``scale_max``] (an infinite region cannot be planned around),
+and each check is judged against the region actually used.
 
-With ``gamma = 0`` nothing adapts and the same bookkeeping measures the running coverage of the
-fixed region, so every episode reports it. A pedestrian absent at the target frame (NaN) is
-skipped and counted. Only frames up to the current step are ever read.
+With ``calibration=none`` nothing adapts and the same bookkeeping measures the running
+coverage of the fixed region, so every episode reports it. A pedestrian absent at the target
+frame (NaN) is skipped and counted. Only frames up to the current step are ever read. With
+``replay`` (memory across episodes, ``calibration/planning/memory.py``) the level of each
+step is read from the deployed calibrator's pass over the dataset instead of updated here.
 """
 
 from __future__ import annotations
@@ -29,39 +42,71 @@ from dataclasses import dataclass, field
 import numpy as np
 
 ALPHA_MIN, ALPHA_MAX = 1e-3, 0.999
+#: The largest covariance scale of the per-horizon methods (regions up to 5× the model's σ).
+SCALE_MAX = 25.0
 
 
 @dataclass
-class AdaptiveConformal:
-    """The online level of one episode (see module); ``gamma = 0``: coverage only.
+class OnlineCalibrator:
+    """Checks and bookkeeping of one episode's online calibration (see module).
 
-    The predictions of the last ``horizon`` steps wait in a ring of ``horizon`` slots (the one
-    made at step s in slot s mod H): ``index [H, cap]`` (−1: an unused row) and ``terms [H, H,
-    cap, 5]`` (slot, predicted step, pedestrian: the mean and the precision terms of the
-    covariance planned with), so a frame's checks are one gather, whatever the number of
-    pedestrians.
+    ``level [L]``: the method's state (L = 1 or ``horizon``); ``scales()`` maps it to the
+    per-step covariance scales ``[horizon]``. The predictions of the last ``horizon`` steps
+    wait in a ring of ``horizon`` slots (the one made at step s in slot s mod H): ``index [H,
+    cap]`` (−1: an unused row) and ``terms [H, H, cap, 5]`` (slot, predicted step, pedestrian:
+    the mean and the precision terms of the covariance planned with), so a frame's checks are
+    one gather, whatever the number of pedestrians. ``checks_by_step`` /
+    ``misses_by_step [H]`` count per predicted step; ``alphas``: after each frame, the mean over
+    steps of the level each scale is the (1 − α) ellipse of, α = p_col^c.
     """
 
     p_col: float
-    gamma: float = 0.0
     horizon: int = 12
-    alpha: float = field(init=False)
+    replay: np.ndarray | None = None  # [steps, L] levels to take instead of updating
     checks: int = 0
     misses: int = 0
     skipped: int = 0
     alphas: list[float] = field(default_factory=list)
+    levels: int = field(default=1, init=False)  # L
+    scale_max: float = field(default=SCALE_MAX, init=False)
 
     def __post_init__(self) -> None:
         if not 0 < self.p_col < 1:
             raise ValueError(f"planning.planner.p_col={self.p_col} must be in (0, 1).")
-        if not 0 <= self.gamma < 1:
-            raise ValueError(f"planning.sim.aci_gamma={self.gamma} must be in (0, 1).")
-        self.alpha = self.p_col
         self.radius_sq = -2.0 * math.log(self.p_col)  # the planned (1 − p_col) ellipse, in d²
+        self.scale_min = math.log(ALPHA_MAX) / math.log(self.p_col)
+        self.level = np.full(self.levels, self._level_of(np.ones(self.levels)))
+        self.checks_by_step = np.zeros(self.horizon, dtype=np.int64)
+        self.misses_by_step = np.zeros(self.horizon, dtype=np.int64)
         self._steps = np.full(self.horizon, -(self.horizon + 1))  # no prediction yet
         self._index = np.full((self.horizon, 0), -1)
         self._terms = np.ones((self.horizon, self.horizon, 0, 5))
         self._grow(8)
+
+    # the method: level ↔ scale and the update (a subclass overrides these)
+    def _level_of(self, scales: np.ndarray) -> np.ndarray:
+        """The level ``[L]`` whose scales are ``scales [L]``."""
+        return np.ones_like(scales)
+
+    def _scales_of(self, level: np.ndarray) -> np.ndarray:
+        """The unclipped scales ``[L]`` of ``level [L]``."""
+        return np.ones_like(level)
+
+    def _update(self, checked: np.ndarray, missed: np.ndarray) -> None:
+        """One frame's update from its ``checked`` / ``missed [H]`` counts per step (a
+        miss: the score passed the level's region)."""
+
+    def _alpha(self) -> float:
+        """The mean over steps of the α whose (1 − α) ellipse each scale is: p_col^c."""
+        return float(np.mean(self.p_col ** self._scales_of(self.level)))
+
+    def start_from(self, scales: np.ndarray) -> None:
+        """Warm start at the per-step covariance scales ``scales [H]`` (e.g. split conformal's;
+        a single level takes their median)."""
+        scales = np.asarray(scales, np.float64)
+        self.level = self._level_of(
+            scales if self.levels == self.horizon else np.median(scales)[None]
+        )
 
     def _grow(self, cap: int) -> None:
         H, n = self.horizon, self._index.shape[1]
@@ -69,21 +114,17 @@ class AdaptiveConformal:
         index[:, :n], terms[:, :, :n] = self._index, self._terms
         self._index, self._terms = index, terms
 
-    @property
-    def used_alpha(self) -> float:
-        return min(max(self.alpha, ALPHA_MIN), ALPHA_MAX)
-
-    def scale(self) -> float:
-        """The covariance factor c(α) the planner applies now (exactly 1 at α = p_col)."""
-        if self.used_alpha == self.p_col:
-            return 1.0
-        return math.log(self.used_alpha) / math.log(self.p_col)
+    def scales(self) -> np.ndarray:
+        """The covariance factors ``[H]`` the planner applies now (exactly 1 at the start)."""
+        c = np.clip(self._scales_of(self.level), self.scale_min, self.scale_max)
+        return np.broadcast_to(c, (self.horizon,))
 
     def observe(self, step: int, positions: np.ndarray) -> None:
         """Window frame ``step``'s observed ``positions [P, 2]`` (NaN: absent): check the
-        predictions that targeted it, then update α once."""
+        predictions that targeted it, then update the level once."""
         ages = step - self._steps
         slots = np.flatnonzero((ages >= 1) & (ages <= self.horizon))
+        checked = None
         if len(slots) and len(positions):  # an empty scene has nothing to check
             index = self._index[slots]  # [m, cap]
             used = index >= 0
@@ -91,24 +132,34 @@ class AdaptiveConformal:
             ok = used & ~np.isnan(seen[..., 0])
             self.skipped += np.count_nonzero(used) - np.count_nonzero(ok)
             terms = self._terms[slots, ages[slots] - 1][ok]  # [M, 5]: the step due now
+            tau = np.broadcast_to((ages[slots] - 1)[:, None], ok.shape)[ok]  # [M]
             dx, dy = (seen[ok] - terms[:, :2]).T
             d2 = terms[:, 2] * dx * dx + 2 * terms[:, 3] * dx * dy + terms[:, 4] * dy * dy
             if len(d2):
-                misses = np.count_nonzero(d2 > self.radius_sq)
+                miss = d2 > self.radius_sq
+                checked = np.bincount(tau, minlength=self.horizon)
+                missed = np.bincount(tau[miss], minlength=self.horizon)
                 self.checks += len(d2)
-                self.misses += misses
-                self.alpha += self.gamma * (self.p_col - misses / len(d2))
-        self.alphas.append(self.alpha)
+                self.misses += int(missed.sum())
+                self.checks_by_step += checked
+                self.misses_by_step += missed
+        if self.replay is not None:
+            self.level = self.replay[step]
+        elif checked is not None:
+            self._update(checked, missed)
+        self.alphas.append(self._alpha())
 
     def planned(self, step: int, index: np.ndarray, mean: np.ndarray, cov: np.ndarray):
         """Scale the covariances ``cov [N, H, 2, 2]`` of the predictions made at ``step`` by
-        :meth:`scale` and keep them for the checks of the next ``horizon`` frames; returns
+        :meth:`scales` and keep them for the checks of the next ``horizon`` frames; returns
         the scaled covariances."""
-        c = self.scale()
-        planned = cov if c == 1.0 else cov * c
+        c = self.scales()
+        planned = cov if np.all(c == 1.0) else cov * c[:, None, None]
         n, steps = mean.shape[:2]
         if steps != self.horizon:
-            raise ValueError(f"ACI keeps {self.horizon}-step predictions, got {steps} steps.")
+            raise ValueError(
+                f"online calibration keeps {self.horizon}-step predictions, got {steps} steps."
+            )
         if n > self._index.shape[1]:
             self._grow(max(n, 2 * self._index.shape[1]))
         slot = step % self.horizon
@@ -126,3 +177,117 @@ class AdaptiveConformal:
     def coverage(self) -> float:
         """The share of checked positions inside their planned region (NaN: none checked)."""
         return 1 - self.misses / self.checks if self.checks else math.nan
+
+
+@dataclass
+class AdaptiveConformal(OnlineCalibrator):
+    """``aci``: one α for every step, α ← α + γ (p_col − err) per frame; ``gamma = 0``:
+    coverage only (``calibration=none``)."""
+
+    gamma: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.gamma < 1:
+            raise ValueError(f"planning.sim.aci_gamma={self.gamma} must be in (0, 1).")
+        super().__post_init__()
+        self.scale_max = math.log(ALPHA_MIN) / math.log(self.p_col)
+
+    @property
+    def alpha(self) -> float:
+        return float(self.level[0])
+
+    def _alpha(self) -> float:
+        return float(np.mean(self.level))  # unclipped, as it is updated
+
+    def _level_of(self, scales: np.ndarray) -> np.ndarray:
+        return self.p_col**scales
+
+    def _scales_of(self, level: np.ndarray) -> np.ndarray:
+        used = np.clip(level, ALPHA_MIN, ALPHA_MAX)
+        return np.log(used) / math.log(self.p_col)
+
+    def _update(self, checked: np.ndarray, missed: np.ndarray) -> None:
+        self.level += self.gamma * (self.p_col - missed.sum() / checked.sum())
+
+    def scale(self) -> float:
+        """The one covariance factor c(α) of every step."""
+        return float(self.scales()[0])
+
+
+@dataclass
+class HorizonACI(AdaptiveConformal):
+    """``aci_horizon``: α_τ ← α_τ + γ (p_col − err_τ) per frame, for each step τ checked."""
+
+    def __post_init__(self) -> None:
+        self.levels = self.horizon
+        super().__post_init__()
+        self.scale_max = SCALE_MAX
+
+    def _scales_of(self, level: np.ndarray) -> np.ndarray:
+        used = np.clip(level, self.p_col**SCALE_MAX, ALPHA_MAX)
+        return np.log(used) / math.log(self.p_col)
+
+    def _update(self, checked: np.ndarray, missed: np.ndarray) -> None:
+        due = checked > 0
+        self.level[due] += self.gamma * (self.p_col - missed[due] / checked[due])
+
+
+@dataclass
+class QuantileTracker(OnlineCalibrator):
+    """``quantile``: per step, the tracked (1 − p_col) quantile of the Mahalanobis radius
+    plus the conformal-PID integrator (module); ``level [H]`` = q_τ."""
+
+    eta: float = 0.05
+    ki: float = 1.0
+    csat: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.eta < 1:
+            raise ValueError(f"planning.sim.tracker_eta={self.eta} must be in (0, 1).")
+        self.levels = self.horizon
+        super().__post_init__()
+        self._start_from_level()
+
+    def _start_from_level(self) -> None:
+        self.proportional = self.level.copy()  # q_τ before the integrator
+        self.q0 = self.level.copy()
+        self.integral = np.zeros(self.horizon)  # E_τ
+        self.updates = np.zeros(self.horizon)  # t_τ
+
+    def start_from(self, scales: np.ndarray) -> None:
+        super().start_from(scales)
+        self._start_from_level()
+
+    def _level_of(self, scales: np.ndarray) -> np.ndarray:
+        return np.sqrt(scales * self.radius_sq)
+
+    def _scales_of(self, level: np.ndarray) -> np.ndarray:
+        return np.maximum(level, 0.0) ** 2 / self.radius_sq
+
+    def _update(self, checked: np.ndarray, missed: np.ndarray) -> None:
+        due = checked > 0
+        err = missed[due] / checked[due] - self.p_col
+        self.proportional[due] += self.eta * self.proportional[due] * err
+        self.integral[due] += err
+        self.updates[due] += 1
+        t = self.updates + 1
+        arg = np.clip(self.integral * np.log(t) / (self.csat * t), -1.5707, 1.5707)
+        self.level = self.proportional + self.ki * self.q0 * np.tan(arg)
+
+
+def online_calibrator(planner_cfg, sim_cfg, replay: np.ndarray | None = None) -> OnlineCalibrator:
+    """The calibrator ``sim_cfg.calibration`` of one episode (``none``: coverage only), on
+    the planner's horizon; ``replay [steps, L]``: the levels of a pass over the dataset."""
+    p_col, H, method = planner_cfg.p_col, planner_cfg.horizon, sim_cfg.calibration
+    if method == "aci_horizon":
+        return HorizonACI(p_col, H, replay, gamma=sim_cfg.aci_gamma)
+    if method == "quantile":
+        return QuantileTracker(
+            p_col,
+            H,
+            replay,
+            eta=sim_cfg.tracker_eta,
+            ki=sim_cfg.tracker_ki,
+            csat=sim_cfg.tracker_csat,
+        )
+    return AdaptiveConformal(p_col, H, replay, gamma=sim_cfg.aci_gamma if method == "aci" else 0.0)

@@ -28,7 +28,8 @@ from calibration import FRAME_STEP_S, OBS_LEN, PRED_LEN
 #: protocol → (collision check between frames, episode may run past its window)
 PROTOCOLS: dict[str, tuple[bool, bool]] = {"paper": (False, True), "strict": (True, False)}
 SHORT_HISTORY = ("pad", "skip")
-ONLINE_CALIBRATIONS = ("none", "aci")
+ONLINE_CALIBRATIONS = ("none", "aci", "aci_horizon", "quantile")
+ACI_MEMORY = ("episode", "dataset")
 
 
 def metric_prefix(protocol: str) -> str:
@@ -121,8 +122,12 @@ class SimConfig:
     window_frames: int = 40
     window_stride: int = 20
     scene_margin: float = 1.0  # a user's start / goal farther outside the scene gets a note
-    calibration: str = "none"  # none | aci: adaptive conformal level in the loop (aci.py)
+    calibration: str = "none"  # none | aci | aci_horizon | quantile: online, in the loop (aci.py)
     aci_gamma: float = 0.05  # ACI step size per frame (calibration=aci; episodes: 30-75 frames)
+    aci_memory: str = "episode"  # episode: restart each episode; dataset: carried (memory.py)
+    tracker_eta: float = 0.05  # quantile tracker's relative step (calibration=quantile)
+    tracker_ki: float = 1.0  # its integrator gain, in units of the starting quantile (0: off)
+    tracker_csat: float = 5.0  # its integrator's saturation constant
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:
@@ -139,8 +144,21 @@ class SimConfig:
                 f"planning.sim.calibration={self.calibration!r}; choose one of "
                 f"{ONLINE_CALIBRATIONS}."
             )
-        if self.calibration == "aci" and not 0 < self.aci_gamma < 1:
+        if self.calibration in ("aci", "aci_horizon") and not 0 < self.aci_gamma < 1:
             raise ValueError(f"planning.sim.aci_gamma={self.aci_gamma} must be in (0, 1).")
+        if self.aci_memory not in ACI_MEMORY:
+            raise ValueError(
+                f"planning.sim.aci_memory={self.aci_memory!r} is unknown; choose one of "
+                f"{ACI_MEMORY}."
+            )
+        if self.calibration == "quantile" and not (
+            0 < self.tracker_eta < 1 and self.tracker_ki >= 0 and self.tracker_csat > 0
+        ):
+            raise ValueError(
+                f"planning.sim.calibration=quantile needs 0 < tracker_eta < 1 (got "
+                f"{self.tracker_eta}), tracker_ki >= 0 ({self.tracker_ki}) and tracker_csat > 0 "
+                f"({self.tracker_csat})."
+            )
         if self.short_history not in SHORT_HISTORY:
             raise ValueError(
                 f"planning.sim.short_history={self.short_history!r}; choose one of {SHORT_HISTORY}."

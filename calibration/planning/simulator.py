@@ -26,7 +26,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from calibration.planning.aci import AdaptiveConformal
+from calibration.planning.aci import online_calibrator
 from calibration.planning.config import PlannerConfig, SimConfig
 from calibration.planning.geometry import closest_approach, rollout, segment_point_distance
 from calibration.planning.mpc import MPC
@@ -162,8 +162,10 @@ def simulate(
     planner_cfg: PlannerConfig,
     sim_cfg: SimConfig,
     pair: str = "custom",
+    replay: np.ndarray | None = None,
 ) -> Episode:
-    """Run one episode from ``start [2]`` to ``goal [2]`` through ``scenario``."""
+    """Run one episode from ``start [2]`` to ``goal [2]`` through ``scenario``; ``replay``:
+    the online calibrator's levels per step from a pass over the dataset (``memory.py``)."""
     start, goal = np.asarray(start, np.float64), np.asarray(goal, np.float64)
     H = planner_cfg.horizon
     present = ~np.isnan(scenario.positions[scenario.history :, :, 0])
@@ -179,8 +181,7 @@ def simulate(
     path, step_ms, step_min, plans = [start.copy()], [], [], []
     at_goal = np.linalg.norm(start - goal) < sim_cfg.goal_tolerance
     outcome = "success" if at_goal else "timeout"
-    gamma = sim_cfg.aci_gamma if sim_cfg.calibration == "aci" else 0.0
-    online = AdaptiveConformal(planner_cfg.p_col, gamma, H)
+    online = online_calibrator(planner_cfg, sim_cfg, replay)
     for step in range(0 if at_goal else step_limit(scenario, planner_cfg, sim_cfg)):
         online.observe(step, scenario.at(step))  # frame `step` is observed now
         try:

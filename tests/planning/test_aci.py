@@ -14,7 +14,7 @@ from planning_helpers import scenario_of
 from calibration.core.gaussian import Gaussian2D
 from calibration.forecasting.posthoc import build
 from calibration.planning import simulator
-from calibration.planning.aci import AdaptiveConformal
+from calibration.planning.aci import AdaptiveConformal, online_calibrator
 from calibration.planning.config import PlannerConfig, SimConfig
 from calibration.planning.predictors import ConstantVelocityPredictor
 
@@ -91,18 +91,17 @@ def walkers() -> np.ndarray:
     return np.stack([np.broadcast_to(xs, ys.shape), ys], -1)
 
 
-def alpha_trace(monkeypatch, poison_after: int | None = None) -> list[float]:
-    """α after each control step of one ACI episode among :func:`walkers`; with
+def alpha_trace(monkeypatch, poison_after: int | None = None, method: str = "aci") -> list:
+    """The level after each control step of one ``method`` episode among :func:`walkers`; with
     ``poison_after``, every frame after that one is NaN in the scenario."""
     made = []
 
-    class Recorded(AdaptiveConformal):
-        def __post_init__(self):
-            super().__post_init__()
-            made.append(self)
+    def recorded(*args, **kwargs):
+        made.append(online_calibrator(*args, **kwargs))
+        return made[-1]
 
-    monkeypatch.setattr(simulator, "AdaptiveConformal", Recorded)
-    sim = SimConfig(protocol="strict", calibration="aci", aci_gamma=0.2)
+    monkeypatch.setattr(simulator, "online_calibrator", recorded)
+    sim = SimConfig(protocol="strict", calibration=method, aci_gamma=0.2)
     predictor = ConstantVelocityPredictor(sigma0=0.05, growth=0.01)  # over-confident
     scenario = scenario_of(walkers())
     if poison_after is not None:
