@@ -108,6 +108,11 @@ class OnlineCalibrator:
             scales if self.levels == self.horizon else np.median(scales)[None]
         )
 
+    def drop_pending(self) -> None:
+        """Forget the predictions still waiting for their frame (a new scene file), keep the
+        level."""
+        self._steps[:] = -(self.horizon + 1)
+
     def _grow(self, cap: int) -> None:
         H, n = self.horizon, self._index.shape[1]
         index, terms = np.full((H, cap), -1), np.ones((H, H, cap, 5))

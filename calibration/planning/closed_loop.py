@@ -55,6 +55,7 @@ def plan_dataset(
     """Episodes of ``dataset`` under ``protocol`` (default: the config's) → ``episodes.csv``,
     figures, ``planning.json`` in ``out_dir``; returns the ``<prefix>/*`` summary."""
     from calibration.planning import rollout_stem
+    from calibration.planning.memory import prepare_memory
     from calibration.planning.metrics import summarise
     from calibration.planning.plots import plot_rollout
     from calibration.planning.runner import configured_scenarios, run_scenarios
@@ -70,8 +71,9 @@ def plan_dataset(
         if i < len(scenarios)
         for pair in planning.figures.pairs
     }
+    memory = prepare_memory(dataset, data_dir, cut, spec, planner_cfg, sim_cfg, scenarios)
     episodes = run_scenarios(
-        scenarios, spec, planner_cfg, sim_cfg, planning.workers, keep_artefacts=drawn
+        scenarios, spec, planner_cfg, sim_cfg, planning.workers, keep_artefacts=drawn, memory=memory
     )
     out_dir.mkdir(parents=True, exist_ok=True)
     by_name = {scenario.name: scenario for scenario in scenarios}
@@ -114,10 +116,11 @@ def record(summary: dict[str, float], out_dir: Path, tracking_uri: str, run_id: 
 
 
 def online_differs(cfg: DictConfig) -> dict[str, str]:
-    """``{"online": <method>}`` when the planner calibrates in its loop
-    (``planning.sim.calibration``), else empty."""
+    """``{"online": <method>[-dataset]}`` when the planner calibrates in its loop
+    (``planning.sim.calibration``; ``-dataset``: with memory across episodes), else empty."""
     method = OmegaConf.select(cfg, "planning.sim.calibration", default="none")
-    return {} if method == "none" else {"online": method}
+    memory = OmegaConf.select(cfg, "planning.sim.aci_memory", default="episode")
+    return {} if method == "none" else {"online": method + "-dataset" * (memory == "dataset")}
 
 
 def recalibrated(cfg: DictConfig, spec, out_dir: Path) -> tuple:

@@ -23,6 +23,7 @@ from rich.progress import Progress
 
 from calibration.data.tracks import read_tracks
 from calibration.planning.config import PlannerConfig, SimConfig
+from calibration.planning.memory import Memory, prepare_memory
 from calibration.planning.predictors import MemoPredictor, Predictor
 from calibration.planning.scenarios import (
     PAIRS,
@@ -37,10 +38,16 @@ PredictorFactory = Callable[[], Predictor]
 _WORKER: dict = {}
 
 
-def _init_worker(factory: PredictorFactory, planner_cfg: PlannerConfig, sim_cfg: SimConfig) -> None:
-    """Per-process state: the predictor (built once here) and the configs. A factory that
-    fails is remembered, so that every episode reports its message (not a broken pool)."""
-    _WORKER.update(planner_cfg=planner_cfg, sim_cfg=sim_cfg)
+def _init_worker(
+    factory: PredictorFactory,
+    planner_cfg: PlannerConfig,
+    sim_cfg: SimConfig,
+    memory: Memory | None = None,
+) -> None:
+    """Per-process state: the predictor (built once here), the configs and the online
+    calibrator's memory. A factory that fails is remembered, so that every episode reports its
+    message (not a broken pool)."""
+    _WORKER.update(planner_cfg=planner_cfg, sim_cfg=sim_cfg, memory=memory)
     try:
         _WORKER["predictor"] = MemoPredictor(factory())
     except Exception as exc:  # noqa: BLE001 - reported per episode
@@ -53,6 +60,7 @@ def _run_episode(scenario: Scenario, pair: str, keep_artefacts: bool) -> dict:
         if isinstance(_WORKER["predictor"], Exception):
             raise _WORKER["predictor"]
         start, goal = start_goal(scenario.rect, pair)
+        memory = _WORKER["memory"]
         episode = simulate(
             scenario,
             start,
@@ -61,6 +69,7 @@ def _run_episode(scenario: Scenario, pair: str, keep_artefacts: bool) -> dict:
             _WORKER["planner_cfg"],
             _WORKER["sim_cfg"],
             pair,
+            memory.replay(scenario) if memory else None,
         )
     except Exception as exc:  # noqa: BLE001 - one bad episode must not stop a dataset run
         episode = Episode(scenario.name, pair, _WORKER["sim_cfg"].protocol, error=_describe(exc))
@@ -91,6 +100,7 @@ def run_scenarios(
     pairs: Sequence[str] = PAIRS,
     progress: bool = True,
     keep_artefacts: bool | Collection[tuple[str, str]] = False,
+    memory: Memory | None = None,
 ) -> pd.DataFrame:
     """Episodes ``[len(scenarios) × len(pairs)]`` rows, in scenario then pair order.
 
@@ -98,7 +108,8 @@ def run_scenarios(
     keeps the ``path`` and ``predictions`` columns (arrays, for plots): of every episode
     (``True``) or of the (scenario name, pair) episodes listed (NaN in the other rows).
     Episodes that raise become rows with an ``error``; a run in which every episode failed
-    raises RuntimeError.
+    raises RuntimeError. ``memory``: the online calibrator's levels carried over the dataset
+    (``memory.prepare_memory``; ``None``: each episode starts its own).
     With ``workers > 1`` the caller's main module must be import-safe (``if __name__ ==
     "__main__":``), since workers are spawned.
     """
@@ -115,14 +126,14 @@ def run_scenarios(
     with Progress(disable=not progress, transient=True) as bar:
         task_bar = bar.add_task("planning episodes", total=len(tasks))
         if workers == 1:
-            _init_worker(predictor_factory, planner_cfg, sim_cfg)
+            _init_worker(predictor_factory, planner_cfg, sim_cfg, memory)
             for i, task in enumerate(tasks):
                 rows[i] = _run_episode(*task)
                 bar.advance(task_bar)
         else:
             context = multiprocessing.get_context("spawn")  # safe beside torch / MLflow threads
             with ProcessPoolExecutor(
-                workers, context, _init_worker, (predictor_factory, planner_cfg, sim_cfg)
+                workers, context, _init_worker, (predictor_factory, planner_cfg, sim_cfg, memory)
             ) as pool:
                 futures = {pool.submit(_run_episode, *task): i for i, task in enumerate(tasks)}
                 for future in as_completed(futures):
@@ -184,6 +195,9 @@ def run_dataset(
     scenarios = configured_scenarios(dataset, data_dir, cut, planner_cfg, sim_cfg)
     if max_scenarios is not None:
         scenarios = scenarios[:max_scenarios]
+    memory = prepare_memory(
+        dataset, data_dir, cut, predictor_factory, planner_cfg, sim_cfg, scenarios
+    )
     episodes = run_scenarios(
         scenarios,
         predictor_factory,
@@ -192,6 +206,7 @@ def run_dataset(
         workers,
         progress=progress,
         keep_artefacts=keep_artefacts,
+        memory=memory,
     )
     episodes.insert(0, "dataset", dataset)
     return episodes
