@@ -113,10 +113,11 @@ def alpha_trace(monkeypatch, poison_after: int | None = None, method: str = "aci
     return made[0].alphas
 
 
-def test_aci_never_reads_a_frame_the_robot_has_not_reached(monkeypatch):
-    clean = alpha_trace(monkeypatch)
+@pytest.mark.parametrize("method", ["aci", "aci_horizon", "quantile"])
+def test_aci_never_reads_a_frame_the_robot_has_not_reached(monkeypatch, method):
+    clean = alpha_trace(monkeypatch, method=method)
     assert len(set(clean)) > 3  # it adapted
     for step in (3, 8, 15):
         # at step s the robot has seen frames 0..s: poison every later one
-        trace = alpha_trace(monkeypatch, poison_after=step)
+        trace = alpha_trace(monkeypatch, poison_after=step, method=method)
         assert trace[: step + 1] == clean[: step + 1]
