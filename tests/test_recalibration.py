@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import warnings
 from pathlib import Path
 
@@ -11,7 +12,15 @@ import pytest
 import torch
 
 from calibration.core.gaussian import Gaussian2D
-from calibration.forecasting.posthoc import METHODS, SCALE_BOUND, build, fit, fit_split, load
+from calibration.forecasting.posthoc import (
+    METHODS,
+    SCALE_BOUND,
+    build,
+    fit,
+    fit_split,
+    load,
+    region_coverage_metrics,
+)
 from calibration.forecasting.scoring import RawPredictor, score
 from calibration.metrics.esv import delta_esv
 
@@ -206,6 +215,11 @@ def test_recalibrate_a_checkpoint_end_to_end(tmp_path, tracking_uri, data_dir):
     assert side.data.metrics["test/mean_abs_desv"] == pytest.approx(
         recalibrated["test/mean_abs_desv"]
     )
+    coverage = [recalibrated[f"recal/region_coverage_step{t:02d}"] for t in range(1, 13)]
+    assert side.data.metrics["recal/region_coverage"] == recalibrated["recal/region_coverage"]
+    assert min(coverage) <= recalibrated["recal/region_coverage"] <= max(coverage)
+    written = json.loads((folder / "metrics.json").read_text())
+    assert written["recal/region_coverage_step12"] == coverage[-1]
     saved = load(tags["recalibration_file"])
     assert [f"{s:.6g}" for s in saved.scales] == scales
     again = evaluate(cfg)  # the saved recalibrator is loaded: the same scores, a new side run
@@ -320,6 +334,23 @@ def test_split_conformal_covers_at_least_one_minus_p_col():
     assert (coverage >= 1 - p_col - slack).all(), coverage
     assert (coverage <= 1 - p_col + 1 / (n + 1) + slack).all(), coverage
     assert build("conformal", p_col=p_col).label == "conformal-p0.2"  # names its files
+
+
+def test_region_coverage_metrics_count_the_points_inside_the_ellipse():
+    gauss, target = synthetic(3.0, n=500, seed=7)
+    predictions = {
+        "gt": target.numpy(),
+        "pos_mean": gauss.mean.numpy(),
+        "pos_cov": gauss.cov.numpy(),
+    }
+    metrics = region_coverage_metrics(predictions, 0.2)
+    inside = (gauss.mahalanobis_sq(target) <= -2 * math.log(0.2)).double()  # [500, 12]
+    assert metrics["recal/region_coverage"] == pytest.approx(float(inside.mean()), abs=1e-12)
+    for t in range(12):
+        assert metrics[f"recal/region_coverage_step{t + 1:02d}"] == pytest.approx(
+            float(inside[:, t].mean()), abs=1e-12
+        )
+    assert metrics["recal/region_coverage"] < 0.8 - 0.2  # covariances 3 × too small
 
 
 def test_conformal_refuses_too_few_windows_and_bad_p_col():

@@ -11,7 +11,6 @@ level it claims, the unit of the fidelity report's paired shift verdicts.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +18,7 @@ import pandas as pd
 from scipy.stats import beta
 
 from calibration.analysis.tables import run_values
+from calibration.forecasting.posthoc import inside_region
 
 COLUMNS = ["dataset", "loss", "step", "runs", "points", "covered", "coverage", "low", "high"]
 
@@ -34,16 +34,13 @@ def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
 def _inside(runs: pd.DataFrame, p_col: float):
     """Per in-distribution run whose ``predictions.npz`` is on disk: (the run's row, ``[N, T]``
     whether each test position lies inside its (1 − p_col) ellipse)."""
-    radius = -2 * math.log(p_col)
     mine = runs[(runs["split"] == "in_distribution") & runs["predictions"].notna()]
     for index, run in mine.iterrows():
         path = Path(run["predictions"])
         if not path.is_file():
             continue
         p = np.load(path)
-        d = p["gt"].astype(np.float64) - p["pos_mean"]  # [N, T, 2]
-        d2 = np.einsum("nti,ntij,ntj->nt", d, np.linalg.inv(p["pos_cov"].astype(np.float64)), d)
-        yield index, run, d2 <= radius
+        yield index, run, inside_region(p["gt"], p["pos_mean"], p["pos_cov"], p_col)
 
 
 def region_coverage(runs: pd.DataFrame, p_col: float) -> pd.DataFrame:

@@ -265,6 +265,28 @@ def load(path: str | Path) -> Recalibrator:
     return build(data.pop("method"), **data)
 
 
+def inside_region(gt: np.ndarray, mean: np.ndarray, cov: np.ndarray, p_col: float) -> np.ndarray:
+    """Whether each position ``gt [N, T, 2]`` lies inside the (1 − p_col) ellipse of its
+    Gaussian ``mean [N, T, 2]``, ``cov [N, T, 2, 2]`` (the planner's region): ``[N, T]``."""
+    d = gt.astype(np.float64) - mean
+    d2 = np.einsum("nti,ntij,ntj->nt", d, np.linalg.inv(cov.astype(np.float64)), d)
+    return d2 <= -2 * math.log(p_col)
+
+
+def region_coverage_metrics(predictions: dict[str, np.ndarray], p_col: float) -> dict:
+    """The test coverage of the (1 − p_col) region of a recalibration at p_col: averaged over
+    every (pedestrian, step), ``recal/region_coverage``, and per step 1..T,
+    ``recal/region_coverage_stepNN`` (target 1 − p_col; not in the registry's ``test`` group,
+    which every scoring logs)."""
+    inside = inside_region(
+        predictions["gt"], predictions["pos_mean"], predictions["pos_cov"], p_col
+    )
+    per_step = {
+        f"recal/region_coverage_step{t + 1:02d}": float(v) for t, v in enumerate(inside.mean(0))
+    }
+    return {"recal/region_coverage": float(inside.mean())} | per_step
+
+
 # Fitting a recalibrator for a checkpoint (``python -m calibration.recalibrate``; ``evaluate`` and
 # ``plan`` with ``recalibration=<method>``).
 

@@ -221,6 +221,10 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
         source.dropout,
         recalibrator,
     )
+    if recalibrator is not None and hasattr(recalibrator, "p_col"):
+        from calibration.forecasting.posthoc import region_coverage_metrics
+
+        metrics |= region_coverage_metrics(predictions, recalibrator.p_col)
     source.out_dir.mkdir(parents=True, exist_ok=True)
     pred_path = save_predictions(source.out_dir / "predictions.npz", predictions, source.space)
     metrics_path = source.out_dir / "metrics.json"
