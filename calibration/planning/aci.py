@@ -76,6 +76,7 @@ class OnlineCalibrator:
         self.radius_sq = -2.0 * math.log(self.p_col)  # the planned (1 − p_col) ellipse, in d²
         self.scale_min = math.log(ALPHA_MAX) / math.log(self.p_col)
         self.level = np.full(self.levels, self._level_of(np.ones(self.levels)))
+        self._scales: np.ndarray | None = None
         self.checks_by_step = np.zeros(self.horizon, dtype=np.int64)
         self.misses_by_step = np.zeros(self.horizon, dtype=np.int64)
         self._steps = np.full(self.horizon, -(self.horizon + 1))  # no prediction yet
@@ -98,12 +99,13 @@ class OnlineCalibrator:
 
     def _alpha(self) -> float:
         """The mean over steps of the α whose (1 − α) ellipse each scale is: p_col^c."""
-        return float(np.mean(self.p_col ** self._scales_of(self.level)))
+        return float(np.mean(self.p_col**self._scales))
 
     def start_from(self, scales: np.ndarray) -> None:
         """Warm start at the per-step covariance scales ``scales [H]`` (e.g. split conformal's;
         a single level takes their median)."""
         scales = np.asarray(scales, np.float64)
+        self._scales = None
         self.level = self._level_of(
             scales if self.levels == self.horizon else np.median(scales)[None]
         )
@@ -120,9 +122,14 @@ class OnlineCalibrator:
         self._index, self._terms = index, terms
 
     def scales(self) -> np.ndarray:
-        """The covariance factors ``[H]`` the planner applies now (exactly 1 at the start)."""
-        c = np.clip(self._scales_of(self.level), self.scale_min, self.scale_max)
-        return np.broadcast_to(c, (self.horizon,))
+        """The covariance factors ``[H]`` the planner applies now (exactly 1 at the start);
+        kept until the level moves."""
+        if self._scales is None:
+            c = np.clip(self._scales_of(self.level), self.scale_min, self.scale_max)
+            self._scales = np.broadcast_to(c, (self.horizon,))
+            self._unit = bool(np.all(c == 1.0))
+            self._alpha_now = self._alpha()
+        return self._scales
 
     def observe(self, step: int, positions: np.ndarray) -> None:
         """Window frame ``step``'s observed ``positions [P, 2]`` (NaN: absent): check the
@@ -135,31 +142,35 @@ class OnlineCalibrator:
             used = index >= 0
             seen = positions[np.where(used, index, 0)]  # [m, cap, 2]
             ok = used & ~np.isnan(seen[..., 0])
-            self.skipped += np.count_nonzero(used) - np.count_nonzero(ok)
-            terms = self._terms[slots, ages[slots] - 1][ok]  # [M, 5]: the step due now
-            tau = np.broadcast_to((ages[slots] - 1)[:, None], ok.shape)[ok]  # [M]
-            dx, dy = (seen[ok] - terms[:, :2]).T
-            d2 = terms[:, 2] * dx * dx + 2 * terms[:, 3] * dx * dy + terms[:, 4] * dy * dy
-            if len(d2):
-                miss = d2 > self.radius_sq
-                checked = np.bincount(tau, minlength=self.horizon)
-                missed = np.bincount(tau[miss], minlength=self.horizon)
-                self.checks += len(d2)
+            counts = ok.sum(1)  # [m]
+            total = int(counts.sum())
+            self.skipped += int(used.sum()) - total
+            if total:
+                tau = ages[slots] - 1  # each slot is due at its own step
+                terms = self._terms[slots, tau]  # [m, cap, 5]: the step due now
+                dx, dy = seen[..., 0] - terms[..., 0], seen[..., 1] - terms[..., 1]
+                d2 = terms[..., 2] * dx * dx + 2 * terms[..., 3] * dx * dy + terms[..., 4] * dy * dy
+                checked = np.zeros(self.horizon, dtype=np.int64)
+                missed = np.zeros(self.horizon, dtype=np.int64)
+                checked[tau], missed[tau] = counts, (ok & (d2 > self.radius_sq)).sum(1)
+                self.checks += total
                 self.misses += int(missed.sum())
                 self.checks_by_step += checked
                 self.misses_by_step += missed
         if self.replay is not None:
-            self.level = self.replay[step]
+            self.level, self._scales = self.replay[step], None
         elif checked is not None:
             self._update(checked, missed)
-        self.alphas.append(self._alpha())
+            self._scales = None
+        self.scales()
+        self.alphas.append(self._alpha_now)
 
     def planned(self, step: int, index: np.ndarray, mean: np.ndarray, cov: np.ndarray):
         """Scale the covariances ``cov [N, H, 2, 2]`` of the predictions made at ``step`` by
         :meth:`scales` and keep them for the checks of the next ``horizon`` frames; returns
         the scaled covariances."""
         c = self.scales()
-        planned = cov if np.all(c == 1.0) else cov * c[:, None, None]
+        planned = cov if self._unit else cov * c[:, None, None]
         n, steps = mean.shape[:2]
         if steps != self.horizon:
             raise ValueError(
