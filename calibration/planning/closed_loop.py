@@ -55,6 +55,7 @@ def plan_dataset(
     """Episodes of ``dataset`` under ``protocol`` (default: the config's) → ``episodes.csv``,
     figures, ``planning.json`` in ``out_dir``; returns the ``<prefix>/*`` summary."""
     from calibration.planning import rollout_stem
+    from calibration.planning.memory import prepare_memory
     from calibration.planning.metrics import summarise
     from calibration.planning.plots import plot_rollout
     from calibration.planning.runner import configured_scenarios, run_scenarios
@@ -71,6 +72,7 @@ def plan_dataset(
         for pair in planning.figures.pairs
     }
     record_steps = bool(planning.get("record_steps", False))
+    memory = prepare_memory(dataset, data_dir, cut, spec, planner_cfg, sim_cfg, scenarios)
     episodes = run_scenarios(
         scenarios,
         spec,
@@ -79,6 +81,7 @@ def plan_dataset(
         planning.workers,
         keep_artefacts=drawn,
         record_steps=record_steps,
+        memory=memory,
     )
     out_dir.mkdir(parents=True, exist_ok=True)
     if record_steps:
@@ -87,7 +90,8 @@ def plan_dataset(
     fields = [f.name for f in dataclasses.fields(Episode)]
     for row in episodes.to_dict("records"):
         if (row["scenario"], row["pair"]) in drawn:
-            scenario, episode = by_name[row["scenario"]], Episode(**{k: row[k] for k in fields})
+            scenario = by_name[row["scenario"]]
+            episode = Episode(**{k: row[k] for k in fields if k in row})
             start, goal = start_goal(scenario.rect, episode.pair)
             stem = rollout_stem(scenario.name, episode.pair)
             plot_rollout(scenario, episode, start, goal, out_dir / stem)
@@ -141,10 +145,11 @@ def record(summary: dict[str, float], out_dir: Path, tracking_uri: str, run_id: 
 
 
 def online_differs(cfg: DictConfig) -> dict[str, str]:
-    """``{"online": <method>}`` when the planner calibrates in its loop
-    (``planning.sim.calibration``), else empty."""
+    """``{"online": <method>[-dataset]}`` when the planner calibrates in its loop
+    (``planning.sim.calibration``; ``-dataset``: with memory across episodes), else empty."""
     method = OmegaConf.select(cfg, "planning.sim.calibration", default="none")
-    return {} if method == "none" else {"online": method}
+    memory = OmegaConf.select(cfg, "planning.sim.aci_memory", default="episode")
+    return {} if method == "none" else {"online": method + "-dataset" * (memory == "dataset")}
 
 
 def recalibrated(cfg: DictConfig, spec, out_dir: Path) -> tuple:

@@ -32,7 +32,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from calibration.planning.aci import AdaptiveConformal
+from calibration.planning.aci import online_calibrator
 from calibration.planning.config import PlannerConfig, SimConfig
 from calibration.planning.geometry import closest_approach, rollout, segment_point_distance
 from calibration.planning.mpc import MPC
@@ -219,9 +219,11 @@ def simulate(
     sim_cfg: SimConfig,
     pair: str = "custom",
     heading: float | None = None,
+    replay: np.ndarray | None = None,
 ) -> Episode:
     """Run one episode from ``start [2]`` to ``goal [2]`` through ``scenario``, starting with
-    ``heading`` (rad; default: facing the goal)."""
+    ``heading`` (rad; default: facing the goal); ``replay``: the online calibrator's levels
+    per step from a pass over the dataset (``memory.py``)."""
     start, goal = np.asarray(start, np.float64), np.asarray(goal, np.float64)
     H = planner_cfg.horizon
     present = ~np.isnan(scenario.positions[scenario.history :, :, 0])
@@ -238,8 +240,7 @@ def simulate(
     path, step_ms, step_min, plans = [start.copy()], [], [], []
     at_goal = np.linalg.norm(start - goal) < sim_cfg.goal_tolerance
     outcome = "success" if at_goal else "timeout"
-    gamma = sim_cfg.aci_gamma if sim_cfg.calibration == "aci" else 0.0
-    online = AdaptiveConformal(planner_cfg.p_col, gamma, H)
+    online = online_calibrator(planner_cfg, sim_cfg, replay)
     history = {"path": path, "heading": [heading], "feasible": []}
     history["goal_distance"] = [float(np.linalg.norm(start - goal))]
     window, limit = sim_cfg.freeze_steps(planner_cfg.dt), step_limit(scenario, planner_cfg, sim_cfg)
