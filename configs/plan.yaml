@@ -17,6 +17,8 @@ constant_velocity:
   growth: 0.05            # σ growth per step (m)
 out_dir: null             # default runs/plan/<checkpoint run or predictor>-<dataset>-<protocol>
 max_scenarios: null       # plan only the first few scenarios
+episode: null             # <scenario>:<pair> (e.g. hotel/003:bottom_top): that one episode, every
+figure_step: null         #   step in steps.csv, a figure with the regions at this step (default: last)
 recalibration: null       # scale | scale_per_step | isotonic | conformal (with ckpt=): post-hoc
 fit_split: null           #   scales fitted on the checkpoint's val split; in that side run
 scene_file: null          # a user's four-column tracks file: one episode from start to goal

@@ -240,6 +240,8 @@ def plan(cfg: DictConfig) -> dict[str, float]:
     dataset = cfg.data.name
     params = OmegaConf.to_container(cfg.constant_velocity, resolve=True)
     spec, cut = predictor_spec(cfg.predictor, cfg.ckpt, params, cfg.split)
+    if cfg.get("episode"):
+        return plan_episode(cfg, spec, cut)
     name = Path(cfg.ckpt).parent.name if cfg.ckpt else cfg.predictor
     protocol = from_node(cfg.planning)[1].protocol
     default_dir = Path(cfg.paths.runs_dir) / "plan" / f"{name}-{dataset}-{protocol}"
@@ -262,6 +264,59 @@ def plan(cfg: DictConfig) -> dict[str, float]:
         print(f"{key:>36s}  {value: .4f}")
     print(f"wrote {out_dir / 'episodes.csv'} (protocol {protocol}); logged to run {run_id}")
     return summary
+
+
+def find_episode(scenarios: list, name: str) -> tuple:
+    """``(scenario, pair)`` of ``episode=<scenario>:<pair>`` (e.g. ``hotel/003:bottom_top``),
+    or one error naming the episodes there are."""
+    from calibration.planning.scenarios import PAIRS
+
+    scenario_name, _, pair = str(name).rpartition(":")
+    found = [s for s in scenarios if s.name == scenario_name]
+    if not found or pair not in PAIRS:
+        names = [s.name for s in scenarios]
+        shown = ", ".join(names[:3]) + (f", ... {names[-1]}" if len(names) > 3 else "")
+        raise ValueError(
+            f"episode={name} does not exist; episodes are <scenario>:<pair> with scenario one "
+            f"of the {len(names)} {shown} and pair one of {', '.join(PAIRS)}."
+        )
+    return found[0], pair
+
+
+def plan_episode(cfg: DictConfig, spec, cut) -> dict:
+    """One episode of a dataset (``episode=<scenario>:<pair>``), every step recorded: its row
+    (``episodes.csv``), its steps (``steps.csv``) and a figure (``episode.png`` / ``.pdf``):
+    the robot's path, the pedestrians' tracks, the regions predicted at ``figure_step`` (default
+    the last step) and where and why it ended."""
+    import pandas as pd
+
+    from calibration.planning.plots import plot_rollout
+    from calibration.planning.runner import configured_scenarios, run_scenarios
+    from calibration.planning.scenarios import start_goal
+    from calibration.planning.simulator import ARTEFACT_COLUMNS, Episode
+
+    planner_cfg, sim_cfg = from_node(cfg.planning)
+    scenarios = configured_scenarios(cfg.data.name, cfg.paths.data_dir, cut, planner_cfg, sim_cfg)
+    scenario, pair = find_episode(scenarios, cfg.episode)
+    row = run_scenarios(
+        [scenario], spec, planner_cfg, sim_cfg, 1, [pair], False, True, record_steps=True
+    ).iloc[0]
+    episode = Episode(**{k: row[k] for k in Episode.__dataclass_fields__})
+    stem = f"{scenario.name}:{pair}".replace("/", "-").replace(":", "_")
+    out_dir = Path(cfg.out_dir or Path(cfg.paths.runs_dir) / "plan" / "episodes" / stem)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    step = episode.steps - 1 if cfg.get("figure_step") is None else int(cfg.figure_step)
+    if not 0 <= step < max(episode.steps, 1):
+        raise ValueError(f"figure_step={step}: the episode ran steps 0..{episode.steps - 1}.")
+    start, goal = start_goal(scenario.rect, pair)
+    plot_rollout(scenario, episode, start, goal, out_dir / "episode", at_steps=[step])
+    frame = pd.DataFrame([row]).drop(columns=list(ARTEFACT_COLUMNS))
+    frame.insert(0, "dataset", cfg.data.name)
+    write_episodes(frame, out_dir)
+    write_table(step_table(pd.DataFrame([row]), cfg.data.name), out_dir / "steps.csv")
+    ending = episode.outcome + (f" ({episode.timeout_cause})" if episode.timeout_cause else "")
+    print(f"{scenario.name}:{pair}: {ending} after {episode.steps} steps; wrote {out_dir}")
+    return json_safe({k: row[k] for k in frame.columns if k in row})
 
 
 def plan_own_scene(cfg: DictConfig) -> dict:
