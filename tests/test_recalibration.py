@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from calibration.core.gaussian import Gaussian2D
 from calibration.forecasting.posthoc import (
@@ -306,6 +307,15 @@ def test_study_adds_the_post_hoc_rows_once(tmp_path, tracking_uri, data_dir):
     found = load_runs(tracking_uri, "calibration", dict(cfg.profile), net)
     rows = dict(zip(found.runs["loss"], found.runs["run_id"], strict=True))
     assert rows == {"nll": cell, "nll+scale": side.info.run_id}
+    # Another freeze rule: the cell and its row are planned again, nothing is trained again.
+    trained = Path(cell_run.data.tags["ckpt_best"]).stat().st_mtime_ns
+    assert {cell_run.data.tags[f"{p}_freeze"] for p in ("plan", "plan_strict")} == {"motion/2s"}
+    OmegaConf.update(cfg, "planning.sim.freeze", "none")
+    assert run_cell(cfg) == cell
+    assert len(client.search_runs([side.info.experiment_id])) == 2
+    assert Path(cell_run.data.tags["ckpt_best"]).stat().st_mtime_ns == trained
+    for run in (client.get_run(cell), client.get_run(side.info.run_id)):
+        assert {run.data.tags[f"{p}_freeze"] for p in ("plan", "plan_strict")} == {"none/2s"}
 
 
 def test_a_split_without_validation_windows_names_the_fix(data_dir):

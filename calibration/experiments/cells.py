@@ -145,9 +145,17 @@ def diverged(run) -> bool:
     return run.data.tags.get("failure", "").startswith("diverged")
 
 
-def planned(run, protocol: str) -> bool:
-    """Whether ``run`` was planned under ``protocol`` (the tag is written last)."""
-    return run.data.tags.get(f"{metric_prefix(protocol)}_protocol") == protocol
+def planned(run, protocol: str, cfg: DictConfig) -> bool:
+    """Whether ``run`` was planned under ``protocol`` (the tag is written last) and under the
+    freeze rule of ``cfg.planning`` (a run planned under another is planned again, never
+    trained again; one from before the tag was planned under ``LEGACY_FREEZE``)."""
+    from calibration.planning.config import LEGACY_FREEZE, freeze_label, from_node
+
+    tags, prefix = run.data.tags, metric_prefix(protocol)
+    rule = freeze_label(from_node(cfg.planning)[1])
+    return tags.get(f"{prefix}_protocol") == protocol and (
+        tags.get(f"{prefix}_freeze", LEGACY_FREEZE) == rule
+    )
 
 
 def cell_protocols(cfg: DictConfig) -> list[str]:
@@ -162,7 +170,7 @@ def finished(cfg: DictConfig, run) -> bool:
         run.info.status == "FINISHED"
         and run.data.tags.get("cell_complete") == "true"
         and not stale(run)
-        and all(planned(run, p) for p in cell_protocols(cfg))
+        and all(planned(run, p, cfg) for p in cell_protocols(cfg))
     )
 
 
@@ -246,7 +254,7 @@ def run_cell(cfg: DictConfig) -> str:
         evaluate(evaluation_config(cfg, tags["ckpt_best"]))
     current = client.get_run(run_id)
     for protocol in cell_protocols(cfg):
-        if rescore or not planned(current, protocol):
+        if rescore or not planned(current, protocol, cfg):
             from calibration.planning.closed_loop import plan_checkpoint
 
             plan_checkpoint(cfg, tags["ckpt_best"], cfg.data.name, protocol)
@@ -309,7 +317,8 @@ def pending_rows(cfg: DictConfig, ckpt: str) -> list[tuple[str, str, dict, str |
     of ``study.online`` (planned cells of ``study.online_losses``) and the ensemble of
     ``study.ensemble``'s seeds (planned cells, the lowest finished seed's: :func:`ensemble_members`)
     whose side run of ``ckpt``'s run (``tracking.side_run``, which planning joins; ``side``,
-    its id or None) is not tagged ``cell_complete``."""
+    its id or None) is not tagged ``cell_complete``, or was planned under another freeze rule
+    (:func:`planned`)."""
     import mlflow
 
     from calibration.core.tracking import find_side_run
@@ -340,7 +349,10 @@ def pending_rows(cfg: DictConfig, ckpt: str) -> list[tuple[str, str, dict, str |
         else:
             differs = {kind: method}
         side = find_side_run(uri, tracking["run_id"], differs)
-        if side is None or client.get_run(side).data.tags.get("cell_complete") != "true":
+        row = f"{loss}+{method if kind != 'ensemble' else kind}"
+        protocols = row_protocols(cfg, row) if cfg.study.plan else []
+        done = side is not None and client.get_run(side).data.tags.get("cell_complete") == "true"
+        if not (done and all(planned(client.get_run(side), p, cfg) for p in protocols)):
             pending.append((kind, method, differs, side))
     return pending
 
@@ -452,6 +464,6 @@ def ensemble_row(cfg: DictConfig, uri: str, run_id: str, differs: dict) -> str:
             metrics = {keys.get(name, f"test/{name}"): value for name, value in scored}
             log_to_run(uri, side, metrics, tags=tags)
     for protocol in row_protocols(cfg, f"{cfg.loss.name}+ensemble"):
-        if not planned(client.get_run(side), protocol):  # an interrupted row resumes
+        if not planned(client.get_run(side), protocol, cfg):  # an interrupted row resumes
             plan_ensemble(cfg, ckpts, differs, cfg.data.name, protocol)
     return side

@@ -13,7 +13,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from calibration.core.tracking import joined_side_run, log_to_run, new_run, prepare_tracking_uri
-from calibration.planning.config import from_node, metric_prefix
+from calibration.planning.config import freeze_label, from_node, metric_prefix
 
 
 def scenario_cut(split: str, cut: float | None) -> float | None:
@@ -132,15 +132,17 @@ def step_table(episodes, dataset: str):
 
 def record(summary: dict[str, float], out_dir: Path, tracking_uri: str, run_id: str) -> None:
     """Log the summary to ``run_id``, the folder's files under the protocol's prefix, then the
-    tags ``<prefix>_dir`` and ``<prefix>_protocol`` (last: it marks the planning complete)."""
+    tags ``<prefix>_dir``, ``<prefix>_freeze`` (the freeze rule) and ``<prefix>_protocol``
+    (last: it marks the planning complete)."""
     import mlflow
 
-    protocol = json.loads((out_dir / "planning.json").read_text())["sim"]["protocol"]
-    prefix = metric_prefix(protocol)
+    sim = json.loads((out_dir / "planning.json").read_text())["sim"]
+    protocol, prefix = sim["protocol"], metric_prefix(sim["protocol"])
     log_to_run(tracking_uri, run_id, summary)
     client = mlflow.MlflowClient(tracking_uri=prepare_tracking_uri(tracking_uri))
     client.log_artifacts(run_id, str(out_dir), artifact_path=prefix)
-    tags = {f"{prefix}_dir": str(out_dir.resolve()), f"{prefix}_protocol": protocol}
+    tags = {f"{prefix}_dir": str(out_dir.resolve()), f"{prefix}_freeze": freeze_label(sim)}
+    tags[f"{prefix}_protocol"] = protocol
     log_to_run(tracking_uri, run_id, {}, tags=tags)
 
 

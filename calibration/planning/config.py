@@ -34,6 +34,20 @@ ONLINE_CALIBRATIONS = ("none", "aci", "aci_horizon", "quantile")
 ACI_MEMORY = ("episode", "dataset")
 
 
+#: The freeze rule of runs planned before ``planning.sim.freeze`` existed (5 steps of 0.4 s).
+LEGACY_FREEZE = "motion/2s"
+
+
+def freeze_label(sim: SimConfig | dict) -> str:
+    """``<rule>/<window>s``: the freeze rule a run was planned under (tag ``<prefix>_freeze``);
+    a ``planning.json`` ``sim`` dict from before the option gives :data:`LEGACY_FREEZE`."""
+    if isinstance(sim, dict):
+        if "freeze" not in sim:
+            return LEGACY_FREEZE
+        return f"{sim['freeze']}/{float(sim['freeze_window_s']):g}s"
+    return f"{sim.freeze}/{sim.freeze_window_s:g}s"
+
+
 def metric_prefix(protocol: str) -> str:
     """MLflow key prefix of a protocol's metrics: ``plan`` (paper, Table III), ``plan_strict``."""
     return "plan" if protocol == "paper" else f"plan_{protocol}"

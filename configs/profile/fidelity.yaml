@@ -11,6 +11,10 @@ profile:
   limit_val_batches: 1.0
   epoch_scale: []           # every cell at the model's own epochs
   plan_max_scenarios: null  # every scenario
+planning:                   # not part of the cell: the record's episodes were planned under the
+  sim:                      # freeze rule before the standstill default (docs/planning.md); a
+    freeze: motion          # cell planned under another rule is planned again, not retrained,
+    freeze_window_s: 2.0    # so dropping these two lines re-plans the record from its checkpoints
 divergence:                 # not part of the cell: it judges a run, it does not change it
   max_ade_ratio: 10.0       # a bad seed is data here (VLSTM NLL ETH reaches ~4 m ADE)
 report:                     # what the report covers (configs/report.yaml)
