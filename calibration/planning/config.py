@@ -131,8 +131,8 @@ class SimConfig:
     max_time_s: float = 30.0  # an episode never runs longer (both protocols)
     goal_tolerance: float = 0.3
     intrusion_radius: float = 0.6
-    freeze: str = "motion"  # FREEZE_RULES: motion | standstill | progress | infeasible | none
-    freeze_window_s: float = 2.0  # the freeze rule looks back this long (s)
+    freeze: str = "standstill"  # FREEZE_RULES (docs/planning.md: why standstill over 5 s)
+    freeze_window_s: float = 5.0  # the freeze rule looks back this long (s; whole steps)
     freeze_distance: float = 0.1  # motion / standstill / progress: less in the window (m)
     freeze_turn: float = 0.1  # standstill: and turned less than this in the window (rad)
     obs_len: int = OBS_LEN

@@ -17,19 +17,15 @@ CV = ConstantVelocityPredictor()
 
 def test_turning_on_the_spot_is_not_a_freeze_under_standstill():
     """Facing 90° away from a goal 1.5 m off, the paper's robot (|ω| ≤ 0.2 rad/s) turns on
-    the spot for about 8 s before it drives: today's motion rule called that frozen."""
+    the spot for about 3 s before it drives: the former default (motion, 2 s) called that
+    frozen, the default does not."""
     start, goal = np.zeros(2), np.array([1.5, 0.0])
+    rules = {"motion": SimConfig(freeze="motion", freeze_window_s=2.0), "standstill": SimConfig()}
     runs = {
         rule: simulate(
-            empty_scenario(80),
-            start,
-            goal,
-            CV,
-            PlannerConfig(),
-            SimConfig(freeze=rule),
-            heading=math.pi / 2,
+            empty_scenario(80), start, goal, CV, PlannerConfig(), sim, heading=math.pi / 2
         )
-        for rule in ("motion", "standstill")
+        for rule, sim in rules.items()
     }
     assert runs["motion"].outcome == "timeout" and runs["motion"].timeout_cause == "frozen"
     turning = runs["standstill"]
@@ -44,11 +40,10 @@ def test_a_robot_boxed_in_by_standing_pedestrians_is_frozen():
     ring = np.stack([1.3 * np.cos(angles), 1.3 * np.sin(angles)], axis=1)
     scenario = scenario_of(np.repeat(ring[None], 80, axis=0))
     goal = np.array([5.0, 0.0])
-    episode = simulate(
-        scenario, np.zeros(2), goal, CV, PlannerConfig(), SimConfig(freeze="standstill")
-    )
+    episode = simulate(scenario, np.zeros(2), goal, CV, PlannerConfig(), SimConfig())
+    assert SimConfig().freeze == "standstill"
     assert episode.outcome == "timeout" and episode.timeout_cause == "frozen" and episode.frozen
-    assert episode.nav_time_s < 5.0  # caught within a few seconds of standing still
+    assert episode.nav_time_s < 8.0  # caught within the window of standing still
     unfrozen = simulate(scenario, np.zeros(2), goal, CV, PlannerConfig(), SimConfig(freeze="none"))
     assert unfrozen.timeout_cause == "time_limit" and unfrozen.nav_time_s == pytest.approx(30.0)
 
@@ -79,7 +74,7 @@ def _history(path, heading, feasible):
     ],
 )
 def test_each_freeze_rule_reads_its_window(rule, path, heading, feasible, fires):
-    sim = SimConfig(freeze=rule)
+    sim = SimConfig(freeze=rule, freeze_window_s=2.0)  # 5 steps of 0.4 s
     assert frozen(rule, _history(path, heading, feasible), sim.freeze_steps(0.4), sim) is fires
 
 
