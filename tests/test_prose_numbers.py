@@ -1,0 +1,357 @@
+"""Numbers that README.md and docs/ quote from the fidelity record, checked against the report's
+tables (``reports/fidelity/tables/*.csv``, which ``tests/test_committed_fidelity.py`` checks
+against ``results/fidelity/``): a quote that drifts from its table fails here.
+
+Each :class:`Quote` is a piece of prose with ``{}`` where a number stands and the values those
+numbers round: a number is checked to the digits it is quoted with (``0.71`` against 0.7096
+passes, ``0.61`` fails), its sign included (``−`` or ``+``). The prose is read with its line
+breaks as spaces, and each quote must occur exactly once: rewording it fails here too, so a
+regeneration that moves a number updates the prose and this list together."""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+TABLES = ROOT / "reports" / "fidelity" / "tables"
+NUMBER = r"([−+-]?\d+(?:\.\d+)?)"
+PAPER_LOSSES = ("nll", "cdf", "mhd")
+
+
+@cache
+def table(name: str) -> pd.DataFrame:
+    return pd.read_csv(TABLES / f"{name}.csv", comment="#")
+
+
+def cell(dataset: str, arch: str, loss: str, metric: str) -> pd.Series:
+    """A row of ``noise_cells.csv`` (in distribution)."""
+    t = table("noise_cells")
+    found = t[
+        (t["setting"] == "in_distribution")
+        & (t["dataset"] == dataset)
+        & (t["architecture"] == arch)
+        & (t["loss"] == loss)
+        & (t["metric"] == metric)
+    ]
+    assert len(found) == 1, (dataset, arch, loss, metric)
+    return found.iloc[0]
+
+
+def paired_row(claim: str, comparison: str) -> pd.Series:
+    """A row of ``noise_tests.csv``."""
+    t = table("noise_tests")
+    found = t[(t["claim"] == claim) & (t["comparison"] == comparison)]
+    assert len(found) == 1, (claim, comparison)
+    return found.iloc[0]
+
+
+def interval(claim: str, comparison: str) -> tuple[float, float, float]:
+    row = paired_row(claim, comparison)
+    return row["mean_difference"], row["ci_low"], row["ci_high"]
+
+
+def paper_pairs() -> pd.DataFrame:
+    """The (cell, metric) pairs of the README's headline table: ADE and mean |ΔESV| of the
+    paper's cells."""
+    t = table("noise_cells")
+    return t[t["metric"].isin(["ADE", "mean_abs_dESV"]) & t["paper"].notna()]
+
+
+def walls(paper_only: bool = False) -> pd.Series:
+    """``noise_wall.csv``'s cell wall times [s]; ``paper_only``: the paper's losses."""
+    t = table("noise_wall")
+    return (t[t["loss"].isin(PAPER_LOSSES)] if paper_only else t)["cell_wall_s"]
+
+
+def level_grid() -> tuple[float, ...]:
+    """The level grid's four intervals (VLSTM, SLSTM, Social-STGCNN, DSTIGCN), then the range
+    of their sign tests' p."""
+    rows = [
+        interval("level grid", f"{a}: mean |ΔESV|: {b}* (level grid) − {b}*") for a, b in ARCH_NAMES
+    ]
+    p = table("noise_tests").query("claim == 'level grid'")["p_sign"]
+    return (*(x for row in rows for x in row), p.min(), p.max())
+
+
+def vlstm_cdf_hotel_seeds() -> tuple[float, ...]:
+    """Mean |ΔESV| of VLSTM CDF HOTEL seeds 0, 1, 2 (best checkpoint), then their range."""
+    t = table("readings")
+    rows = t[
+        (t["reading"] == "epoch")
+        & (t["variant"] == "best")
+        & (t["architecture"] == "vlstm")
+        & (t["loss"] == "cdf")
+        & (t["dataset"] == "hotel")
+    ].set_index("seed")["mean_abs_desv"]
+    seeds = [rows[s] for s in (0, 1, 2)]
+    return (*seeds, max(seeds) - min(seeds))
+
+
+def loop_units() -> tuple[float, ...]:
+    """The fewest and most units of the loop coverage's rows."""
+    units = table("noise_tests").query("comparison.str.contains('loop coverage')")["units"]
+    return units.min(), units.max()
+
+
+ARCH_NAMES = [
+    ("vlstm", "VLSTM"),
+    ("slstm", "SLSTM"),
+    ("social_stgcnn", "Social-STGCNN"),
+    ("dstigcn", "DSTIGCN"),
+]
+LABELS = {name: arch for arch, name in ARCH_NAMES}
+
+
+@dataclass(frozen=True)
+class Quote:
+    file: str
+    text: str  # prose with {} for each number
+    values: Callable[[], tuple[float, ...]]
+
+    def pattern(self) -> re.Pattern:
+        parts = [re.escape(part) for part in " ".join(self.text.split()).split("{}")]
+        return re.compile(NUMBER.join(parts))
+
+
+def headline_row(dataset: str, label: str) -> Quote:
+    """A row of the README's headline table against ``noise_cells.csv``."""
+    arch, loss = LABELS[label.removesuffix("*").removesuffix("+MHD")], "nll"
+    loss = "cdf" if label.endswith("*") else "mhd" if label.endswith("+MHD") else loss
+
+    def values() -> tuple[float, ...]:
+        ade, desv = (cell(dataset.lower(), arch, loss, m) for m in ("ADE", "mean_abs_dESV"))
+        stats = ("mean", "std", "min", "max", "paper")
+        return (ade["n_seeds"], *(ade[s] for s in stats), *(desv[s] for s in stats))
+
+    spread = "{} ± {} [{}, {}] | {} |"
+    return Quote("README.md", f"| {dataset} | {label} | {{}} | {spread} {spread}", values)
+
+
+HEADLINE = [
+    headline_row(dataset, f"{name}{suffix}")
+    for dataset in ("ETH", "HOTEL")
+    for name, suffix in [
+        ("VLSTM", "*"),
+        ("VLSTM", ""),
+        ("SLSTM", "*"),
+        ("SLSTM", "+MHD"),
+        ("SLSTM", ""),
+        ("Social-STGCNN", "*"),
+        ("Social-STGCNN", ""),
+        ("DSTIGCN", "*"),
+        ("DSTIGCN", ""),
+    ]
+]
+
+
+def pair_counts() -> tuple[float, ...]:
+    pairs = paper_pairs()
+    n = len(pairs)
+    counts = (pairs[c].sum() for c in ("spread_exceeds_tolerance", "agrees", "within_tolerance"))
+    exceeds, agrees, within = counts
+    return exceeds, n, agrees, n, within, n
+
+
+QUOTES = [
+    *HEADLINE,
+    # compute (noise_wall.csv)
+    Quote(
+        "README.md",
+        "The {} planned cells took {} job-hours",
+        lambda: (len(walls()), walls().sum() / 3600),
+    ),
+    Quote(
+        "docs/fidelity.md",
+        "The {} planned cells took {} job-hours here, a cell {} min median",
+        lambda: (len(walls()), walls().sum() / 3600, walls().median() / 60),
+    ),
+    Quote(
+        "docs/fidelity.md",
+        "A paper cell took {} min (median; {}–{} min) and the {} paper cells {} job-hours",
+        lambda: (
+            walls(True).median() / 60,
+            walls(True).min() / 60,
+            walls(True).max() / 60,
+            len(walls(True)),
+            walls(True).sum() / 3600,
+        ),
+    ),
+    Quote(
+        "docs/fidelity.md",
+        "seed of the paper's 18 cells is about {} minutes of wall time on two jobs",
+        lambda: (walls(True).sum() / 60 / 6 / 2,),
+    ),
+    # the (cell, metric) pairs against the paper (noise_cells.csv)
+    Quote(
+        "README.md",
+        "in {} of the {} (cell, metric) pairs above the std over seeds alone exceeds the paper's "
+        "tolerance (ADE ±15 %, mean |ΔESV| ±0.03); the paper's number lies within our mean ± 2 "
+        "std in {} of {}, our mean within its tolerance in only {} of {}",
+        pair_counts,
+    ),
+    # C1 and C3 (noise_tests.csv)
+    Quote(
+        "README.md",
+        "SLSTM {} [95 % CI {}, {}] (on ETH",
+        lambda: interval("C1", "slstm: mean |ΔESV|: SLSTM* − SLSTM"),
+    ),
+    Quote(
+        "README.md",
+        "VLSTM {} [{}, {}], DSTIGCN {} [{}, {}] and Social-STGCNN {} [{}, {}], all *inconclusive*",
+        lambda: (
+            *interval("C1", "vlstm: mean |ΔESV|: VLSTM* − VLSTM"),
+            *interval("C1", "dstigcn: mean |ΔESV|: DSTIGCN* − DSTIGCN"),
+            *interval("C1", "social_stgcnn: mean |ΔESV|: Social-STGCNN* − Social-STGCNN"),
+        ),
+    ),
+    Quote(
+        "README.md",
+        "ΔESV₁ of SLSTM+MHD minus SLSTM* {} [{}, {}], {} of {} units",
+        lambda: (
+            *interval("C3", "slstm: ΔESV1: SLSTM+MHD − SLSTM*"),
+            paired_row("C3", "slstm: ΔESV1: SLSTM+MHD − SLSTM*")["as_claimed"],
+            paired_row("C3", "slstm: ΔESV1: SLSTM+MHD − SLSTM*")["units"],
+        ),
+    ),
+    # the level grid (noise_tests.csv): README, docs/fidelity.md
+    Quote(
+        "README.md",
+        "|ΔESV| is {} [{}, {}] (VLSTM), {} [{}, {}] (SLSTM), {} [{}, {}] (Social-STGCNN) and "
+        "{} [{}, {}] (DSTIGCN), every one *inconclusive* (sign tests' p {} to {})",
+        level_grid,
+    ),
+    Quote(
+        "docs/fidelity.md",
+        "|ΔESV| is {} [{}, {}] (VLSTM*), {} [{}, {}] (SLSTM*), {} [{}, {}] (Social-STGCNN*) and "
+        "{} [{}, {}] (DSTIGCN*): inconclusive for all four (units lower under `cdf_level`: 7, 5, "
+        "3 and 7 of 12; sign tests' p {} to {})",
+        level_grid,
+    ),
+    # one seed is an anecdote (readings.csv)
+    Quote(
+        "docs/fidelity.md",
+        "seeds 0 / 1 / 2 of VLSTM CDF gave mean |ΔESV| {} / {} / {} (`tables/readings.csv`, "
+        "rows `epoch` `best`), a range of {}",
+        vlstm_cdf_hotel_seeds,
+    ),
+    # the loop coverage's units (noise_tests.csv; why: test_the_loop_coverage_units_...)
+    Quote(
+        "docs/fidelity.md",
+        "The loop coverage's rows have {}–{} units: the {} seed-0 paper cells",
+        lambda: (*loop_units(), len(cells_without_region_coverage())),
+    ),
+    # ETH's speeds (noise_speeds.csv)
+    Quote(
+        "docs/conformal.md",
+        "the training part's pedestrians walk {} m per frame on average, the test part's {} m",
+        lambda: tuple(
+            table("noise_speeds").set_index(["dataset", "part"]).loc[("eth", part), "mean_m"]
+            for part in ("train", "test")
+        ),
+    ),
+]
+
+
+def normalised(path: str) -> str:
+    return " ".join((ROOT / path).read_text(encoding="utf-8").split())
+
+
+def as_quoted(value: float, quoted: str) -> str:
+    """``value`` written as ``quoted`` is: its digits after the point, its sign's glyph."""
+    digits = len(quoted.split(".")[1]) if "." in quoted else 0
+    text = f"{value:.{digits}f}"
+    if quoted.startswith("−"):
+        text = text.replace("-", "−", 1)
+    if quoted.startswith("+") and not text.startswith("-"):
+        text = "+" + text
+    return text
+
+
+def mismatch(quote: Quote, text: str) -> str | None:
+    """Why ``text`` (whitespace normalised) does not quote ``quote``'s numbers, or None."""
+    found = quote.pattern().findall(text)
+    if len(found) != 1:
+        return f"{quote.file}: the quote {quote.text!r} occurs {len(found)} times"
+    quoted = found[0] if isinstance(found[0], tuple) else (found[0],)
+    values = quote.values()
+    assert len(values) == len(quoted), quote.text
+    expected = tuple(as_quoted(v, q) for v, q in zip(values, quoted, strict=True))
+    if quoted != expected:
+        return f"{quote.file}: {quote.text!r} quotes {quoted}, its tables give {expected}"
+    return None
+
+
+@pytest.mark.skipif(not TABLES.is_dir(), reason="no committed fidelity report")
+@pytest.mark.parametrize("quote", QUOTES, ids=lambda q: f"{q.file}: {q.text[:48]}")
+def test_a_quoted_number_is_its_tables(quote):
+    assert mismatch(quote, normalised(quote.file)) is None
+
+
+def test_every_row_of_the_readme_headline_table_is_checked():
+    rows = re.findall(r"^\| (?:ETH|HOTEL) \|.*$", (ROOT / "README.md").read_text(), re.MULTILINE)
+    assert len(rows) == len(HEADLINE) == len(paper_pairs()) // 2
+
+
+#: issue 30's drifted numbers, each put back into its quote (the fourth, README's "p ≥ 0.15",
+#: was an inequality the smallest p, 0.146, breaks; its quote now gives the range)
+DRIFTED = [
+    ("seeds 0 / 1 / 2 of VLSTM CDF gave mean |ΔESV|", ("0.110", "0.195", "0.054", "0.141")),
+    ("A paper cell took", ("3.2", "1.1", "29.6", "106", "8.2")),
+    ("the training part's pedestrians", ("0.12", "0.61")),
+]
+
+
+@pytest.mark.skipif(not TABLES.is_dir(), reason="no committed fidelity report")
+@pytest.mark.parametrize(("marker", "numbers"), DRIFTED, ids=[d[0][:24] for d in DRIFTED])
+def test_a_drifted_number_fails_its_check(marker, numbers):
+    (quote,) = [q for q in QUOTES if marker in q.text]
+    text = quote.text.format(*numbers)
+    assert "quotes" in (mismatch(quote, " ".join(text.split())) or "")
+    assert as_quoted(-0.011, "+0.011") == "-0.011"  # a sign flip is a drift too
+
+
+RECORD = ROOT / "results" / "fidelity"
+
+
+@cache
+def planned_cells() -> tuple[tuple[str, str, str, str, bool], ...]:
+    """(architecture, loss, seed, commit, whether its ``plan/episodes.csv`` has
+    ``region_coverage``) of every planned record (the unplanned ones have no episodes)."""
+    out = []
+    for path in sorted(RECORD.glob("*/record.json")):
+        record = json.loads(path.read_text())
+        episodes = path.parent / record["files_dir"] / "plan" / "episodes.csv"
+        if episodes.is_file():
+            arch, loss = path.parent.name.split("-")[:2]
+            seed = path.parent.name.split("-s")[-1].split("-")[0]
+            commit = record["provenance"]["git_commit"]
+            has = "region_coverage" in episodes.open().readline().split(",")
+            out.append((arch, loss, seed, commit, has))
+    return tuple(out)
+
+
+def cells_without_region_coverage() -> list[tuple[str, ...]]:
+    return [cell[:4] for cell in planned_cells() if not cell[4]]
+
+
+@pytest.mark.skipif(not RECORD.is_dir(), reason="no committed fidelity record")
+def test_the_loop_coverage_units_are_the_planned_cells_with_region_coverage():
+    """docs/fidelity.md's reason why the loop coverage's rows have fewer units: the seed-0
+    cells planned at c03854d have no ``region_coverage``; every other unit is there."""
+    lacking = cells_without_region_coverage()
+    assert {(seed, commit[:7]) for _, _, seed, commit in lacking} == {("0", "c03854d")}
+    rows = table("noise_tests").query("comparison.str.contains('loop coverage')")
+    assert len(rows) == 8
+    for row in rows.itertuples():
+        arch = row.comparison.split(":")[0]
+        loss = "cdf" if "*" in row.comparison else "nll"
+        covered = [c for c in planned_cells() if c[:2] == (arch, loss) and c[4]]
+        assert row.units == len(covered), row.comparison
