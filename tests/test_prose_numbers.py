@@ -58,6 +58,26 @@ def interval(claim: str, comparison: str) -> tuple[float, float, float]:
     return row["mean_difference"], row["ci_low"], row["ci_high"]
 
 
+def intervals(claim: str, *comparisons: str) -> Callable[[], tuple[float, ...]]:
+    """The mean difference and 95 % interval of each of a claim's comparisons, in order."""
+    return lambda: tuple(x for c in comparisons for x in interval(claim, c))
+
+
+def ends(claim: str, contains: str) -> tuple[float, float]:
+    """The smallest- and the largest-magnitude mean difference over the rows of ``claim``
+    whose comparison contains ``contains``, in that order."""
+    t = table("noise_tests")
+    rows = t[(t["claim"] == claim) & t["comparison"].str.contains(contains, regex=False)]
+    assert len(rows), (claim, contains)
+    return span(rows["mean_difference"])
+
+
+def span(values) -> tuple[float, float]:
+    """The smallest- and the largest-magnitude of ``values``."""
+    ordered = sorted(values, key=abs)
+    return ordered[0], ordered[-1]
+
+
 def paper_pairs() -> pd.DataFrame:
     """The (cell, metric) pairs of the README's headline table: ADE and mean |ΔESV| of the
     paper's cells."""
@@ -123,8 +143,8 @@ class Quote:
 
 def headline_row(dataset: str, label: str) -> Quote:
     """A row of the README's headline table against ``noise_cells.csv``."""
-    arch, loss = LABELS[label.removesuffix("*").removesuffix("+MHD")], "nll"
-    loss = "cdf" if label.endswith("*") else "mhd" if label.endswith("+MHD") else loss
+    arch = LABELS[label.removesuffix("*").removesuffix("+MHD")]
+    loss = "cdf" if label.endswith("*") else "mhd" if label.endswith("+MHD") else "nll"
 
     def values() -> tuple[float, ...]:
         ade, desv = (cell(dataset.lower(), arch, loss, m) for m in ("ADE", "mean_abs_dESV"))
@@ -153,11 +173,11 @@ HEADLINE = [
 
 
 def pair_counts() -> tuple[float, ...]:
+    """Of the headline pairs: how many the seeds' spread exceeds, agree, lie within tolerance;
+    each followed by the number of pairs."""
     pairs = paper_pairs()
-    n = len(pairs)
-    counts = (pairs[c].sum() for c in ("spread_exceeds_tolerance", "agrees", "within_tolerance"))
-    exceeds, agrees, within = counts
-    return exceeds, n, agrees, n, within, n
+    columns = ("spread_exceeds_tolerance", "agrees", "within_tolerance")
+    return tuple(x for c in columns for x in (pairs[c].sum(), len(pairs)))
 
 
 QUOTES = [
@@ -219,6 +239,120 @@ QUOTES = [
             *interval("C3", "slstm: ΔESV1: SLSTM+MHD − SLSTM*"),
             paired_row("C3", "slstm: ΔESV1: SLSTM+MHD − SLSTM*")["as_claimed"],
             paired_row("C3", "slstm: ΔESV1: SLSTM+MHD − SLSTM*")["units"],
+        ),
+    ),
+    # claim 11, the ensemble, pooling, shift, space, the checkpoint rule (noise_tests.csv)
+    Quote(
+        "README.md",
+        "(mean |ΔESV| differences {} to {}, every interval spanning zero; DSTIGCN's SR lower, "
+        "{} [{}, {}])",
+        lambda: (
+            *ends("C11", "mean |ΔESV|"),
+            *interval("C11", "dstigcn: SR: DSTIGCN* − DSTIGCN + scaling"),
+        ),
+    ),
+    Quote(
+        "README.md",
+        "falls against a single NLL seed for VLSTM ({} [{}, {}]), SLSTM ({} [{}, {}]) and DSTIGCN "
+        "({} [{}, {}]), not Social-STGCNN ({} [{}, {}]); against the CDF loss it is "
+        "significantly lower for none (SLSTM {} [{}, {}];",
+        intervals(
+            "ensemble",
+            *(f"{a}: mean |ΔESV|: {b} ensemble − {b}" for a, b in ARCH_NAMES[:2]),
+            "dstigcn: mean |ΔESV|: DSTIGCN ensemble − DSTIGCN",
+            "social_stgcnn: mean |ΔESV|: Social-STGCNN ensemble − Social-STGCNN",
+            "slstm: mean |ΔESV|: SLSTM ensemble − SLSTM*",
+        ),
+    ),
+    Quote(
+        "README.md",
+        "SR falls only for Social-STGCNN ({} [{}, {}] against NLL, {} [{}, {}] against CDF); it "
+        "rises against NLL for VLSTM ({} [{}, {}]) and against the CDF loss for DSTIGCN "
+        "({} [{}, {}])",
+        intervals(
+            "ensemble",
+            "social_stgcnn: SR: Social-STGCNN ensemble − Social-STGCNN",
+            "social_stgcnn: SR: Social-STGCNN ensemble − Social-STGCNN*",
+            "vlstm: SR: VLSTM ensemble − VLSTM",
+            "dstigcn: SR: DSTIGCN ensemble − DSTIGCN*",
+        ),
+    ),
+    Quote(
+        "README.md",
+        "mean |ΔESV| on average for all four architectures ({} to {}), significantly for SLSTM* "
+        "({} [{}, {}]) and DSTIGCN* ({} [{}, {}]), but raises ADE for all four on average, "
+        "significantly for DSTIGCN* ({} m [{}, {}], {} of {} units)",
+        lambda: (
+            *ends("pooling", "mean |ΔESV|"),
+            *interval("pooling", "mean |ΔESV|: SLSTM* pooling scene − batch"),
+            *interval("pooling", "mean |ΔESV|: DSTIGCN* pooling scene − batch"),
+            *interval("pooling", "ADE: DSTIGCN* pooling scene − batch"),
+            paired_row("pooling", "ADE: DSTIGCN* pooling scene − batch")["opposite"],
+            paired_row("pooling", "ADE: DSTIGCN* pooling scene − batch")["units"],
+        ),
+    ),
+    Quote(
+        "README.md",
+        "(|coverage − 0.8| {} to {}; VLSTM {}, inconclusive), but not closer than NLL + scaling "
+        "(farther for VLSTM {} [{}, {}] and SLSTM {})",
+        lambda: (
+            *span(
+                interval("shift", f"{a}: test coverage gap: {b} + conformal − {b}")[0]
+                for a, b in ARCH_NAMES[1:]
+            ),
+            interval("shift", "vlstm: test coverage gap: VLSTM + conformal − VLSTM")[0],
+            *interval("shift", "vlstm: test coverage gap: VLSTM + conformal − VLSTM + scaling"),
+            interval("shift", "slstm: test coverage gap: SLSTM + conformal − SLSTM + scaling")[0],
+        ),
+    ),
+    Quote(
+        "README.md",
+        "narrows the loop's coverage gap for all eight rows ({} to {}, every unit as claimed)",
+        lambda: ends("shift", "loop coverage gap"),
+    ),
+    Quote(
+        "README.md",
+        "it costs SR for the CDF-trained models ({} to {}, *contradicts* for all four)",
+        lambda: span(interval("shift", f"{a}: SR: {b}* + ACI − {b}*")[0] for a, b in ARCH_NAMES),
+    ),
+    Quote(
+        "README.md",
+        "(Social-STGCNN's falls most, {} [{}, {}]). Against scaling, conformal's SR is higher for "
+        "Social-STGCNN ({} [{}, {}]) and no different for the others (SLSTM {} [{}, {}])",
+        intervals(
+            "shift",
+            "social_stgcnn: SR: Social-STGCNN + ACI − Social-STGCNN",
+            "social_stgcnn: SR: Social-STGCNN + conformal − Social-STGCNN + scaling",
+            "slstm: SR: SLSTM + conformal − SLSTM + scaling",
+        ),
+    ),
+    Quote(
+        "README.md",
+        "mean |ΔESV| on ETH falls for SLSTM ({} [{}, {}]) and DSTIGCN ({} [{}, {}]) but not for "
+        "VLSTM ({} [{}, {}];",
+        intervals(
+            "space",
+            *(
+                f"mean |ΔESV|: {b} space position − displacement on ETH"
+                for b in ("SLSTM", "DSTIGCN", "VLSTM")
+            ),
+        ),
+    ),
+    Quote(
+        "docs/fidelity.md",
+        "the last epoch calibrates worse for SLSTM (mean |ΔESV| {} [{}, {}]), SLSTM* "
+        "({} [{}, {}]), Social-STGCNN ({} [{}, {}]) and Social-STGCNN* ({} [{}, {}]), no better "
+        "for the others; "
+        "it predicts significantly better for none (DSTIGCN's ADE falls most, {} [{}, {}]; "
+        "DSTIGCN* {} [{}, {}])",
+        intervals(
+            "checkpoint",
+            *(
+                f"mean |ΔESV|: {b} epoch last − best"
+                for b in ("SLSTM", "SLSTM*", "Social-STGCNN", "Social-STGCNN*")
+            ),
+            "ADE: DSTIGCN epoch last − best",
+            "ADE: DSTIGCN* epoch last − best",
         ),
     ),
     # the level grid (noise_tests.csv): README, docs/fidelity.md
@@ -331,9 +465,9 @@ def planned_cells() -> tuple[tuple[str, str, str, str, bool], ...]:
         episodes = path.parent / record["files_dir"] / "plan" / "episodes.csv"
         if episodes.is_file():
             arch, loss = path.parent.name.split("-")[:2]
-            seed = path.parent.name.split("-s")[-1].split("-")[0]
+            seed = next(o for o in record["overrides"] if o.startswith("seed=")).split("=")[1]
             commit = record["provenance"]["git_commit"]
-            has = "region_coverage" in episodes.open().readline().split(",")
+            has = "region_coverage" in episodes.open().readline().rstrip().split(",")
             out.append((arch, loss, seed, commit, has))
     return tuple(out)
 
