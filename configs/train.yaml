@@ -5,8 +5,8 @@ defaults:
   - split: in_distribution
   - model: vlstm
   - loss: nll
-  - profile: quick
   - trainer: cpu
+  - profile: quick        # after trainer: a profile may pin trainer.* (fidelity: threads)
   - _self_
 
 seed: 0

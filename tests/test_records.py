@@ -74,7 +74,10 @@ def test_export_import_gives_the_same_report(
     assert len(records) == 2
     record = json.loads(records[1].read_text())  # vlstm-nll: training run + 3 side runs
     assert record["runs"][0]["run_id"] == ids[0] and len(record["runs"]) == 4
-    assert {"git_commit", "host", "torch", "device", "wall_s"} <= set(record["provenance"])
+    assert {"git_commit", "host", "torch", "device", "threads", "wall_s"} <= set(
+        record["provenance"]
+    )
+    assert record["provenance"]["threads"] == 1  # configs/study.yaml: one torch thread a job
     files = set(record["files"])
     assert {"best.ckpt", "eval/predictions.npz", "plan/episodes.csv"} <= files
     assert not any(f.endswith((".png", ".pdf")) or f == "last.ckpt" for f in files)

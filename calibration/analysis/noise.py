@@ -31,6 +31,7 @@ from calibration.analysis.choices import ADE_TOLERANCE, DESV_TOLERANCE
 from calibration.analysis.claim_stats import COMPARISONS, Comparison, differences
 from calibration.analysis.coverage import coverage_gaps
 from calibration.analysis.paired import bootstrap_interval, exact_sign_p
+from calibration.analysis.runs import CELL_TAGS
 from calibration.analysis.tables import ARCHS, DATASET_LABEL, DATASETS, IN_DIST, method_label
 from calibration.planning.predictors import moment_match
 
@@ -413,11 +414,15 @@ def _fmt(row: pd.Series, digits: int) -> str:
 
 
 def wall_times(runs: pd.DataFrame) -> pd.DataFrame:
-    """Per counted training run: its cell and wall time [s] (tag ``cell_wall_s``: training,
-    scoring, planning and side evaluations, over every try)."""
+    """Per counted training run: its cell, wall time [s] (tag ``cell_wall_s``: training,
+    scoring, planning and side evaluations, over every try) and torch's thread count as it
+    trained (tag ``torch_threads``; ``unknown`` for a run that did not tag it)."""
     cells = runs[runs["side_of"].isna()] if "side_of" in runs else runs
-    frame = cells[["arch", "loss", "dataset", "split", "seed", "cell_wall_s"]].copy()
-    frame["cell_wall_s"] = pd.to_numeric(frame["cell_wall_s"], errors="coerce")
+    frame = cells.reindex(columns=[*CELL_TAGS, "cell_wall_s", "torch_threads"])
+    frame = frame.assign(
+        cell_wall_s=pd.to_numeric(frame["cell_wall_s"], errors="coerce"),
+        torch_threads=frame["torch_threads"].fillna("unknown").astype(str),
+    )
     return frame.dropna(subset=["cell_wall_s"]).reset_index(drop=True)
 
 
@@ -434,11 +439,14 @@ def noise_markdown(
         return [*out, "No usable runs."]
     if walls is not None and len(walls):
         seconds = walls["cell_wall_s"]
+        threads = walls["torch_threads"].value_counts().sort_index()
         out += [
             f"Compute: {len(walls)} cells, {seconds.sum() / 3600:.1f} job-hours in all; a cell "
             f"took {seconds.median() / 60:.1f} min (median; {seconds.min() / 60:.1f}–"
-            f"{seconds.max() / 60:.1f}) of training, scoring, planning and side evaluations "
-            "(`tables/noise_wall.csv`, from each record's provenance).",
+            f"{seconds.max() / 60:.1f}) of training, scoring, planning and side evaluations; "
+            "torch threads as trained: "
+            + ", ".join(f"{t} in {n}" for t, n in threads.items())
+            + " (`tables/noise_wall.csv`, from each record's provenance).",
             "",
         ]
     main = spread[spread["metric"].isin(["ADE", "mean_abs_dESV"])]

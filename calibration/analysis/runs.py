@@ -53,6 +53,7 @@ TAGS = (
     "best_step",
     "record_of",
     "cell_wall_s",
+    "torch_threads",
 )
 EXCLUDED_COLUMNS = ["run_id", "run_name", "cell", "status", "reason"]
 

@@ -220,10 +220,16 @@ def log_to_run(
 
 
 def machine_tags(accelerator: str) -> dict[str, str]:
-    """The training run's provenance tags: host, torch version, device."""
+    """The training run's provenance tags: host, torch version, device and torch's CPU thread
+    count (``torch.get_num_threads()``: read as training starts, after ``trainer.threads``)."""
     import torch
 
     device = "cpu"
     if accelerator in ("gpu", "cuda", "auto") and torch.cuda.is_available():
         device = f"cuda ({torch.cuda.get_device_name(0)})"
-    return {"host": platform.node(), "torch_version": torch.__version__, "device": device}
+    return {
+        "host": platform.node(),
+        "torch_version": torch.__version__,
+        "device": device,
+        "torch_threads": str(torch.get_num_threads()),
+    }

@@ -3,8 +3,9 @@
 ``results/<profile>/<run name>-<cell key>/`` holds
 
 - ``record.json``: the cell's key and overrides, its provenance (commit, machine, torch,
-  device, wall time), the hash of every file, and its MLflow runs (the training run first,
-  then its side runs: recalibrations, side evaluations) with tags, params and status;
+  device, torch's thread count, wall time), the hash of every file, and its MLflow runs (the
+  training run first, then its side runs: recalibrations, side evaluations) with tags, params
+  and status;
 - ``files-<digest>/``: ``history.json.gz`` (every metric's history: step, timestamp, value)
   and the cell's files as they lie under its checkpoint folder (``best.ckpt`` without the
   optimiser state, ``eval/predictions.npz``, ``plan/episodes.csv``, the recalibration fits,
@@ -320,10 +321,12 @@ def _run_entry(run, files: Mapping[str, str], root: Path) -> dict:
 
 
 def provenance(run) -> dict:
-    """Commit, machine, torch version, device and wall time of a training run."""
+    """Commit, machine, torch version, device, torch's CPU thread count as training ran
+    (``threads``; null for a run that did not tag it) and wall time of a training run."""
     tags = run.data.tags
     out = {name: tags.get(tag, "unknown") for name, tag in PROVENANCE_TAGS.items()}
     out["git_commit"] = tags.get("git_commit", "unknown")
+    out["threads"] = int(tags["torch_threads"]) if tags.get("torch_threads") else None
     wall = tags.get("cell_wall_s")
     if wall is None and run.info.end_time and run.info.start_time:
         wall = (run.info.end_time - run.info.start_time) / 1000

@@ -11,6 +11,9 @@ profile:
   limit_val_batches: 1.0
   epoch_scale: []           # every cell at the model's own epochs
   plan_max_scenarios: null  # every scenario
+trainer:
+  threads: 1                # torch's CPU threads: the record reproduces at this count only
+                            # (another count sums in another order: another draw)
 divergence:                 # not part of the cell: it judges a run, it does not change it
   max_ade_ratio: 10.0       # a bad seed is data here (VLSTM NLL ETH reaches ~4 m ADE)
 report:                     # what the report covers (configs/report.yaml)
