@@ -15,6 +15,9 @@ planning:                   # not part of the cell: the record's episodes were p
   sim:                      # freeze rule before the standstill default (docs/planning.md); a
     freeze: motion          # cell planned under another rule is planned again, not retrained,
     freeze_window_s: 2.0    # so dropping these two lines re-plans the record from its checkpoints
+trainer:
+  threads: 1                # torch's CPU threads: the record reproduces at this count only
+                            # (another count sums in another order: another draw)
 divergence:                 # not part of the cell: it judges a run, it does not change it
   max_ade_ratio: 10.0       # a bad seed is data here (VLSTM NLL ETH reaches ~4 m ADE)
 report:                     # what the report covers (configs/report.yaml)
