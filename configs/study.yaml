@@ -1,8 +1,8 @@
 # One study cell per job: python -m calibration.study -m experiment=table3 seed=0
 # (see calibration/study.py). Everything of configs/train.yaml applies.
 defaults:
+  - planning: default  # before train: a profile may pin planning.* (fidelity: its freeze rule)
   - train
-  - planning: default
   - _self_
   - experiment: null
   - override hydra/launcher: local   # hydra/launcher=slurm on a cluster

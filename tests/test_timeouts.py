@@ -57,3 +57,20 @@ def test_every_committed_cells_causes_add_up_to_its_timeout_rate():
         assert (causes != "").sum() == timeout.sum(), path
         assert set(causes[timeout]) <= set(TIMEOUT_CAUSES), path
         assert (causes == "frozen").sum() == episodes["frozen"].astype(bool).sum(), path
+
+
+@pytest.mark.skipif(not RECORD.is_dir(), reason="no committed fidelity record")
+def test_the_fidelity_profile_plans_under_the_rule_its_record_was_planned_under():
+    """Else its study would call every committed cell unplanned (and re-plan the record)."""
+    from calibration.core.config import compose_config
+    from calibration.planning.config import freeze_label, from_node
+
+    cfg = compose_config("study", ["model=vlstm", "loss=nll", "data=hotel", "profile=fidelity"])
+    rule = freeze_label(from_node(cfg.planning)[1])
+    planned = {
+        freeze_label(json.loads(path.read_text())["sim"])
+        for path in RECORD.glob("*/files-*/**/planning.json")
+    }
+    assert planned == {rule}
+    quick = compose_config("study", ["profile=quick"])
+    assert freeze_label(from_node(quick.planning)[1]) == "standstill/5s"
