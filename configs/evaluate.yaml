@@ -1,5 +1,5 @@
 # python -m calibration.evaluate ckpt=<path> [out_dir=<dir>]       (the cell's own test/*)
-# python -m calibration.evaluate ckpt=<path> data=hotel | space=displacement | samples=5 ...
+# python -m calibration.evaluate ckpt=<path> data=hotel | score.space=displacement | samples=5 ...
 #        (a side evaluation: a child run of the training run; the cell's metrics stay)
 # python -m calibration.evaluate model=social_stgcnn weights=<file.pth> data=eth \
 #        split=leave_one_out out_dir=<dir>          (published weights, no checkpoint)
@@ -12,7 +12,12 @@ defaults:
 
 ckpt: null          # a Forecaster checkpoint (best.ckpt / last.ckpt)
 out_dir: null       # default: <checkpoint folder>/eval[/<what differs>], runs/eval/<model>-<data>
-space: null         # default position, whatever space the model trained in; displacement: a side evaluation
+score:              # where and how ΔESV and the NLL are scored (calibration/metrics/scoring_reading.py);
+                    #   the cell's own: position, keep, pooled, whatever space the model trained in
+  space: position   # position | displacement (per-step Gaussians) | sampled (samples= trajectories
+                    #   drawn per step and cumulative-summed, their empirical covariance)
+  correlation: keep # keep | drop (ρ of the predicted displacement Gaussians set to 0)
+  pooling: pooled   # pooled (every pedestrian-step) | per_step (each step, then their mean)
 batch_size: 64      # scenes per forward pass
 samples: null       # best-of-N; default the paper's 20
 seed: null          # best-of-N samples and, with eval_dropout, the dropout masks; default the

@@ -97,7 +97,7 @@ def test_side_evaluations_never_touch_the_cell_and_leave_the_tables_unchanged(ce
     before = report_tables(root, uri)
     assert "vlstm" in "".join(before["appendix_vlstm.csv"])  # the cell is in the table
     sides = {
-        "space=displacement": [f"ckpt={best}", "space=displacement"],
+        "score.space=displacement": [f"ckpt={best}", "score.space=displacement"],
         "samples=5": [f"ckpt={best}", "samples=5"],
         "dataset=hotel": [f"ckpt={best}", "data=hotel"],
         "eval_seed=3": [f"ckpt={best}", "seed=3"],

@@ -153,7 +153,7 @@ def test_recalibrated_scores_keep_ade_and_match_the_fit(zara):
     assert val == pytest.approx(info["mean_abs_desv_after"], abs=1e-6)
     assert info["mean_abs_desv_after"] < info["mean_abs_desv_before"] - 0.02
     with pytest.raises(ValueError, match="space=position"):
-        score(predict, zara["test"], space="displacement", recalibrator=recal)
+        score(predict, zara["test"], reading="displacement", recalibrator=recal)
 
 
 def test_recalibrate_a_checkpoint_end_to_end(tmp_path, tracking_uri, data_dir):

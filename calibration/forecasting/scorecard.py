@@ -19,6 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from calibration.core.config import CONFIG_DIR, evaluation_errors, refuse, user_errors_exit
 from calibration.core.console import route_logging
+from calibration.metrics.scoring_reading import ScoringReading
 
 PAPER_SAMPLES = 20  # best-of-N of a cell's own evaluation (the paper's N)
 #: The config option behind each ``build_split`` argument (how a side run names a change).
@@ -35,12 +36,12 @@ OPTION = {
 @dataclass
 class Source:
     """What to score and where its results go: ``predict`` (see ``scoring.PredictFn``), the
-    ``build_split`` options, the space, N, the seed, the output folder, and ``open_run``
+    ``build_split`` options, the scoring reading, N, the seed, the output folder, and ``open_run``
     (after scoring) → a context yielding the MLflow (uri, run id) to log to, or None."""
 
     predict: Callable
     data: dict
-    space: str
+    reading: ScoringReading
     samples: int
     seed: int
     out_dir: Path
@@ -66,7 +67,7 @@ def side_folder(differs: dict) -> str:
 def _from_checkpoint(cfg: DictConfig) -> Source:
     """A Forecaster checkpoint: its own evaluation, or a side evaluation (see module)."""
     from calibration.core.tracking import side_run
-    from calibration.forecasting.forecaster import check_space, load_forecaster, read_checkpoint
+    from calibration.forecasting.forecaster import load_forecaster, read_checkpoint
 
     if "model" in cfg:
         raise ValueError(
@@ -84,10 +85,10 @@ def _from_checkpoint(cfg: DictConfig) -> Source:
     if cfg.windows.min_peds is not None:
         data["min_peds"] = cfg.windows.min_peds
     differs = {OPTION[k]: v for k, v in data.items() if own.get(k) != v}  # split= implies its cut
-    space = check_space(cfg.space or "position")  # a cell is scored in position space
     samples = cfg.samples or PAPER_SAMPLES
+    reading = scoring_reading(cfg, samples)  # a cell is scored in position space
     seed = hp.meta["seed"] if cfg.seed is None else cfg.seed
-    differs |= {"space": space} if space != "position" else {}
+    differs |= reading.differs()
     differs |= {"samples": samples} if samples != PAPER_SAMPLES else {}
     differs |= {"eval_seed": seed} if seed != hp.meta["seed"] else {}
     differs |= scoring_differs(cfg)
@@ -109,10 +110,19 @@ def _from_checkpoint(cfg: DictConfig) -> Source:
         return nullcontext((uri, run_id))
 
     dropout = bool(cfg.eval_dropout)
-    tags = {"eval_space": space, "eval_samples": samples, "eval_step": ckpt.get("global_step")}
+    tags = {
+        "eval_space": reading.space,
+        "eval_samples": samples,
+        "eval_step": ckpt.get("global_step"),
+    }
     tags |= {"eval_dropout": str(dropout).lower()}
     tags |= {"base_loss": hp.loss["name"]} if cfg.recalibration else {}
-    return Source(module, data, space, samples, seed, out_dir, open_run, tags, dropout, run_id)
+    return Source(module, data, reading, samples, seed, out_dir, open_run, tags, dropout, run_id)
+
+
+def scoring_reading(cfg: DictConfig, samples: int) -> ScoringReading:
+    """The ``score`` options as a :class:`ScoringReading` (``samples`` trajectories)."""
+    return ScoringReading(**OmegaConf.to_container(cfg.score), samples=samples)
 
 
 def scoring_differs(cfg: DictConfig) -> dict:
@@ -145,7 +155,6 @@ def _with_uri(uri: str, run: AbstractContextManager) -> Iterator[tuple[str, str]
 def _from_weights(cfg: DictConfig) -> Source:
     """A published state_dict of ``model=`` scored on ``data=`` (a new run)."""
     from calibration.core.tracking import new_run
-    from calibration.forecasting.forecaster import check_space
     from calibration.forecasting.scoring import RawPredictor
     from calibration.models import build_model
     from calibration.models.weights import load_published_weights
@@ -156,7 +165,8 @@ def _from_weights(cfg: DictConfig) -> Source:
     net = load_published_weights(
         build_model(arch, **OmegaConf.to_container(cfg.model.net, resolve=True)), cfg.weights
     ).eval()
-    space = check_space(cfg.space or "position")
+    samples = cfg.samples or PAPER_SAMPLES
+    reading = scoring_reading(cfg, samples)
     data = dict(dataset=dataset, **split_options(cfg), min_peds=cfg.windows.min_peds or 2)
     seed = cfg.seed or 0
     tags = {
@@ -164,7 +174,7 @@ def _from_weights(cfg: DictConfig) -> Source:
         "loss": "published",
         "dataset": dataset,
         "split": data["split"],
-        "space": space,
+        "space": reading.space,
         "seed": str(seed),
         "profile": "published",
         "weights": str(Path(cfg.weights).resolve()),
@@ -179,8 +189,8 @@ def _from_weights(cfg: DictConfig) -> Source:
         name = f"{arch}-weights-{dataset}"
         return _with_uri(uri, new_run(uri, cfg.paths.mlflow_experiment, tags, name))
 
-    samples, dropout = cfg.samples or PAPER_SAMPLES, bool(cfg.eval_dropout)
-    return Source(RawPredictor(net), data, space, samples, seed, out_dir, open_run, {}, dropout)
+    dropout = bool(cfg.eval_dropout)
+    return Source(RawPredictor(net), data, reading, samples, seed, out_dir, open_run, {}, dropout)
 
 
 def evaluate(cfg: DictConfig) -> dict[str, float]:
@@ -214,7 +224,7 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     metrics, predictions = score(
         source.predict,
         scenes,
-        source.space,
+        source.reading,
         cfg.batch_size,
         source.samples,
         source.seed,
@@ -222,7 +232,9 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
         recalibrator,
     )
     source.out_dir.mkdir(parents=True, exist_ok=True)
-    pred_path = save_predictions(source.out_dir / "predictions.npz", predictions, source.space)
+    pred_path = save_predictions(
+        source.out_dir / "predictions.npz", predictions, source.reading.space
+    )
     metrics_path = source.out_dir / "metrics.json"
     metrics_path.write_text(json.dumps(metrics, indent=2) + "\n")
     with source.open_run() as run:

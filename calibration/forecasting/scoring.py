@@ -2,7 +2,9 @@
 
 Metrics (flat keys, exactly the ``test`` group of :mod:`calibration.core.registry`): ``test/ade``,
 ``test/fde`` (mean trajectory), ``test/bon_ade``, ``test/bon_fde`` (best of ``n_samples``),
-``test/desv_{1,2,3}``, ``test/mean_abs_desv`` and ``test/nll`` (in the configured space).
+``test/desv_{1,2,3}``, ``test/mean_abs_desv`` and ``test/nll`` (as the scoring reading says:
+:class:`~calibration.metrics.scoring_reading.ScoringReading`, by default in position space,
+pooled; a plain string names its space).
 
 Dropout at scoring (``dropout=True``, the ``eval_dropout`` option): the predictor's dropout
 layers (``nn.Dropout*``, and DSTIGCN's ``always_dropout`` flag) stay active while every other
@@ -24,12 +26,15 @@ import torch
 from torch import Tensor, nn
 from torchmetrics import MeanMetric
 
+from calibration import PRED_LEN
 from calibration.core import registry
 from calibration.core.gaussian import Gaussian2D
 from calibration.data.datamodule import scene_loader
 from calibration.data.windows import SceneSet
 from calibration.losses import NLLLoss
-from calibration.metrics import ADE, FDE, BestOfN, DeltaESV
+from calibration.metrics import ADE, FDE, BestOfN
+from calibration.metrics.esv import StepDeltaESV
+from calibration.metrics.scoring_reading import ScoringReading
 
 
 class Rescaling(Protocol):
@@ -77,7 +82,7 @@ def dropout_active(module: nn.Module, active: bool = True) -> Iterator[None]:
 def score(
     predict: PredictFn,
     scenes: SceneSet,
-    space: str = "position",
+    reading: ScoringReading | str = "position",
     batch_size: int = 64,
     n_samples: int = 20,
     seed: int = 0,
@@ -88,18 +93,22 @@ def score(
     (``dropout`` and ``recalibrator``: see the module docstring)."""
     if dropout and not isinstance(predict, nn.Module):
         raise ValueError("eval_dropout=true needs a network predictor (a checkpoint or weights).")
-    if recalibrator is not None and space != "position":
+    if isinstance(reading, str):
+        reading = ScoringReading(space=reading, samples=n_samples)
+    if recalibrator is not None and reading.space != "position":
         raise ValueError(
-            "a recalibration rescales position Gaussians; score it with space=position."
+            "a recalibration rescales position Gaussians; score it with score.space=position."
         )
     with torch.random.fork_rng(devices=[]), dropout_active(predict) if dropout else nullcontext():
         torch.manual_seed(seed)
-        return _score(predict, scenes, space, batch_size, n_samples, seed, recalibrator)
+        return _score(predict, scenes, reading, batch_size, n_samples, seed, recalibrator)
 
 
-def _score(predict, scenes, space, batch_size, n_samples, seed, recalibrator):
+def _score(predict, scenes, reading, batch_size, n_samples, seed, recalibrator):
     loader = scene_loader(scenes, batch_size, shuffle=False)
-    esv, ade, fde = DeltaESV(), ADE(), FDE()
+    esv = StepDeltaESV(PRED_LEN, reading.pooling)
+    ade, fde = ADE(), FDE()
+    draws = torch.Generator().manual_seed(seed)  # the trajectories of score.space=sampled
     bon = BestOfN(n=n_samples, generator=seed)
     nll, nll_mean = NLLLoss(), MeanMetric()
     rows: dict[str, list[np.ndarray]] = {
@@ -109,10 +118,9 @@ def _score(predict, scenes, space, batch_size, n_samples, seed, recalibrator):
     for batch in loader:
         disp = predict(batch.obs, batch.mask)
         pos = disp.cumulate(batch.obs[:, :, -1], dim=2)
+        gauss, target = reading.gaussians(disp, batch.obs[:, :, -1], batch.fut, draws)
         if recalibrator is not None:
-            pos = recalibrator.transform(pos)
-        gauss = pos if space == "position" else disp
-        target = batch.targets(space)
+            pos, gauss = recalibrator.transform(pos), recalibrator.transform(gauss)
         step_mask = batch.step_mask
         esv.update(gauss.mean, gauss.cov, target, step_mask)
         ade.update(pos.mean, batch.fut, batch.mask)

@@ -9,8 +9,9 @@ so ``P(d² ≤ c) = 1 − exp(−c/2)``.
 - ``mean_abs_desv``: over the levels ``p_j = (j − 0.5)/100``, j = 1..100, the mean of
   ``|share(1 − exp(−d²/2) ≤ p_j) − p_j|``.
 
-All points are pooled. The state is integer counts (3 sigma counts, 100 level counts, a
-total), so accumulation over batches and processes is exact.
+All points are pooled (:class:`StepDeltaESV`: per predicted step, then averaged). The state is
+integer counts (3 sigma counts, 100 level counts, a total), so accumulation over batches and
+processes is exact.
 """
 
 from __future__ import annotations
@@ -160,3 +161,70 @@ class DeltaESV(Metric):
 
     def compute(self) -> dict[str, Tensor]:
         return _delta_esv_compute(self.sigma_counts, self.level_counts, self.total)
+
+
+POOLINGS = ("pooled", "per_step")
+
+
+class StepDeltaESV(Metric):
+    """ΔESV_1..3 and mean |ΔESV| with the counts kept per predicted step.
+
+    ``update(mean [..., T, 2], cov [..., T, 2, 2], target [..., T, 2], mask [..., T] | None)``
+    (time is the last leading axis); ``compute()``: ``pooling="pooled"`` scores every point
+    at once (exactly :class:`DeltaESV`), ``"per_step"`` scores each step over its points and
+    averages the steps' values (steps without a point left out).
+    """
+
+    is_differentiable = False
+    higher_is_better = None
+    full_state_update = False
+
+    sigma_counts: Tensor
+    level_counts: Tensor
+    total: Tensor
+
+    def __init__(
+        self, steps: int, pooling: str = "pooled", validate_args: bool = True, **kwargs
+    ) -> None:
+        super().__init__(**kwargs)
+        if pooling not in POOLINGS:
+            raise ValueError(f"score.pooling={pooling} is not one of {', '.join(POOLINGS)}.")
+        self.steps, self.pooling, self.validate_args = steps, pooling, validate_args
+        zeros = torch.zeros
+        self.add_state("sigma_counts", zeros(steps, len(SIGMA_LEVELS), dtype=torch.long), "sum")
+        self.add_state("level_counts", zeros(steps, NUM_CONFIDENCE_LEVELS, dtype=torch.long), "sum")
+        self.add_state("total", zeros(steps, dtype=torch.long), "sum")
+
+    def update(self, mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor | None = None) -> None:
+        _check_shapes(mean, cov, target, mask)
+        if mean.ndim < 2 or mean.shape[-2] != self.steps:
+            raise ValueError(
+                f"StepDeltaESV needs {self.steps} steps on axis -2 of mean; got "
+                f"{tuple(mean.shape)}."
+            )
+        for t in range(self.steps):
+            counts = _delta_esv_update(
+                mean[..., t, :],
+                cov[..., t, :, :],
+                target[..., t, :],
+                None if mask is None else mask[..., t],
+                self.validate_args,
+            )
+            self.sigma_counts[t] += counts[0]
+            self.level_counts[t] += counts[1]
+            self.total[t] += counts[2]
+
+    def compute(self) -> dict[str, Tensor]:
+        if self.pooling == "pooled":
+            return _delta_esv_compute(
+                self.sigma_counts.sum(0), self.level_counts.sum(0), self.total.sum()
+            )
+        scored = [
+            _delta_esv_compute(self.sigma_counts[t], self.level_counts[t], self.total[t])
+            for t in range(self.steps)
+            if int(self.total[t]) > 0
+        ]
+        if not scored:
+            raise RuntimeError("ΔESV has no valid points to score: call update() first.")
+        dtype = scored[0]["mean_abs_desv"].dtype
+        return {k: torch.stack([s[k].double() for s in scored]).mean().to(dtype) for k in scored[0]}
