@@ -11,6 +11,7 @@ import pandas as pd
 
 from calibration.analysis.choices import (
     gaps,
+    paper_cells,
     profile_records,
     reading_rows,
     reading_summary,
@@ -33,6 +34,15 @@ from calibration.analysis.noise import (
 from calibration.analysis.paired import c2_sentences, c2_statistics
 from calibration.analysis.provenance import write_text
 from calibration.analysis.readme import check_claims, render_readme
+from calibration.analysis.rescoring import (
+    baselines,
+    flag_cells,
+    scoring_cells,
+    scoring_markdown,
+    scoring_rows,
+    scoring_summary,
+    trained_runs,
+)
 from calibration.analysis.runs import load_runs
 from calibration.analysis.shift import (
     part_speeds,
@@ -116,11 +126,11 @@ def scoped_tables(scope: Mapping) -> dict:
     return out
 
 
-def noise_section(values, runs, rows, paper, cfg: Mapping) -> tuple[list[str], dict]:
+def noise_section(values, runs, rows, paper, cfg: Mapping, trained) -> tuple[list[str], dict]:
     """The README's *Verdicts over seeds* and its tables (:mod:`calibration.analysis.noise`,
     :mod:`calibration.analysis.shift` where the data is on this machine)."""
     scope = dict(cfg.get("report") or {})
-    spread = cell_spread(values, paper)
+    spread = flag_cells(cell_spread(values, paper), trained)
     coverage_rows = gap_values(values, runs, PlannerConfig.p_col)
     tests = paired_tests(pd.concat([values, coverage_rows], ignore_index=True), rows)
     ensemble = ensemble_rows(runs)
@@ -228,15 +238,25 @@ def _write(cfg: Mapping, out: Path, collect: _Collect, progress: list[str]) -> l
     )
     rows = reading_rows(runset.runs, records, dict(cfg["profile"]), paper)
     summary_rows = reading_summary(rows)
-    gap = gaps(comparison, _budgets(runset.runs), rows)
+    trained = trained_runs(runset.runs)
+    gap = flag_cells(gaps(comparison, _budgets(runset.runs), rows), trained)
+    scored = scoring_cells(scoring_rows(runset.runs, paper_cells(paper)))
+    scoring = scoring_summary(scored)
+    rescored = {
+        "scoring_readings": scoring,
+        "scoring_readings_cells": scored,
+        "baselines": baselines(trained),
+        "trained_runs": trained,
+    }
     p_col = PlannerConfig.p_col
     coverage = region_coverage(runset.runs, p_col)
     paths.append(write_text(out / "tables" / "coverage.csv", coverage.to_csv(index=False), prov))
-    for name, frame in (("readings", rows), ("readings_summary", summary_rows), ("gaps", gap)):
+    tables = {"readings": rows, "readings_summary": summary_rows, "gaps": gap} | rescored
+    for name, frame in tables.items():
         paths.append(write_text(out / "tables" / f"{name}.csv", frame.to_csv(index=False), prov))
     verdicts = None
     if values.groupby(["setting", "dataset", "architecture", "loss"])["seed"].nunique().max() > 1:
-        verdicts, noise_files = noise_section(values, runset.runs, rows, paper, cfg)
+        verdicts, noise_files = noise_section(values, runset.runs, rows, paper, cfg, trained)
         for name, frame in noise_files.items():
             paths.append(
                 write_text(out / "tables" / f"{name}.csv", frame.to_csv(index=False), prov)
@@ -252,7 +272,9 @@ def _write(cfg: Mapping, out: Path, collect: _Collect, progress: list[str]) -> l
         summary,
         c2,
         per_dataset,
-        readings_markdown(rows, summary_rows, gap) + coverage_markdown(coverage, p_col),
+        readings_markdown(rows, summary_rows, gap)
+        + scoring_markdown(scoring, rescored["baselines"], trained)
+        + coverage_markdown(coverage, p_col),
         verdicts,
         specs,
         progress,

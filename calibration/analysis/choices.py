@@ -138,7 +138,7 @@ def per_cell_tables(frame: pd.DataFrame) -> pd.Series:
     return frame["table"].str.startswith("appendix") | frame["table"].isin(["tp_mhd", "tp_ood"])
 
 
-def _paper(paper: pd.DataFrame) -> dict[tuple, float]:
+def paper_cells(paper: pd.DataFrame) -> dict[tuple, float]:
     """(setting, dataset, arch, loss, paper metric) → the paper's number (appendix tables,
     Table II and Table IV: the tables with ΔESV per cell)."""
     rows = paper[per_cell_tables(paper)]  # Table IV last: its number wins where the paper
@@ -178,7 +178,7 @@ def reading_rows(
     """``ROW_COLUMNS``: each counted cell (a run of the report's ``counted`` runs, not a
     post-hoc row) that has a reading's variant, once as itself and once as the variant."""
     usable = _usable(records) if len(records) else records
-    paper_of = _paper(paper)
+    paper_of = paper_cells(paper)
     out = []
     for reading in READINGS:
         variant_cells = reading.variant_cells(profile)

@@ -51,6 +51,7 @@ TAGS = (
     "failure",
     "eval_step",
     "best_step",
+    "ckpt_best",
     "record_of",
     "cell_wall_s",
 )
