@@ -14,8 +14,9 @@ ckpt: null          # a Forecaster checkpoint (best.ckpt / last.ckpt)
 out_dir: null       # default: <checkpoint folder>/eval[/<what differs>], runs/eval/<model>-<data>
 score:              # where and how ΔESV and the NLL are scored (calibration/metrics/scoring_reading.py);
                     #   the cell's own: position, keep, pooled, whatever space the model trained in
-  space: position   # position | displacement (per-step Gaussians) | sampled (samples= trajectories
-                    #   drawn per step and cumulative-summed, their empirical covariance)
+  space: position   # position | displacement (per-step Gaussians) | position_step (position means,
+                    #   per-step covariances) | sampled (samples= trajectories drawn per step and
+                    #   cumulative-summed, their empirical covariance)
   correlation: keep # keep | drop (ρ of the predicted displacement Gaussians set to 0)
   pooling: pooled   # pooled (every pedestrian-step) | per_step (each step, then their mean)
 batch_size: 64      # scenes per forward pass

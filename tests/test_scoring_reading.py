@@ -63,7 +63,7 @@ def test_dropping_the_correlation_of_correlated_predictions_miscalibrates_them()
     assert dropped["mean_abs_desv"] > kept["mean_abs_desv"] + 0.01
 
 
-@pytest.mark.parametrize("space", ["position", "displacement", "sampled"])
+@pytest.mark.parametrize("space", ["position", "displacement", "position_step", "sampled"])
 def test_dropping_the_correlation_of_a_diagonal_covariance_changes_nothing(space):
     disp = displacement_gaussians(300, seed=3, rho=0.0)
     origin = torch.zeros(300, 2, dtype=torch.float64)
@@ -76,6 +76,19 @@ def test_dropping_the_correlation_of_a_diagonal_covariance_changes_nothing(space
         )
     )
     assert kept == dropped
+
+
+def test_position_step_scores_the_position_means_with_the_unsummed_covariances(calibrated):
+    disp, origin, fut = calibrated
+    ours = reading_esv(ScoringReading(space="position_step"), disp, origin, fut)
+    mean = origin[:, None] + disp.mean.cumsum(-2)
+    expected = {k: float(v) for k, v in delta_esv(mean, disp.cov, fut).items()}
+    assert ours == expected
+    assert ours["desv_2"] < -0.3  # a step's covariance is far below the summed one's
+    first = reading_esv(ScoringReading(space="position"), disp[:, :1], origin, fut[:, :1])
+    assert (
+        reading_esv(ScoringReading(space="position_step"), disp[:, :1], origin, fut[:, :1]) == first
+    )
 
 
 @pytest.mark.parametrize("samples", [5, 20])
@@ -154,7 +167,7 @@ def test_per_step_matches_a_slow_reference_with_uneven_counts():
 @pytest.mark.parametrize(
     ("option", "value", "choices"),
     [
-        ("space", "world", "position, displacement, sampled"),
+        ("space", "world", "position, displacement, position_step, sampled"),
         ("correlation", "half", "keep, drop"),
         ("pooling", "scene", "pooled, per_step"),
     ],

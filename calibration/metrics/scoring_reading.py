@@ -2,16 +2,19 @@
 
 - ``space``: ``position`` (the study's: the displacement Gaussians cumulated from the last
   observed position, covariances summed over the steps, at the true positions),
-  ``displacement`` (each step's displacement Gaussian at the true displacement), or
-  ``sampled`` (as the original Social-STGCNN and DSTIGCN sample: a bivariate normal drawn per
-  step from the displacement Gaussians and cumulative-summed from the last observed position,
-  ``samples`` trajectories; their empirical mean and covariance (``n − 1``) at the true
-  positions).
+  ``displacement`` (each step's displacement Gaussian at the true displacement),
+  ``position_step`` (the position means with each step's own displacement covariance, not
+  summed, at the true positions: as Golchoubian's VLSTM / SLSTM test code scores, reverting
+  only the means to positions), or ``sampled`` (as the original Social-STGCNN and DSTIGCN
+  sample: a bivariate normal drawn per step from the displacement Gaussians and
+  cumulative-summed from the last observed position, ``samples`` trajectories; their
+  empirical mean and covariance (``n − 1``) at the true positions).
 - ``correlation``: ``keep`` or ``drop`` (ρ of the predicted displacement Gaussians set to 0
   before anything else; in position and displacement space the same as zeroing the scored
   covariance's off-diagonal, the diagonal of a sum being the sum of the diagonals).
 - ``pooling``: ``pooled`` over every (pedestrian, step) or ``per_step`` (each predicted step
-  over its pedestrians, then the mean of the steps; :class:`~calibration.metrics.esv.StepDeltaESV`).
+  over its pedestrians, then the mean of the steps;
+  :class:`~calibration.metrics.esv.StepDeltaESV`).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from torch import Tensor
 from calibration.core.gaussian import Gaussian2D
 from calibration.metrics.esv import POOLINGS, StepDeltaESV
 
-SPACES = ("position", "displacement", "sampled")
+SPACES = ("position", "displacement", "position_step", "sampled")
 CORRELATIONS = ("keep", "drop")
 
 
@@ -82,6 +85,8 @@ class ScoringReading:
             return disp, torch.cat((origin[..., None, :], fut), dim=-2).diff(dim=-2)
         if self.space == "position":
             return disp.cumulate(origin, dim=-1), fut
+        if self.space == "position_step":
+            return Gaussian2D(disp.cumulate(origin, dim=-1).mean, disp.cov), fut
         paths = origin[..., None, :] + disp.sample(self.samples, generator).cumsum(-2)
         mean = paths.mean(0)
         centred = paths - mean
