@@ -179,6 +179,7 @@ def test_a_cell_trained_on_after_its_evaluation_is_scored_again(tmp_path, tracki
     client = mlflow.MlflowClient(tracking_uri)
     tags = client.get_run(run_id).data.tags
     assert tags["eval_step"] == tags["best_step"]
+    assert tags["best_epoch"] == str(read_checkpoint(tags["ckpt_best"])["epoch"])  # the record says
     more = ["profile.max_epochs=2", f"ckpt_path={tags['ckpt_last']}"]
     train(compose_config("train", [*paths(tmp_path, tracking_uri, data_dir), *TINY, *more]))
     tags = client.get_run(run_id).data.tags

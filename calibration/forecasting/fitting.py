@@ -331,8 +331,9 @@ def train(
             "ckpt_best": str(Path(checkpoint.best_model_path).resolve()),
             "ckpt_last": str((ckpt_dir / "last.ckpt").resolve()),
         }
-        best_step = read_checkpoint(paths["ckpt_best"])["global_step"]
-        for key, value in (paths | {"best_step": best_step}).items():
+        best = read_checkpoint(paths["ckpt_best"])
+        chosen = {"best_step": best["global_step"], "best_epoch": best["epoch"]}
+        for key, value in (paths | chosen).items():
             logger.experiment.set_tag(logger.run_id, key, value)
     except BaseException as err:
         if logger._run_id is None:  # stopped before the run was created
