@@ -43,6 +43,15 @@ DESV = ("desv_1", "desv_2", "desv_3", "mean_abs_desv")
 #: a run whose ADE is above ``(1 − BARELY_TRAINED)`` × stand-still's barely trained
 BARELY_TRAINED = 0.10
 READINGS_DATASETS = ("eth", "hotel")
+#: the space each architecture's original code scores ΔESV in (``space=as_original`` rows):
+#: Golchoubian's VLSTM / SLSTM test code reverts only the means to positions; Social-STGCNN
+#: and DSTIGCN sample per step and cumulative-sum
+ORIGINAL_SPACE = {
+    "vlstm": "position_step",
+    "slstm": "position_step",
+    "social_stgcnn": "sampled",
+    "dstigcn": "sampled",
+}
 
 
 def test_runs(runs: pd.DataFrame) -> pd.DataFrame:
@@ -112,6 +121,7 @@ def trained_runs(runs: pd.DataFrame) -> pd.DataFrame:
         )
     frame = pd.DataFrame(out)
     if len(frame):
+        frame["best_epoch"] = frame["best_epoch"].astype("Int64")
         frame["barely_trained"] = frame["ade_to_standstill"] > 1 - BARELY_TRAINED
         frame = frame.sort_values([*CELL_KEYS, "seed"], ignore_index=True)
     return frame
@@ -149,7 +159,7 @@ def flag_cells(frame: pd.DataFrame, trained: pd.DataFrame) -> pd.DataFrame:
     per_cell = trained.groupby(CELL_KEYS, sort=False).apply(
         lambda g: pd.Series(
             {
-                "best_epochs": ",".join(f"{e:.0f}" for e in g["best_epoch"]),
+                "best_epochs": ",".join(str(e) for e in g["best_epoch"]),
                 "barely_trained_seeds": ",".join(
                     str(s) for s in g.loc[g["barely_trained"], "seed"]
                 ),
@@ -209,11 +219,14 @@ def scoring_cells(rows: pd.DataFrame) -> pd.DataFrame:
 def scoring_summary(cells: pd.DataFrame) -> pd.DataFrame:
     """Per reading and dataset (and both together): over its cells the mean of mean |ΔESV|
     and ADE, the paper's, how many cells are above the paper's, and the one-sided sign test's
-    p of ours-above-paper (``scipy.stats.binomtest``, p = 1/2)."""
+    p of ours-above-paper (``scipy.stats.binomtest``, p = 1/2). ``space=as_original``: each
+    architecture in its original code's space (``ORIGINAL_SPACE``)."""
     from scipy.stats import binomtest
 
     if cells.empty:
         return cells
+    original = cells[cells["space"] == cells["architecture"].map(ORIGINAL_SPACE)]
+    cells = pd.concat([cells, original.assign(space="as_original")], ignore_index=True)
     both = cells.assign(dataset="+".join(READINGS_DATASETS))
     rows = []
     for key, g in pd.concat([cells, both]).groupby([*READING_KEYS, "dataset"], sort=False):
@@ -233,29 +246,45 @@ def scoring_summary(cells: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _reading_line(summary: pd.DataFrame, key: tuple) -> str:
+    """One README row: a reading's mean |ΔESV| (cells above the paper's) per dataset, then the
+    count and the sign test over both."""
+    mine = summary.set_index([*READING_KEYS, "dataset"])
+    parts = []
+    for dataset in (*READINGS_DATASETS, "+".join(READINGS_DATASETS)):
+        if (*key, dataset) not in mine.index:
+            parts.append("–")
+            continue
+        r = mine.loc[(*key, dataset)]
+        above = f"{int(r['above_paper'])}/{int(r['cells'])}"
+        parts.append(f"{r['mean_abs_desv']:.3f} ({above})")
+        if dataset == "+".join(READINGS_DATASETS):
+            parts[-1] = f"{above} | {r['sign_test_p']:.2g}"
+    return f"| {' | '.join(key)} | {' | '.join(parts)} |"
+
+
 def scoring_markdown(summary: pd.DataFrame, base: pd.DataFrame, trained: pd.DataFrame) -> list[str]:
-    """The README's lines: the scoring readings over both datasets, then the baselines."""
+    """The README's lines: the scoring readings per dataset, then the baselines."""
     out = ["", "### Scoring readings (rescored, no training)", ""]
     if summary.empty:
         out.append("No ETH / HOTEL cell with predictions to rescore.")
     else:
-        both = summary[summary["dataset"] == "+".join(READINGS_DATASETS)]
+        paper = summary.groupby("dataset")["paper_mean_abs_desv"].first()
         out += [
             "Every ETH / HOTEL cell's test predictions rescored under each scoring reading "
             "(`evaluate score.space= score.correlation= score.pooling=`; the first row is the "
-            "study's). Per dataset and per cell: `tables/scoring_readings.csv`, "
+            "study's; `as_original`: VLSTM / SLSTM in `position_step`, Social-STGCNN / DSTIGCN "
+            "in `sampled`, as their original code scores): mean |ΔESV| over the cells (cells "
+            f"above the paper's; the paper's mean: ETH {paper.get('eth', np.nan):.3f}, HOTEL "
+            f"{paper.get('hotel', np.nan):.3f}), and the one-sided sign test of ours-above-paper "
+            "over both. Per dataset and per cell: `tables/scoring_readings.csv`, "
             "`tables/scoring_readings_cells.csv`.",
             "",
-            "| space | correlation | pooling | cells | mean \\|ΔESV\\| | paper | above paper | "
-            "sign test p |",
-            "|---|---|---|---:|---:|---:|---:|---:|",
+            "| space | correlation | pooling | ETH | HOTEL | above paper | sign test p |",
+            "|---|---|---|---:|---:|---:|---:|",
         ]
-        for r in both.itertuples():
-            out.append(
-                f"| {r.space} | {r.correlation} | {r.pooling} | {r.cells} | "
-                f"{r.mean_abs_desv:.3f} | {r.paper_mean_abs_desv:.3f} | {r.above_paper}/{r.cells} "
-                f"| {r.sign_test_p:.3g} |"
-            )
+        keys = dict.fromkeys(zip(*(summary[k] for k in READING_KEYS), strict=True))
+        out += [_reading_line(summary, key) for key in keys]
     if base.empty:
         return out
     out += [
