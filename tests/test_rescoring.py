@@ -98,7 +98,8 @@ def test_a_run_within_ten_percent_of_stand_still_is_barely_trained(tmp_path):
 def test_the_summary_counts_cells_above_the_paper_with_the_one_sided_sign_test():
     cells = pd.DataFrame(
         {
-            "space": "position",
+            "space": "sampled",
+            "architecture": ["social_stgcnn"] * 8 + ["vlstm"],  # VLSTM's own: position_step
             "correlation": "keep",
             "pooling": "pooled",
             "dataset": ["eth"] * 5 + ["hotel"] * 4,
@@ -109,7 +110,10 @@ def test_the_summary_counts_cells_above_the_paper_with_the_one_sided_sign_test()
         }
     )
     cells["above_paper"] = cells["mean_abs_desv"] > cells["paper_mean_abs_desv"]
-    summary = scoring_summary(cells).set_index("dataset")
+    summary = scoring_summary(cells)
+    original = summary[summary["space"] == "as_original"].set_index("dataset")
+    assert original["cells"].to_dict() == {"eth": 5, "hotel": 3, "eth+hotel": 8}
+    summary = summary[summary["space"] == "sampled"].set_index("dataset")
     assert summary["above_paper"].to_dict() == {"eth": 4, "hotel": 0, "eth+hotel": 4}
     assert summary.loc["eth", "sign_test_p"] == pytest.approx(6 / 32)  # P(X ≥ 4), X ~ B(5, ½)
     assert summary.loc["eth+hotel", "sign_test_p"] == pytest.approx(
