@@ -97,7 +97,7 @@ def test_side_evaluations_never_touch_the_cell_and_leave_the_tables_unchanged(ce
     before = report_tables(root, uri)
     assert "vlstm" in "".join(before["appendix_vlstm.csv"])  # the cell is in the table
     sides = {
-        "space=displacement": [f"ckpt={best}", "space=displacement"],
+        "score.space=displacement": [f"ckpt={best}", "score.space=displacement"],
         "samples=5": [f"ckpt={best}", "samples=5"],
         "dataset=hotel": [f"ckpt={best}", "data=hotel"],
         "eval_seed=3": [f"ckpt={best}", "seed=3"],
@@ -179,6 +179,7 @@ def test_a_cell_trained_on_after_its_evaluation_is_scored_again(tmp_path, tracki
     client = mlflow.MlflowClient(tracking_uri)
     tags = client.get_run(run_id).data.tags
     assert tags["eval_step"] == tags["best_step"]
+    assert tags["best_epoch"] == str(read_checkpoint(tags["ckpt_best"])["epoch"])  # the record says
     more = ["profile.max_epochs=2", f"ckpt_path={tags['ckpt_last']}"]
     train(compose_config("train", [*paths(tmp_path, tracking_uri, data_dir), *TINY, *more]))
     tags = client.get_run(run_id).data.tags
