@@ -1,22 +1,15 @@
-"""Claims C1 and C3 by dataset and seed: hand-computed differences, the exact sign test, and
-which verdicts rest on one seed."""
+"""Claims C1 and C3 by dataset and seed: hand-computed differences, and which verdicts rest on
+one seed (the tests over units: tests/test_noise.py, tests/test_stats.py)."""
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
 import pandas as pd
 import pytest
 from test_report import paper_runs
 
-from calibration.analysis.claim_stats import (
-    COMPARISONS,
-    Comparison,
-    claim_markdown,
-    claim_statistics,
-    sign_test,
-)
+from calibration.analysis.claim_stats import COMPARISONS, Comparison, claim_statistics
 from calibration.analysis.readme import check_claims, render_readme
 from calibration.analysis.tables import TABLES, paper_values, run_values, table_cells
 
@@ -62,7 +55,7 @@ def _runs() -> pd.DataFrame:
 
 def test_per_dataset_differences_equal_hand_computed_ones():
     comparisons = (C1_VLSTM, MHD_DESV1, MHD_VS_NLL)
-    cells, tests = claim_statistics(run_values(_runs()), comparisons)
+    cells = claim_statistics(run_values(_runs()), comparisons)
     cell = cells.set_index(["claim", "architecture", "metric", "against", "dataset"])
     eth = cell.loc[("C1", "vlstm", "mean_abs_dESV", "nll", "eth")]
     # seed 0: 0.10 − 0.30 = −0.20; seed 1: 0.25 − 0.20 = +0.05
@@ -77,49 +70,9 @@ def test_per_dataset_differences_equal_hand_computed_ones():
     vs_nll = cell.loc[("C3", "slstm", "dESV1", "nll", "eth")]
     assert vs_nll["mean"] == pytest.approx((0.30 - 0.07) / 2)
 
-    test = tests.set_index(["claim", "against"])
-    c1 = test.loc[("C1", "nll")]
-    assert (c1["units"], c1["seeds"], c1["as_claimed"], c1["opposite"]) == (3, 2, 2, 1)
-    assert c1["p_sign"] == pytest.approx(1.0) and c1["outcome"] == "inconclusive"
-    assert c1["comparison"] == "mean |ΔESV|: VLSTM* − VLSTM"
-    assert test.loc[("C3", "0"), "comparison"] == "ΔESV1 of SLSTM+MHD"
     # SLSTM has no CDF run: its C1 comparison has no unit and is left out
-    assert len(claim_statistics(run_values(_runs()))[1].query("claim == 'C1'")) == 1
-
-
-def test_sign_test_exact_p_value():
-    # 12 units, 10 in the claimed direction, 2 against, one tie dropped:
-    # two-sided exact binomial p = 2 · (C(12,0) + C(12,1) + C(12,2)) / 2¹² = 158 / 4096
-    diff = np.array([-0.1] * 10 + [0.2, 0.05, 0.0])
-    result = sign_test(diff, expect=-1)
-    assert (result["as_claimed"], result["opposite"], result["ties"]) == (10, 2, 1)
-    assert result["p_sign"] == pytest.approx(158 / 4096) and result["outcome"] == "supports"
-    assert sign_test(diff, expect=1)["outcome"] == "contradicts"
-    assert sign_test(diff, expect=-1, alpha=0.01)["outcome"] == "inconclusive"
-    # one seed on four datasets: even 4 / 0 cannot go below 2 / 2⁴
-    four = sign_test(np.full(4, -1.0), expect=-1)
-    assert four["p_sign"] == pytest.approx(0.125) and four["outcome"] == "inconclusive"
-
-
-def test_markdown_marks_one_seed_comparisons():
-    cells, tests = claim_statistics(run_values(_runs()), (C1_VLSTM, MHD_DESV1))
-    lines = claim_markdown(cells, tests)
-    row = next(line for line in lines if "VLSTM* − VLSTM" in line)
-    assert row.startswith("| C1 | mean \\|ΔESV\\|: VLSTM* − VLSTM (< 0) | -0.075 ± 0.177 (2)")
-    assert "| -0.250 (1) | -- | -- | 2 / 1 | 1 | inconclusive |" in row
-    assert lines[-1].endswith("Every comparison has several seeds.")
-    one = _runs().query("seed == '0'")
-    lines = claim_markdown(*claim_statistics(run_values(one), (C1_VLSTM, MHD_DESV1)))
-    assert lines[-1].endswith(
-        "Every comparison rests on one seed (at most 4 units, so p ≥ "
-        "0.125: no outcome can be significant)."
-    )
-    two = pd.concat([one, _runs().query("seed == '1' and arch == 'slstm'")])
-    lines = claim_markdown(*claim_statistics(run_values(two), (C1_VLSTM, MHD_DESV1)))
-    assert lines[-1].endswith("significant): C1 mean \\|ΔESV\\|: VLSTM* − VLSTM.")
-    assert claim_markdown(*claim_statistics(run_values(one).iloc[:0])) == [
-        "No in-distribution runs of the NLL / CDF or SLSTM+MHD cells to compare."
-    ]
+    c1 = claim_statistics(run_values(_runs())).query("claim == 'C1'")
+    assert set(c1["architecture"]) == {"vlstm"}
 
 
 def test_verdicts_say_how_many_seeds_they_rest_on(tmp_path):
@@ -143,7 +96,6 @@ def test_verdicts_say_how_many_seeds_they_rest_on(tmp_path):
             {},
             tmp_path,
             "",
-            per_dataset=claim_statistics(values),
         )
         verdicts[name + "_readme"] = readme
     # the paper's claims (1-10) read one seed each; claim 11 (NLL + scaling) reads cells the
@@ -154,5 +106,4 @@ def test_verdicts_say_how_many_seeds_they_rest_on(tmp_path):
     assert verdicts["two"][:10] == [1, 2, 2, 2, 1, 1, 1, 1, 2, 2]
     assert "Our verdicts resting on one seed: 1, 5, 6, 7, 8." in verdicts["two_readme"]
     assert "ours: **holds** (2 seeds)" in verdicts["two_readme"]
-    assert "## Claims C1 and C3 dataset by dataset" in verdicts["two_readme"]
     assert len(COMPARISONS) == 4 + 9

@@ -1,5 +1,6 @@
-"""Verdicts over seeds: agreement within mean ± 2 std, paired tests with their interval, the
-moment-matched ensemble (analytic mixture moments; an ensemble of one model is that model)."""
+"""Verdicts over seeds: agreement by the prediction interval for one more seed, saturated cells,
+paired tests with their interval and adjusted p, claim C2 over units, the moment-matched
+ensemble (analytic mixture moments; an ensemble of one model is that model)."""
 
 from __future__ import annotations
 
@@ -7,12 +8,17 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from scipy.stats import binomtest, false_discovery_control, ttest_1samp
+from scipy.stats import t as t_dist
 
+from calibration.analysis.ensemble import ensemble_metrics
 from calibration.analysis.noise import (
+    above_paper,
     cell_spread,
-    ensemble_metrics,
+    decide,
     noise_markdown,
     paired_test,
+    saturation,
     tolerance,
 )
 from calibration.metrics.esv import delta_esv
@@ -42,57 +48,126 @@ def paper(metric: str, number: float) -> pd.DataFrame:
     )
 
 
-def test_agreement_tolerance_and_spread_flags():
-    seeds = [0.110, 0.195, 0.054]  # the issue's VLSTM CDF HOTEL seeds, paper 0.072
+def test_agreement_by_the_prediction_interval_and_the_tolerance():
+    seeds = [0.110, 0.195, 0.054]  # VLSTM CDF HOTEL's old seeds, paper 0.072
     row = cell_spread(values("mean_abs_dESV", seeds), paper("mean_abs_dESV", 0.072)).iloc[0]
     mean, std = np.mean(seeds), np.std(seeds, ddof=1)
     assert (row["n_seeds"], row["mean"], row["std"]) == (3, pytest.approx(mean), pytest.approx(std))
     assert (row["min"], row["max"], row["seeds"]) == (0.054, 0.195, "0,1,2")
-    assert row["agrees"]  # |0.072 - 0.120| = 0.048 <= 2 * 0.071
-    assert not row["within_tolerance"]  # 0.048 > 0.03
-    assert row["spread_exceeds_tolerance"]  # std 0.071 > 0.03
-    tight = cell_spread(values("ADE", [0.30, 0.31, 0.29]), paper("ADE", 0.37)).iloc[0]
+    half = t_dist.ppf(0.975, 2) * std * np.sqrt(1 + 1 / 3)  # 0.353: wider than ±0.03
+    assert (row["pi_low"], row["pi_high"]) == pytest.approx((mean - half, mean + half))
+    assert row["agreement"] == "too noisy to tell"  # inside, but the interval says little
+    assert not row["within_tolerance"]  # |0.072 − 0.120| = 0.048 > 0.03
+    tight = cell_spread(values("mean_abs_dESV", [0.100, 0.101, 0.099]), paper("x", 0)).iloc[0]
+    assert pd.isna(tight["agreement"])  # no paper number for this metric
+    near = cell_spread(values("mean_abs_dESV", [0.100, 0.101, 0.099]), paper("mean_abs_dESV", 0.1))
+    assert near.iloc[0]["agreement"] == "agrees"  # half-width 0.005 ≤ 0.03, paper inside
+    far = cell_spread(values("ADE", [0.30, 0.31, 0.29]), paper("ADE", 0.37)).iloc[0]
     assert tolerance("ADE", 0.37) == pytest.approx(0.0555)
-    assert not tight["agrees"] and not tight["within_tolerance"]
-    assert not tight["spread_exceeds_tolerance"]
+    assert far["agreement"] == "disagrees" and not far["within_tolerance"]
     one = cell_spread(values("ADE", [0.3]), paper("ADE", 0.3)).iloc[0]
-    assert pd.isna(one["agrees"]) and one["within_tolerance"]
+    assert pd.isna(one["agreement"]) and one["within_tolerance"]
     ours = cell_spread(values("mean_abs_dESV", seeds, loss="cdf_level"), paper("ADE", 0.3))
-    flags = ours.iloc[0][["agrees", "tolerance", "within_tolerance", "spread_exceeds_tolerance"]]
-    assert flags.isna().all()  # no paper number (our variant): no band to count it against
+    assert ours.iloc[0][["agreement", "tolerance", "within_tolerance"]].isna().all()
 
 
-def test_the_verdict_table_shows_mean_std_and_the_seed_range_beside_the_paper():
+def _levels(desv: list[list[float]], loss: str = "mhd") -> pd.DataFrame:
+    """ΔESV₁..₃ of one seed per row of ``desv``."""
+    return pd.concat(
+        [values(f"dESV{k}", [d[k - 1] for d in desv], loss) for k in (1, 2, 3)], ignore_index=True
+    )
+
+
+def test_a_cell_at_the_bound_of_delta_esv_is_saturated():
+    bound = [np.exp(-k * k / 2) for k in (1, 2, 3)]  # coverage 1: ΔESVₖ = exp(−k²/2)
+    rows = _levels([[0.595, bound[1], bound[2]], [0.1, 0.05, 0.005], [0.2, 0.1, 0.011]])
+    sat = saturation(rows).iloc[0]
+    # seed 0: levels 2 and 3 at coverage 1; seed 2: level 3 at 0.9889 + 0.011 = 0.9999
+    assert (sat["n_seeds"], sat["saturated"]) == (3, 2)
+    low = saturation(_levels([[-0.3935, -0.5, -0.5]])).iloc[0]  # coverage 0 at level 1
+    assert low["saturated"] == 1
+    spread = cell_spread(pd.concat([rows, values("ADE", [1, 2, 3], "mhd")]), paper("ADE", 1))
+    assert (spread["saturated"] == 2).all()
+    lines = noise_markdown(spread, pd.DataFrame(columns=["family", "claim"]), *[pd.DataFrame()] * 2)
+    assert not any("SLSTM" in line for line in lines)  # the cell needs ADE and |ΔESV| rows
+
+
+def test_the_verdict_table_shows_the_spread_and_the_agreement_beside_the_paper():
     cells = pd.concat(
         [values("ADE", [0.30, 0.31, 0.29]), values("mean_abs_dESV", [0.11, 0.195, 0.054])]
     )
     papers = pd.concat([paper("ADE", 0.36), paper("mean_abs_dESV", 0.106)])
-    empty = pd.DataFrame()
-    lines = noise_markdown(cell_spread(cells, papers), empty, empty, empty)
+    empty = pd.DataFrame(columns=["family", "claim"])
+    lines = noise_markdown(cell_spread(cells, papers), empty, pd.DataFrame(), pd.DataFrame())
     row = next(line for line in lines if line.startswith("| HOTEL | VLSTM |"))
     assert (
         "| 3 | 0.300 ± 0.010 [0.290, 0.310] | 0.36 | 0.120 ± 0.071 [0.054, 0.195] | 0.106 |" in row
     )
-    assert row.endswith("| no, yes | no, yes |")  # ADE outside 2 std; |ΔESV|'s spread > 0.03
+    assert row.endswith("| disagrees, too noisy |")
+    assert any("0 agrees, 1 too noisy to tell, 1 disagree of 2" in line for line in lines)
 
 
-def test_paired_test_interval_decides_the_outcome():
-    index = pd.MultiIndex.from_product([["eth", "hotel"], list("012345")], names=["d", "seed"])
-    clear = pd.Series(-0.05 + 0.01 * np.sin(np.arange(12)), index=index)
-    out = paired_test("C1", "x", -1, clear)
-    assert out["outcome"] == "supports" and out["ci_high"] < 0 and out["as_claimed"] == 12
-    assert out["p_sign"] == pytest.approx(2 * 0.5**12) and out["p_t"] < 1e-6
-    assert out["units"] == 12 and out["seeds"] == 6
-    assert paired_test("C1", "x", 1, clear)["outcome"] == "contradicts"
-    noise = pd.Series(np.resize([1.0, -1.0], 12), index=index)
-    assert paired_test("C1", "x", -1, noise)["outcome"] == "inconclusive"
+def test_ours_above_the_paper_is_a_one_sided_sign_test():
+    spread = pd.DataFrame(
+        {"metric": "mean_abs_dESV", "mean": [0.2, 0.3, 0.1, 0.4], "paper": [0.1, 0.1, 0.2, np.nan]}
+    )
+    out = above_paper(spread)
+    assert (out["cells"], out["above"]) == (3, 2)
+    assert out["p"] == pytest.approx(binomtest(2, 3, 0.5, alternative="greater").pvalue)
+
+
+INDEX = pd.MultiIndex.from_product([["eth", "hotel"], list("012345")], names=["d", "seed"])
+
+
+def _decided(*rows: dict) -> pd.DataFrame:
+    return decide(pd.DataFrame(list(rows)))
+
+
+def test_the_outcome_needs_the_interval_and_the_adjusted_p():
+    clear = pd.Series(-0.05 + 0.01 * np.sin(np.arange(12)), index=INDEX)
+    row = paired_test("C1", "x", -1, clear)
+    assert row["ci_high"] < 0 and row["as_claimed"] == 12 and row["test"] == "t"
+    assert row["p_sign"] == pytest.approx(2 * 0.5**12)
+    assert row["p"] == pytest.approx(ttest_1samp(clear.to_numpy(), 0).pvalue)
+    assert row["units"] == 12 and row["seeds"] == 6
+    (out,) = _decided(row).itertuples()
+    assert out.outcome == "supports" and out.p_bh == pytest.approx(out.p)  # a family of one
+    assert _decided(paired_test("C1", "x", 1, clear)).iloc[0]["outcome"] == "contradicts"
+    noise = pd.Series(np.resize([1.0, -1.0], 12), index=INDEX)
+    assert _decided(paired_test("C1", "x", -1, noise)).iloc[0]["outcome"] == "inconclusive"
     few = clear.iloc[:4]  # two seeds of two datasets: too few units to decide anything
-    assert paired_test("C1", "x", -1, few)["outcome"] == "inconclusive"
+    assert _decided(paired_test("C1", "x", -1, few)).iloc[0]["outcome"] == "inconclusive"
+    one = _decided(paired_test("C1", "x", -1, clear.iloc[:1])).iloc[0]
+    assert one["outcome"] == "too few units (1)" and np.isnan(one["p"])
+    # six rows of one family: each adjusted as scipy's Benjamini–Hochberg does
+    weak = pd.Series(np.r_[np.full(9, -1.0), np.full(3, 0.2)] + 0.01 * np.arange(12), INDEX)
+    family = [paired_test("C1", f"x{i}", -1, weak) for i in range(5)]
+    family += [paired_test("C1", "y", -1, noise)]
+    decided = _decided(*family)
+    raw = decided["p"].to_numpy()
+    assert (raw[:5] < 0.05).all() and (decided["ci_high"].iloc[:5] < 0).all()
+    assert decided["p_bh"].to_numpy() == pytest.approx(false_discovery_control(raw))
+    assert (decided["p_bh"] >= decided["p"]).all()
+
+
+def test_a_difference_without_spread_is_read_by_the_sign_test():
+    same = pd.Series(np.full(12, 0.011), index=INDEX)  # SLSTM+MHD's ΔESV₃ at its bound
+    row = paired_test("C3", "x", 1, same, "HOTEL SLSTM+MHD 6/6")
+    assert row["test"] == "sign" and row["p"] == row["p_sign"] == pytest.approx(2 * 0.5**12)
+    out = _decided(row).iloc[0]
+    assert out["outcome"] == "supports" and out["saturated"] == "HOTEL SLSTM+MHD 6/6"
+
+
+def test_an_inconclusive_row_says_the_units_80_percent_power_needs():
+    rng = np.random.default_rng(4)
+    diff = pd.Series(rng.normal(0, 1, 12), index=INDEX)
+    diff = diff - diff.mean() + 0.5 * diff.std()  # effect d = 0.5
+    row = paired_test("C1", "x", 1, diff)
+    assert row["units_for_power"] == 34  # the t-test's table at d = 0.5
 
 
 def test_paired_test_does_not_depend_on_the_order_of_its_units():
-    index = pd.MultiIndex.from_product([["eth", "hotel"], list("012345")], names=["d", "seed"])
-    diff = pd.Series(np.random.default_rng(1).normal(-0.02, 0.03, 12), index=index)
+    diff = pd.Series(np.random.default_rng(1).normal(-0.02, 0.03, 12), index=INDEX)
     shuffled = diff.iloc[np.random.default_rng(2).permutation(12)]
     assert paired_test("C1", "x", -1, shuffled) == paired_test("C1", "x", -1, diff)
 

@@ -1,4 +1,5 @@
-"""Claim C2 episode by episode: McNemar's exact test and the paired collision-rate interval."""
+"""Claim C2 episode by episode: McNemar's exact test, the paired collision-rate interval, and
+C2 over units (SR differences per dataset × seed, the CMH test stratified by unit)."""
 
 from __future__ import annotations
 
@@ -11,12 +12,16 @@ from scipy.stats import norm
 from scipy.stats import t as student_t
 from synthetic import run_row
 
+from calibration.analysis.noise import c2_tests, decide
 from calibration.analysis.paired import (
-    bootstrap_interval,
     c2_sentences,
     c2_statistics,
+    c2_unit_pairs,
     paired_outcomes,
+    unit_success,
+    unit_tables,
 )
+from calibration.analysis.stats import bootstrap_interval, cmh_test
 
 
 def _twin(tmp_path, loss: str, outcomes: list[str], dataset: str = "eth", seed: str = "0"):
@@ -43,7 +48,7 @@ def test_mcnemar_exact_and_paired_collision_difference(tmp_path):
     cdf = ["success"] * 9 + ["timeout"] + ["success"] * 2
     runs = pd.DataFrame([_twin(tmp_path, "nll", nll), _twin(tmp_path, "cdf", cdf)])
     assert len(paired_outcomes(runs, "plan")) == 12
-    stats = c2_statistics(runs, n_boot=2000).set_index(["protocol", "architecture"])
+    stats = c2_statistics(c2_unit_pairs(runs), n_boot=2000).set_index(["protocol", "architecture"])
     row = stats.loc[("paper", "vlstm")]
     assert (row["nll_only"], row["cdf_only"], row["pairs"]) == (1, 9, 12)
     # exact two-sided binomial at ½ among the 10 discordant pairs: 2 · (1 + 10) / 2¹⁰
@@ -62,10 +67,51 @@ def test_identical_twins_are_not_significant(tmp_path):
         [_twin(tmp_path, "nll", outcomes), _twin(tmp_path, "cdf", outcomes)]
         + [_twin(tmp_path, "mhd", ["collision"] * 12)]  # not a twin of the claim
     )
-    row = c2_statistics(runs).iloc[0]
+    row = c2_statistics(c2_unit_pairs(runs)).iloc[0]
     assert row["p_success"] == 1.0 and not row["success_significant"]
     assert row["cr_difference"] == row["cr_low"] == row["cr_high"] == 0.0
     assert not row["collision_significant"]
+
+
+def test_c2_over_units_beside_the_pooled_test(tmp_path):
+    """Three units (ETH seeds 0, 1, HOTEL seed 0) of 12 episodes: CDF succeeds more in two,
+    less in one. Per unit the SR difference; the CMH test on the units' loss × success tables
+    (hand-computed below); McNemar pooled over every pair."""
+    plans = {
+        ("eth", "0"): (["success"] * 6 + ["collision"] * 6, ["success"] * 9 + ["timeout"] * 3),
+        ("eth", "1"): (["success"] * 4 + ["collision"] * 8, ["success"] * 6 + ["collision"] * 6),
+        ("hotel", "0"): (["success"] * 10 + ["timeout"] * 2, ["success"] * 9 + ["timeout"] * 3),
+    }
+    runs = pd.DataFrame(
+        [
+            _twin(tmp_path, loss, outcomes, dataset, seed)
+            for (dataset, seed), pair in plans.items()
+            for loss, outcomes in zip(("nll", "cdf"), pair, strict=True)
+        ]
+    )
+    pairs = c2_unit_pairs(runs)
+    mine = pairs[("paper", "vlstm")]
+    diff = unit_success(mine)
+    assert diff.to_dict() == pytest.approx(
+        {
+            ("eth", "in_distribution", "0"): 3 / 12,
+            ("eth", "in_distribution", "1"): 2 / 12,
+            ("hotel", "in_distribution", "0"): -1 / 12,
+        }
+    )
+    tables = unit_tables(mine)  # rows CDF, NLL; columns success, other
+    assert tables.tolist() == [[[9, 3], [6, 6]], [[6, 6], [4, 8]], [[9, 3], [10, 2]]]
+    # Σ a = 24; E a = 12·15/24 + 12·10/24 + 12·19/24 = 22; Var a = Σ 12·12·m1·m2/(24²·23)
+    var = sum(144 * m1 * (24 - m1) / (576 * 23) for m1 in (15, 10, 19))
+    cmh = cmh_test(tables)
+    assert cmh["statistic"] == pytest.approx(4 / var)
+    rows = decide(pd.DataFrame(c2_tests(pairs, c2_statistics(pairs), pd.DataFrame())))
+    units, pooled, stratified = rows.itertuples()
+    assert units.test == "t" and units.units == 3 and units.mean_difference == pytest.approx(1 / 9)
+    assert units.outcome == "inconclusive"  # 3 units: fewer than the verdicts' 6
+    assert (pooled.test, pooled.units, pooled.as_claimed, pooled.opposite) == ("McNemar", 36, 5, 1)
+    assert pooled.family == "C2 McNemar" and stratified.family == "C2 CMH"
+    assert stratified.p == pytest.approx(cmh["p"]) and "odds ratio" in stratified.comparison
 
 
 def test_bootstrap_interval_matches_the_normal_approximation():

@@ -528,7 +528,6 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
         "tables/paper_comparison.csv",
         "tables/c2_paired.csv",
         "tables/claims_per_dataset.csv",
-        "tables/claims_sign_test.csv",
         "tables/readings.csv",
         "tables/gaps.csv",
     } <= names
@@ -554,11 +553,11 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
     one_seed = re.search(r"Our verdicts resting on one seed: ([\d, ]+)\.", readme).group(1)
     assert one_seed == "1, 2, 3, 4, 5, 6, 7, 8, 9, 10"  # 1, 5-8 without the missing cell:
     assert "missing cell(s): tp_result eth/vlstm/cdf/in_distribution SR" in readme
-    assert "Every comparison rests on one seed" in readme
     assert "## The paper's open choices, measured" in readme  # no variants in this store
     assert "No reading was measured in these runs." in readme
-    signs = pd.read_csv(out / "tables" / "claims_sign_test.csv", comment="#")
-    assert signs.set_index("comparison").loc["ΔESV1 of SLSTM+MHD", "units"] == 4
+    per = pd.read_csv(out / "tables" / "claims_per_dataset.csv", comment="#")
+    mhd = per[(per["claim"] == "C3") & (per["metric"] == "dESV1") & (per["against"] == "0")]
+    assert len(mhd) == 4 and (mhd["n_seeds"] == 1).all()  # one seed on each of 4 datasets
     log = (out / "report.log").read_text()
     assert f"left out run {failed}" in log and "figure fig5_trajectories skipped" in log
     table = pd.read_csv(out / "tables" / "paper_comparison.csv", comment="#")

@@ -179,7 +179,7 @@ def test_corrupted_checkpoint_is_reported_and_the_cell_retrained(
 def test_a_cells_seeds_are_planned_as_one_ensemble_once_all_trained(
     tmp_path, tracking_uri, data_dir, _results_record
 ):
-    from calibration.analysis.noise import ensemble_metrics
+    from calibration.analysis.ensemble import ensemble_metrics
     from calibration.analysis.runs import load_runs
     from calibration.core.tracking import find_side_run
     from calibration.experiments.cells import ensemble_members

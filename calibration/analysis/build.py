@@ -18,20 +18,21 @@ from calibration.analysis.choices import (
 )
 from calibration.analysis.claim_stats import claim_statistics
 from calibration.analysis.coverage import coverage_markdown, region_coverage
+from calibration.analysis.ensemble import ensemble_rows
 from calibration.analysis.figures import write_figures
 from calibration.analysis.history import val_history
 from calibration.analysis.noise import (
     cell_spread,
     changed_verdicts,
-    ensemble_rows,
     gap_values,
+    headline,
     noise_markdown,
     paired_table,
     paired_tests,
     wall_times,
 )
-from calibration.analysis.paired import c2_sentences, c2_statistics
-from calibration.analysis.provenance import write_text
+from calibration.analysis.paired import c2_sentences, c2_statistics, c2_unit_pairs
+from calibration.analysis.provenance import store_name, write_text
 from calibration.analysis.readme import check_claims, render_readme
 from calibration.analysis.runs import load_runs
 from calibration.analysis.shift import (
@@ -75,7 +76,7 @@ def write_report(cfg: Mapping, progress: list[str] | None = None) -> list[Path]:
 
     Under ``<out_dir>``: ``tables/<table>.tex|csv``, ``tables/paper_comparison.csv``,
     ``tables/c2_paired.csv`` (claim C2 episode by episode), ``tables/claims_per_dataset.csv``
-    and ``tables/claims_sign_test.csv`` (claims C1 and C3 by dataset and seed),
+    (claims C1 and C3 by dataset over seeds; their tests are in ``noise_tests.csv``),
     ``tables/readings.csv``, ``readings_summary.csv`` and ``gaps.csv`` (the paper's open
     choices measured, :mod:`calibration.analysis.choices`),
     ``figures/fig{3..6}_*.pdf|png``, ``figures/val_desv_per_epoch.pdf|png`` (validation
@@ -116,13 +117,16 @@ def scoped_tables(scope: Mapping) -> dict:
     return out
 
 
-def noise_section(values, runs, rows, paper, cfg: Mapping) -> tuple[list[str], dict]:
-    """The README's *Verdicts over seeds* and its tables (:mod:`calibration.analysis.noise`,
-    :mod:`calibration.analysis.shift` where the data is on this machine)."""
+def noise_section(
+    values, runs, rows, paper, cfg: Mapping, pairs: dict, c2: pd.DataFrame
+) -> tuple[list[str], list[str], dict]:
+    """The README's opening verdicts, its *Verdicts over seeds* and their tables
+    (:mod:`calibration.analysis.noise`, :mod:`calibration.analysis.shift` where the data is on
+    this machine); ``pairs`` / ``c2``: claim C2's episode pairs and their pooled statistics."""
     scope = dict(cfg.get("report") or {})
     spread = cell_spread(values, paper)
     coverage_rows = gap_values(values, runs, PlannerConfig.p_col)
-    tests = paired_tests(pd.concat([values, coverage_rows], ignore_index=True), rows)
+    tests = paired_tests(pd.concat([values, coverage_rows], ignore_index=True), rows, pairs, c2)
     ensemble = ensemble_rows(runs)
     changed = (
         changed_verdicts(spread, Path(scope["compare_with"]))
@@ -155,7 +159,7 @@ def noise_section(values, runs, rows, paper, cfg: Mapping) -> tuple[list[str], d
         "space",
         "Trained on positions against on displacements, paired per dataset over its seeds:",
     )
-    return lines, files
+    return headline(spread, tests), lines, files
 
 
 def _write(cfg: Mapping, out: Path, collect: _Collect, progress: list[str]) -> list[Path]:
@@ -165,7 +169,10 @@ def _write(cfg: Mapping, out: Path, collect: _Collect, progress: list[str]) -> l
         dict(cfg["profile"]),
         list(cfg.get("cell_overrides") or ()),
     )
-    prov = runset.provenance
+    store = store_name(
+        cfg["paths"]["results_dir"], cfg["profile"]["name"], runset.provenance.tracking_uri
+    )
+    prov = dataclasses.replace(runset.provenance, tracking_uri=store)
     log.info("%d runs matched %r, %d used", prov.matched, prov.query, prov.used)
     for r in runset.excluded.itertuples():
         log.warning("left out run %s (%s, %s): %s", r.run_id, r.run_name, r.cell, r.reason)
@@ -217,9 +224,11 @@ def _write(cfg: Mapping, out: Path, collect: _Collect, progress: list[str]) -> l
         f"`{prov.experiment}` ({prov.tracking_uri}); report code at {prov.git_commit}."
     )
     per_dataset = claim_statistics(values)
-    for name, frame in zip(("claims_per_dataset", "claims_sign_test"), per_dataset, strict=True):
-        paths.append(write_text(out / "tables" / f"{name}.csv", frame.to_csv(index=False), prov))
-    c2 = c2_statistics(runset.runs)
+    paths.append(
+        write_text(out / "tables" / "claims_per_dataset.csv", per_dataset.to_csv(index=False), prov)
+    )
+    pairs = c2_unit_pairs(runset.runs)
+    c2 = c2_statistics(pairs)
     paths.append(write_text(out / "tables" / "c2_paired.csv", c2.to_csv(index=False), prov))
     for line in c2_sentences(c2):
         log.info("claim C2 paired: %s", line.removeprefix("- ").replace("**", ""))
@@ -234,9 +243,11 @@ def _write(cfg: Mapping, out: Path, collect: _Collect, progress: list[str]) -> l
     paths.append(write_text(out / "tables" / "coverage.csv", coverage.to_csv(index=False), prov))
     for name, frame in (("readings", rows), ("readings_summary", summary_rows), ("gaps", gap)):
         paths.append(write_text(out / "tables" / f"{name}.csv", frame.to_csv(index=False), prov))
-    verdicts = None
+    verdicts, opening = None, []
     if values.groupby(["setting", "dataset", "architecture", "loss"])["seed"].nunique().max() > 1:
-        verdicts, noise_files = noise_section(values, runset.runs, rows, paper, cfg)
+        opening, verdicts, noise_files = noise_section(
+            values, runset.runs, rows, paper, cfg, pairs, c2
+        )
         for name, frame in noise_files.items():
             paths.append(
                 write_text(out / "tables" / f"{name}.csv", frame.to_csv(index=False), prov)
@@ -251,7 +262,7 @@ def _write(cfg: Mapping, out: Path, collect: _Collect, progress: list[str]) -> l
         out,
         summary,
         c2,
-        per_dataset,
+        opening,
         readings_markdown(rows, summary_rows, gap) + coverage_markdown(coverage, p_col),
         verdicts,
         specs,

@@ -1,43 +1,70 @@
 """Verdicts that account for seed noise (the fidelity profile; any report with several seeds).
 
+Every statistic comes from :mod:`calibration.analysis.stats`.
+
 - :func:`cell_spread`: per cell and metric, the mean ± std over seeds and the seed range beside
   the paper's number. A cell *agrees* with the paper when the paper's number (one run of
-  theirs) lies within our mean ± 2 std; the tolerance (ADE ±15 %, mean |ΔESV| ±0.03) is also
-  checked on the mean, and a cell whose std over seeds alone exceeds the tolerance is flagged.
+  theirs) lies inside our 95 % prediction interval for one more seed (mean ± t_{n−1}·s·
+  √(1 + 1/n)); where that interval's half-width exceeds the tolerance (ADE ±15 %, mean |ΔESV|
+  ±0.03) it is *too noisy to tell*; outside it, the cell *disagrees*. The tolerance is also
+  checked on the mean.
+- :func:`saturation`: a run whose coverage at a sigma level of ΔESV is ≥ 0.999 or ≤ 0.001 (its
+  ΔESV at the bound, so the metric cannot tell how far off it is) is *saturated*; every cell,
+  test and verdict that reads one says so.
 - :func:`paired_tests`: each comparison (claim C1 per architecture, C3, claim 11, the
   level-grid CDF loss, calibration under shift (``SHIFT_PAIRS``, with the coverage gaps of
-  :func:`gap_values`), the readings' pooling, space and checkpoint rule) as paired differences over
-  its units, datasets × seeds: the mean difference with a bootstrap 95 % interval (expanded
-  for few units, :func:`~calibration.analysis.paired.bootstrap_interval`),
-  the exact sign test and the paired t-test of the mean difference. The outcome follows the
-  interval: *supports* / *contradicts* when it excludes 0 on the claimed / the other side
-  (with at least ``MIN_UNITS`` units), else *inconclusive*.
-- :func:`ensemble_rows`: the NLL seeds of a cell moment-matched into one Gaussian per
-  pedestrian and step (a deep ensemble), scored like a model.
+  :func:`gap_values`), the readings' pooling, space and checkpoint rule, and claim C2 over
+  units, :func:`c2_tests`) as paired differences over its units, datasets × seeds: the mean
+  difference with a bootstrap 95 % interval (expanded for few units), the exact sign test and
+  the paired t-test. :func:`decide` adjusts each family's p-values (Benjamini–Hochberg; a
+  family is the rows of one claim or reading read by one test) and gives the outcome:
+  *supports* / *contradicts* when the interval excludes 0 on the claimed / the other side,
+  the adjusted p is below ``ALPHA`` and there are at least ``MIN_UNITS`` units; else
+  *inconclusive*, with the units a test would need for 80 % power at the observed effect.
 - :func:`changed_verdicts`: where a one-seed report (the claims run) said otherwise.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.stats import ttest_1samp
 
 from calibration.analysis.choices import ADE_TOLERANCE, DESV_TOLERANCE
 from calibration.analysis.claim_stats import COMPARISONS, Comparison, differences
 from calibration.analysis.coverage import coverage_gaps
-from calibration.analysis.paired import bootstrap_interval, exact_sign_p
-from calibration.analysis.tables import ARCHS, DATASET_LABEL, DATASETS, IN_DIST, method_label
-from calibration.planning.predictors import moment_match
+from calibration.analysis.paired import c2_label, unit_success, unit_tables
+from calibration.analysis.stats import (
+    ALPHA,
+    bh_adjust,
+    bootstrap_interval,
+    cmh_test,
+    exact_sign_p,
+    prediction_interval,
+    sign_test,
+    sign_units_for_power,
+    t_test,
+    t_units_for_power,
+)
+from calibration.analysis.tables import (
+    ARCHS,
+    DATASET_LABEL,
+    DATASETS,
+    IN_DIST,
+    method_label,
+)
+from calibration.metrics.esv import SIGMA_LEVELS
 
 #: Fewer units decide nothing: a bootstrap over 2–5 differences has no sensible interval.
 MIN_UNITS = 6
 SPREAD_METRICS = ("ADE", "FDE", "dESV1", "dESV2", "dESV3", "mean_abs_dESV", "SR", "CR")
 CELL = ["setting", "dataset", "architecture", "loss", "metric"]
+RUN_CELL = ["setting", "dataset", "architecture", "loss"]
+#: the coverage within this of 0 or 1 at a sigma level: saturated
+SATURATION = 0.001
 #: the paper's tables in the order their numbers are taken (a cell printed twice: the first)
 PAPER_ORDER = ("appendix_vlstm", "appendix_slstm", "appendix_social_stgcnn", "appendix_dstigcn")
 PAPER_ORDER += ("tp_mhd", "tp_result", "tp_ood")
@@ -62,28 +89,77 @@ def paper_numbers(paper: pd.DataFrame) -> pd.DataFrame:
     return rows[[*CELL, "paper"]]
 
 
+def saturation(values: pd.DataFrame) -> pd.DataFrame:
+    """Per cell (``RUN_CELL``): ``n_seeds`` with ΔESV₁..₃ and ``saturated`` (how many of them
+    have a sigma level's coverage ΔESVₖ + 1 − exp(−k²/2) within ``SATURATION`` of 0 or 1)."""
+    names = [f"dESV{k}" for k in SIGMA_LEVELS]
+    mine = values[values["metric"].isin(names)]
+    wide = mine.pivot_table(index=[*RUN_CELL, "seed"], columns="metric", values="value")
+    if wide.empty or not set(names) <= set(wide.columns):
+        return pd.DataFrame(columns=[*RUN_CELL, "n_seeds", "saturated"])
+    shares = np.array([-np.expm1(-(k**2) / 2) for k in SIGMA_LEVELS])
+    coverage = wide[names].to_numpy() + shares
+    at_bound = ((coverage >= 1 - SATURATION) | (coverage <= SATURATION)).any(axis=1)
+    flags = pd.Series(at_bound, wide.index, name="saturated")
+    return (
+        flags.groupby(level=RUN_CELL)
+        .agg(n_seeds="size", saturated="sum")
+        .reset_index()
+        .astype({"saturated": int})
+    )
+
+
+def saturated_label(sat: pd.DataFrame, cells: list[tuple]) -> str:
+    """The saturated ``cells`` (``RUN_CELL`` tuples) with their share of seeds, e.g.
+    ``HOTEL SLSTM+MHD 6/6`` ('' when none is)."""
+    by = sat.set_index(RUN_CELL) if len(sat) else sat
+    shown = []
+    for cell in dict.fromkeys(cells):
+        if cell in by.index and by.at[cell, "saturated"]:
+            _, dataset, arch, loss = cell
+            row = by.loc[cell]
+            label = f"{DATASET_LABEL.get(dataset, dataset.upper())} {method_label(arch, loss)}"
+            shown.append(f"{label} {row['saturated']}/{row['n_seeds']}")
+    return "; ".join(shown)
+
+
 def cell_spread(values: pd.DataFrame, paper: pd.DataFrame) -> pd.DataFrame:
     """Per cell and metric of ``SPREAD_METRICS``: seeds, mean, std, min, max, the paper's
-    number, ``agrees`` (paper within mean ± 2 std), ``within_tolerance`` (of the mean),
-    ``spread_exceeds_tolerance`` (std > the tolerance's half-width)."""
+    number, the 95 % prediction interval for one more seed (``pi_low``, ``pi_high``),
+    ``agreement`` with the paper (see module; NaN without a paper number or below 2 seeds),
+    ``within_tolerance`` (of the mean) and ``saturated`` (seeds of the cell that are)."""
     mine = values[values["metric"].isin(SPREAD_METRICS)]
-    stats = (
-        mine.groupby(CELL, sort=False)["value"]
-        .agg(n_seeds="size", mean="mean", std="std", min="min", max="max")
-        .reset_index()
-    )
-    stats["seeds"] = (
-        mine.groupby(CELL, sort=False)["seed"].agg(lambda s: ",".join(sorted(s, key=int))).values
-    )
+    group = mine.groupby(CELL, sort=False)
+    stats = group["value"].agg(n_seeds="size", mean="mean", std="std", min="min", max="max")
+    stats = stats.reset_index()
+    stats["seeds"] = group["seed"].agg(lambda s: ",".join(sorted(s, key=int))).values
+    interval = group["value"].apply(lambda v: prediction_interval(v.to_numpy())).to_numpy()
+    stats["pi_low"] = [low for low, _ in interval]
+    stats["pi_high"] = [high for _, high in interval]
     out = stats.merge(paper_numbers(paper), on=CELL, how="left")
     band = np.array([tolerance(m, p) for m, p in zip(out["metric"], out["paper"], strict=True)])
-    gap = (out["paper"] - out["mean"]).abs()
-    several = out["n_seeds"] > 1
-    out["agrees"] = (gap <= 2 * out["std"]).where(several & out["paper"].notna())
+    inside = (out["pi_low"] <= out["paper"]) & (out["paper"] <= out["pi_high"])
+    noisy = (out["pi_high"] - out["pi_low"]) / 2 > band  # NaN band: never too noisy
+    agreement = np.where(inside, np.where(noisy, "too noisy to tell", "agrees"), "disagrees")
+    known = out["paper"].notna() & out["pi_low"].notna()
+    out["agreement"] = pd.Series(agreement, out.index).where(known)
     out["tolerance"] = band
+    gap = (out["paper"] - out["mean"]).abs()
     out["within_tolerance"] = (gap <= band).where(np.isfinite(band))
-    out["spread_exceeds_tolerance"] = (out["std"] > band).where(np.isfinite(band) & several)
+    sat = saturation(values)
+    out = out.merge(sat.drop(columns="n_seeds"), on=RUN_CELL, how="left")
+    out["saturated"] = out["saturated"].fillna(0).astype(int)
     return out
+
+
+def above_paper(spread: pd.DataFrame, metric: str = "mean_abs_dESV") -> dict:
+    """The one-sided sign test of our mean above the paper's number over the cells that have
+    one: ``cells``, ``above``, ``p`` (binomial at ½, alternative: more above)."""
+    cells = spread[(spread["metric"] == metric) & spread["paper"].notna()]
+    above = int((cells["mean"] > cells["paper"]).sum())
+    ties = int((cells["mean"] == cells["paper"]).sum())
+    trials = len(cells) - ties
+    return {"cells": len(cells), "above": above, "p": exact_sign_p(above, trials, "greater")}
 
 
 @dataclass(frozen=True)
@@ -165,17 +241,24 @@ READING_COMPARISONS = (
 )
 TEST_COLUMNS = [
     "claim",
+    "family",
     "comparison",
     "expected",
+    "test",
     "units",
     "seeds",
     "mean_difference",
+    "std",
     "ci_low",
     "ci_high",
     "as_claimed",
     "opposite",
     "p_sign",
-    "p_t",
+    "p_sign_bh",
+    "p",
+    "p_bh",
+    "saturated",
+    "units_for_power",
     "outcome",
 ]
 
@@ -198,33 +281,125 @@ def reading_differences(rows: pd.DataFrame, c: ReadingComparison) -> pd.Series:
     return (wide[c.variant] - wide[c.default]).dropna()
 
 
-def paired_test(claim: str, label: str, expect: int, diff: pd.Series) -> dict:
-    """The ``TEST_COLUMNS`` of one comparison's differences (see module); ``diff`` is indexed by
-    unit (dataset, seed), and its order does not change the result."""
+def _units_for_power(values: np.ndarray, signs: dict, test: str) -> float:
+    """Units the row's test needs for 80 % power at its observed effect (t: the mean over the
+    std; sign: the share of units of the claimed sign, ties counted as units)."""
+    if test == "t":
+        return t_units_for_power(values.mean() / values.std(ddof=1))
+    signed = signs["as_claimed"] + signs["opposite"]
+    if not signed:
+        return np.nan
+    return np.ceil(sign_units_for_power(signs["as_claimed"] / signed) * len(values) / signed)
+
+
+def paired_test(claim: str, label: str, expect: int, diff: pd.Series, saturated: str = "") -> dict:
+    """The ``TEST_COLUMNS`` of one comparison's differences, but the adjusted p-values and the
+    outcome (:func:`decide`); ``diff`` is indexed by unit (dataset, seed), and its order does
+    not change the result. ``p`` is the t-test's, the sign test's where every unit has the same
+    difference (the t statistic is undefined); none below 2 units."""
     diff = diff.sort_index()  # one order, so one float sum, for one set of units
     values = diff.to_numpy(float)
-    as_claimed = int((np.sign(values) == expect).sum())
-    opposite = int((np.sign(values) == -expect).sum())
-    low, high = bootstrap_interval(values) if len(values) > 1 else (np.nan, np.nan)
-    p_t = float(ttest_1samp(values, 0.0).pvalue) if len(values) > 2 and values.std() else np.nan
-    outcome = "inconclusive"
-    if len(values) >= MIN_UNITS and np.isfinite(low) and (low > 0 or high < 0):
-        outcome = "supports" if np.sign(values.mean()) == expect else "contradicts"
+    n = len(values)
+    signs = sign_test(values, expect)
+    p_t = t_test(values)
+    test = "t" if np.isfinite(p_t) else "sign"
+    low, high = bootstrap_interval(values) if n > 1 else (np.nan, np.nan)
     return {
         "claim": claim,
+        "family": claim,
         "comparison": label,
         "expected": "< 0" if expect < 0 else "> 0",
-        "units": len(values),
-        "seeds": diff.index.get_level_values("seed").nunique() if len(values) else 0,
-        "mean_difference": float(values.mean()) if len(values) else np.nan,
+        "test": test if n > 1 else "",
+        "units": n,
+        "seeds": diff.index.get_level_values("seed").nunique() if n else 0,
+        "mean_difference": float(values.mean()) if n else np.nan,
+        "std": float(values.std(ddof=1)) if n > 1 else np.nan,
         "ci_low": low,
         "ci_high": high,
-        "as_claimed": as_claimed,
-        "opposite": opposite,
-        "p_sign": exact_sign_p(as_claimed, as_claimed + opposite),
-        "p_t": p_t,
-        "outcome": outcome,
+        "as_claimed": signs["as_claimed"],
+        "opposite": signs["opposite"],
+        "p_sign": signs["p_sign"] if n > 1 else np.nan,
+        "p": (p_t if test == "t" else signs["p_sign"]) if n > 1 else np.nan,
+        "saturated": saturated,
+        "units_for_power": _units_for_power(values, signs, test) if n > 1 else np.nan,
     }
+
+
+def c2_tests(
+    pairs: dict[tuple[str, str], pd.DataFrame], pooled: pd.DataFrame, sat: pd.DataFrame
+) -> list[dict]:
+    """Claim C2 (CDF raises SR) per protocol and architecture, three ways: the paired
+    difference SR(CDF) − SR(NLL) over the dataset × seed units (t and sign tests), McNemar's
+    exact test on the episode pairs pooled over units (``pooled``: ``c2_statistics``), and the
+    Cochran–Mantel–Haenszel test stratified by unit."""
+    rows = []
+    by = pooled.set_index(["protocol", "architecture"])
+    for (protocol, arch), mine in pairs.items():
+        cells = [
+            (split, d, arch, loss)
+            for split, d in mine[["split", "dataset"]].drop_duplicates().itertuples(index=False)
+            for loss in ("nll", "cdf")
+        ]
+        flagged = saturated_label(sat, cells)
+        label = c2_label(arch, protocol, "over units")
+        rows.append(paired_test("C2", label, 1, unit_success(mine), flagged))
+        r = by.loc[(protocol, arch)]
+        discordant = r["nll_only"] + r["cdf_only"]
+        share = r["cdf_only"] / discordant if discordant else np.nan
+        needed = sign_units_for_power(share) * r["pairs"] / discordant if discordant else np.nan
+        common = {
+            "claim": "C2",
+            "expected": "> 0",
+            "units": int(r["pairs"]),
+            "seeds": mine["seed"].nunique(),
+            "mean_difference": r["sr_cdf"] - r["sr_nll"],
+            "saturated": flagged,
+        }
+        rows.append(
+            common
+            | {
+                "family": "C2 McNemar",
+                "comparison": c2_label(arch, protocol, "episode pairs pooled"),
+                "test": "McNemar",
+                "as_claimed": int(r["cdf_only"]),
+                "opposite": int(r["nll_only"]),
+                "p": r["p_success"],
+                "units_for_power": np.ceil(needed),
+            }
+        )
+        cmh = cmh_test(unit_tables(mine))
+        how = f"stratified by unit, odds ratio {cmh['odds_ratio']:.2f}"
+        rows.append(
+            common
+            | {
+                "family": "C2 CMH",
+                "comparison": c2_label(arch, protocol, how),
+                "test": "CMH",
+                "p": cmh["p"],
+            }
+        )
+    return rows
+
+
+def decide(tests: pd.DataFrame, alpha: float = ALPHA) -> pd.DataFrame:
+    """``tests`` with ``p_bh`` and ``p_sign_bh`` (Benjamini–Hochberg within each ``family``)
+    and the ``outcome`` (see module; "too few units (n)" below 2 units)."""
+    out = tests.copy()
+    for column in ("p", "p_sign"):
+        out[f"{column}_bh"] = np.nan
+        for _, index in out.groupby("family", sort=False).groups.items():
+            out.loc[index, f"{column}_bh"] = bh_adjust(out.loc[index, column].to_numpy(float))
+    expect = np.where(out["expected"] == "< 0", -1, 1)
+    side = np.sign(out["mean_difference"].to_numpy(float))
+    no_interval = out["ci_low"].isna() & out["test"].isin(["McNemar", "CMH"])
+    excludes = no_interval | (out["ci_low"] > 0) | (out["ci_high"] < 0)
+    decided = excludes & (out["p_bh"] < alpha) & (out["units"] >= MIN_UNITS)
+    word = np.where(side == expect, "supports", "contradicts")
+    outcome = pd.Series(np.where(decided, word, "inconclusive"), out.index)
+    few = out["units"] < 2
+    outcome[few] = [f"too few units ({n})" for n in out.loc[few, "units"]]
+    out["outcome"] = outcome
+    return out[TEST_COLUMNS]
 
 
 def gap_values(values: pd.DataFrame, runs: pd.DataFrame, p_col: float) -> pd.DataFrame:
@@ -235,143 +410,34 @@ def gap_values(values: pd.DataFrame, runs: pd.DataFrame, p_col: float) -> pd.Dat
     return pd.concat([coverage_gaps(runs, p_col), loop], ignore_index=True)
 
 
-def paired_tests(values: pd.DataFrame, rows: pd.DataFrame) -> pd.DataFrame:
+def paired_tests(
+    values: pd.DataFrame,
+    rows: pd.DataFrame,
+    pairs: dict[tuple[str, str], pd.DataFrame] | None = None,
+    pooled: pd.DataFrame | None = None,
+) -> pd.DataFrame:
     """``TEST_COLUMNS`` per comparison with units (``NOISE_COMPARISONS`` from run values,
-    ``READING_COMPARISONS`` from reading rows)."""
+    ``READING_COMPARISONS`` from reading rows, claim C2 from the episode ``pairs`` and their
+    ``pooled`` statistics where given), decided (:func:`decide`)."""
+    sat = saturation(values)
     out = []
     for c in NOISE_COMPARISONS:
         diff = differences(values, c)
         if len(diff):
-            out.append(paired_test(c.claim, f"{c.arch}: {c.label}", c.expect, diff))
+            datasets = diff.index.get_level_values("dataset").unique()
+            losses = [loss for loss in (c.loss, c.against) if loss]
+            cells = [(IN_DIST, d, c.arch, loss) for d in datasets for loss in losses]
+            label = f"{c.arch}: {c.label}"
+            out.append(paired_test(c.claim, label, c.expect, diff, saturated_label(sat, cells)))
     for c in READING_COMPARISONS:
         diff = reading_differences(rows, c)
         if len(diff):
-            out.append(paired_test(c.claim, c.label, c.expect, diff))
-    return pd.DataFrame(out, columns=TEST_COLUMNS)
-
-
-# --------------------------------------------------------------------------- ensemble
-
-ENSEMBLE_COLUMNS = ["dataset", "architecture", "members", "seeds", "metric", "value"]
-
-
-def ensemble_predictions(predictions: list[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """The moment-matched ensemble of several seeds' ``predictions.npz`` of one cell (the same
-    windows), as a ``predictions.npz`` of its own: the first's windows (``obs``, ``gt``,
-    ``scene``, ...) with the mixture's ``pos_mean [N, 12, 2]`` / ``pos_cov [N, 12, 2, 2]``;
-    no displacement Gaussians (a mixture of positions is not the sum of mixed steps)."""
-    first = predictions[0]
-    for p in predictions[1:]:
-        if not (np.array_equal(p["ped_id"], first["ped_id"]) and np.allclose(p["gt"], first["gt"])):
-            raise ValueError("the seeds' predictions do not cover the same windows")
-    mean, cov = moment_match(
-        np.stack([p["pos_mean"] for p in predictions]).astype(np.float64),
-        np.stack([p["pos_cov"] for p in predictions]).astype(np.float64),
-    )
-    kept = {k: np.asarray(v) for k, v in first.items() if not k.startswith("disp_")}
-    return kept | {"pos_mean": mean, "pos_cov": cov}
-
-
-def ensemble_metrics(predictions: list[Mapping[str, np.ndarray]]) -> dict[str, float]:
-    """:func:`prediction_metrics` of the moment-matched ensemble (:func:`ensemble_predictions`)
-    of several seeds' ``predictions.npz``."""
-    return prediction_metrics(ensemble_predictions(predictions))
-
-
-def prediction_metrics(prediction: Mapping[str, np.ndarray]) -> dict[str, float]:
-    """ADE, FDE, ΔESV₁..₃, mean |ΔESV| and NLL (position space) of one ``predictions.npz``
-    (``pos_mean [N, 12, 2]``, ``pos_cov [N, 12, 2, 2]``, ``gt [N, 12, 2]``)."""
-    import torch
-
-    from calibration.losses import NLLLoss
-    from calibration.metrics.esv import delta_esv
-
-    mean = prediction["pos_mean"].astype(np.float64)
-    cov = prediction["pos_cov"].astype(np.float64)
-    gt = prediction["gt"].astype(np.float64)
-    errors = np.linalg.norm(mean - gt, axis=-1)  # [N, 12]
-    t = {k: torch.as_tensor(v) for k, v in (("mean", mean), ("cov", cov), ("gt", gt))}
-    esv = {k: float(v) for k, v in delta_esv(t["mean"], t["cov"], t["gt"]).items()}
-    lead = (1, *gt.shape[:-1])  # the loss's [B, N, T] with the windows as one batch
-    nll = float(
-        NLLLoss()(
-            t["mean"].reshape(*lead, 2),
-            t["cov"].reshape(*lead, 2, 2),
-            t["gt"].reshape(*lead, 2),
-            torch.ones(lead, dtype=torch.bool),
-        )
-    )
-    return {
-        "ADE": float(errors.mean()),
-        "FDE": float(errors[:, -1].mean()),
-        "dESV1": esv["desv_1"],
-        "dESV2": esv["desv_2"],
-        "dESV3": esv["desv_3"],
-        "mean_abs_dESV": esv["mean_abs_desv"],
-        "nll": nll,
-    }
-
-
-def ensemble_rows(runs: pd.DataFrame, loss: str = "nll") -> pd.DataFrame:
-    """``ENSEMBLE_COLUMNS``: per in-distribution (dataset, architecture) with at least two
-    seeds of ``loss`` whose predictions are on disk, their moment-matched ensemble."""
-    mine = runs[
-        (runs["loss"] == loss)
-        & (runs["split"] == IN_DIST)
-        & runs["side_of"].isna()
-        & runs["predictions"].notna()
-    ]
-    out = []
-    for (dataset, arch), group in mine.groupby(["dataset", "arch"], sort=True):
-        files = [Path(p) for p in group["predictions"] if Path(p).is_file()]
-        if len(files) < 2:
-            continue
-        metrics = ensemble_metrics([dict(np.load(f)) for f in files])
-        seeds = ",".join(sorted(group["seed"], key=int))
-        out += [
-            {
-                "dataset": dataset,
-                "architecture": arch,
-                "members": len(files),
-                "seeds": seeds,
-                "metric": k,
-                "value": v,
-            }
-            for k, v in metrics.items()
-        ]
-    return pd.DataFrame(out, columns=ENSEMBLE_COLUMNS)
-
-
-TEST_HEADER = (
-    "| claim | comparison (expected) | units (seeds) | mean difference [95 % CI] | "
-    "as claimed / opposite | p sign | p t | outcome |",
-    "|---|---|---:|---:|---:|---:|---:|---|",
-)
-
-
-def _test_rows(tests: pd.DataFrame) -> list[str]:
-    """One markdown table row per paired test of ``TEST_COLUMNS``."""
-    bar = "\\|"
-    return [
-        f"| {t.claim} | {t.comparison.replace('|', bar)} ({t.expected}) | {t.units} "
-        f"({t.seeds}) | {t.mean_difference:+.3f} [{t.ci_low:+.3f}, {t.ci_high:+.3f}] | "
-        f"{t.as_claimed} / {t.opposite} | {t.p_sign:.3g} | {t.p_t:.3g} | {t.outcome} |"
-        for t in tests.itertuples()
-    ]
-
-
-def paired_table(tests: pd.DataFrame, claim: str, intro: str) -> list[str]:
-    """A markdown table of the paired tests of ``claim`` after ``intro`` (none: no lines)."""
-    mine = tests[tests["claim"] == claim] if len(tests) else tests
-    if not len(mine):
-        return []
-    return [
-        "",
-        intro,
-        "",
-        *TEST_HEADER,
-        *_test_rows(mine),
-    ]
+            datasets = diff.index.get_level_values("dataset").unique()
+            flagged = saturated_label(sat, [(IN_DIST, d, c.arch, c.loss) for d in datasets])
+            out.append(paired_test(c.claim, c.label, c.expect, diff, flagged))
+    if pairs:
+        out += c2_tests(pairs, pooled, sat)
+    return decide(pd.DataFrame(out, columns=TEST_COLUMNS))
 
 
 # --------------------------------------------------------------------------- vs one seed
@@ -421,6 +487,142 @@ def wall_times(runs: pd.DataFrame) -> pd.DataFrame:
     return frame.dropna(subset=["cell_wall_s"]).reset_index(drop=True)
 
 
+TEST_HEADER = (
+    "| claim | comparison (expected) | units (seeds) | mean difference [95 % CI] | "
+    "as claimed / opposite | p sign [BH] | p [BH] (test) | outcome |",
+    "|---|---|---:|---:|---:|---:|---:|---|",
+)
+
+
+def _p(p: float, adjusted: float, units: int) -> str:
+    if units < 2:
+        return f"too few units ({units})"
+    return "--" if not np.isfinite(p) else f"{p:.3g} [{adjusted:.3g}]"
+
+
+def _outcome(t) -> str:
+    """The outcome, the units for 80 % power of an inconclusive one, and its saturated cells."""
+    word = t.outcome
+    if word == "inconclusive" and np.isfinite(t.units_for_power):
+        more = "more than 10 000" if np.isinf(t.units_for_power) else f"{t.units_for_power:.0f}"
+        word += f" (80 % power: {more} units)"
+    return word + (
+        f"; saturated: {t.saturated}" if isinstance(t.saturated, str) and t.saturated else ""
+    )
+
+
+def _test_rows(tests: pd.DataFrame) -> list[str]:
+    """One markdown table row per paired test of ``TEST_COLUMNS``."""
+    bar = "\\|"
+    return [
+        f"| {t.claim} | {t.comparison.replace('|', bar)} ({t.expected}) | {t.units} "
+        f"({t.seeds}) | {t.mean_difference:+.3f} [{t.ci_low:+.3f}, {t.ci_high:+.3f}] | "
+        f"{t.as_claimed:.0f} / {t.opposite:.0f} | {_p(t.p_sign, t.p_sign_bh, t.units)} | "
+        f"{_p(t.p, t.p_bh, t.units)} ({t.test}) | {_outcome(t)} |"
+        for t in tests.itertuples()
+    ]
+
+
+def paired_table(tests: pd.DataFrame, claim: str, intro: str) -> list[str]:
+    """A markdown table of the decided paired tests of ``claim`` after ``intro``, and how many
+    are inconclusive (none: no lines)."""
+    mine = tests[tests["claim"] == claim] if len(tests) else tests
+    if not len(mine):
+        return []
+    decided = mine[mine["outcome"].isin(["supports", "contradicts"])]
+    rest = len(mine) - len(decided)
+    lines = ["", intro, ""]
+    if len(decided):
+        lines += [*TEST_HEADER, *_test_rows(decided), ""]
+    return [
+        *lines,
+        f"{len(decided)} of {len(mine)} decided; the {rest} inconclusive, with the units each "
+        f"would need for 80 % power: rows `{claim}` of `tables/noise_tests.csv`.",
+    ]
+
+
+def c2_table(tests: pd.DataFrame) -> list[str]:
+    """Claim C2 per protocol and architecture, over units beside pooled, and where the two
+    readings disagree."""
+    mine = tests[tests["claim"] == "C2"]
+    if not len(mine):
+        return []
+    lines = [
+        "",
+        "Claim C2 (CDF raises SR) per protocol and architecture: over units (SR(CDF) − SR(NLL) "
+        "per dataset × seed, t-test), pooled over episode pairs (McNemar's exact test) and "
+        "stratified by unit (Cochran–Mantel–Haenszel on each unit's loss × success table); "
+        "p [BH-adjusted within each of the three families].",
+        "",
+        "| protocol | model | over units: ΔSR [95 % CI], + / − | p [BH] | outcome "
+        "| pooled: ΔSR, CDF-only / NLL-only pairs | McNemar p [BH] | CMH p [BH] | outcomes "
+        "(pooled, CMH) |",
+        "|---|---|---:|---:|---|---:|---:|---:|---|",
+    ]
+    disagree = []
+    rows = list(mine.itertuples())
+    for units, pooled, cmh in zip(rows[::3], rows[1::3], rows[2::3], strict=True):
+        arch = units.comparison.split(":")[0]
+        protocol = re.search(r"\(protocol (\w+)\)$", units.comparison).group(1)
+        lines.append(
+            f"| {protocol} | {method_label(arch, 'nll')} | {units.mean_difference:+.3f} "
+            f"[{units.ci_low:+.3f}, {units.ci_high:+.3f}], {units.as_claimed} / "
+            f"{units.opposite} | {_p(units.p, units.p_bh, units.units)} | {_outcome(units)} | "
+            f"{pooled.mean_difference:+.3f}, {pooled.as_claimed} / {pooled.opposite} | "
+            f"{_p(pooled.p, pooled.p_bh, pooled.units)} | {_p(cmh.p, cmh.p_bh, cmh.units)} | "
+            f"{pooled.outcome}, {cmh.outcome} |"
+        )
+        if pooled.outcome != units.outcome or cmh.outcome != units.outcome:
+            disagree.append(
+                f"{method_label(arch, 'nll')} (`{protocol}`): over units {units.outcome}, "
+                f"pooled {pooled.outcome}, CMH {cmh.outcome}"
+            )
+    lines += [
+        "",
+        (
+            "Where the pooled and unit-level readings disagree: " + "; ".join(disagree) + ". "
+            "Pooling counts every episode as independent, so a seed's variance, which the "
+            "units carry, does not enter it."
+            if disagree
+            else "The pooled and unit-level readings agree for every architecture."
+        ),
+    ]
+    return lines
+
+
+def headline(spread: pd.DataFrame, tests: pd.DataFrame) -> list[str]:
+    """The report's opening lines: ours against the paper over all cells (one-sided sign test
+    of mean |ΔESV|), and the claims' verdicts over seeds."""
+    if spread.empty:
+        return []
+    above = above_paper(spread)
+    lines = [
+        f"- **Ours against the paper**: our mean |ΔESV| lies above the paper's in "
+        f"{above['above']} of {above['cells']} cells (one-sided sign test, p = {above['p']:.2g}):"
+        " our predictors are less calibrated than the paper's (`tables/noise_cells.csv`)."
+    ]
+    claims = tests[tests["claim"].str.fullmatch(r"C\d+")] if len(tests) else tests
+    for claim, rows in claims.groupby("claim", sort=False):
+        rows = rows[~rows["family"].str.contains(" ")]  # C2: the reading over units
+        counts = rows["outcome"].value_counts()
+        shown = ", ".join(f"{n} {word}" for word, n in counts.items())
+        power = rows.loc[rows["outcome"] == "inconclusive", "units_for_power"].dropna()
+        need = (
+            f"; the inconclusive need {power.min():.0f}–{power.max():.0f} units for 80 % power"
+            if len(power)
+            else ""
+        )
+        lines.append(f"- **{claim}** over units ({rows['units'].max()} at most): {shown}{need}.")
+    return ["", *lines, ""]
+
+
+def _agreement_counts(main: pd.DataFrame) -> str:
+    words = main["agreement"].dropna()
+    counts = words.value_counts()
+    shown = ", ".join(f"{counts.get(w, 0)} {w}" for w in ("agrees", "too noisy to tell"))
+    return f"{shown}, {counts.get('disagrees', 0)} disagree of {len(words)}"
+
+
 def noise_markdown(
     spread: pd.DataFrame,
     tests: pd.DataFrame,
@@ -443,49 +645,53 @@ def noise_markdown(
         ]
     main = spread[spread["metric"].isin(["ADE", "mean_abs_dESV"])]
     n_cells = len(main[main["metric"] == "ADE"])
-    agree = main["agrees"].dropna()
     within = main["within_tolerance"].dropna()
-    noisy = main["spread_exceeds_tolerance"].dropna()
     out += [
-        f"{n_cells} cells (ADE and mean |ΔESV| each): the paper's number lies within our "
-        f"mean ± 2 std in {int(agree.sum())} of {len(agree)} (cell, metric) pairs; our mean is "
-        f"within the paper's tolerance (ADE ±15 %, mean |ΔESV| ±0.03) in {int(within.sum())} "
-        f"of {len(within)}; in {int(noisy.sum())} of {len(noisy)} the std over seeds alone "
-        "exceeds that tolerance (`tables/noise_cells.csv`).",
+        f"{n_cells} cells (ADE and mean |ΔESV| each). Against the paper: its number inside our "
+        "95 % prediction interval for one more seed (mean ± t·s·√(1 + 1/n), n − 1 degrees of "
+        "freedom) *agrees*, unless that interval's half-width exceeds the tolerance (ADE ±15 %, "
+        "mean |ΔESV| ±0.03): *too noisy to tell*; outside it, *disagrees*. "
+        f"{_agreement_counts(main)} (cell, metric) pairs; our mean is within the tolerance in "
+        f"{int(within.sum())} of {len(within)} (`tables/noise_cells.csv`). *saturated k/n*: k of "
+        "the n seeds have a sigma level's coverage ≥ 0.999 or ≤ 0.001 (ΔESV at its bound).",
         "",
         "| dataset | model | seeds | ADE (mean ± std [min, max]) [m] | paper "
-        "| mean \\|ΔESV\\| | paper | agrees (ADE, \\|ΔESV\\|) | spread > tolerance |",
-        "|---|---|---:|---:|---:|---:|---:|---|---|",
+        "| mean \\|ΔESV\\| | paper | agreement (ADE, \\|ΔESV\\|) |",
+        "|---|---|---:|---:|---:|---:|---:|---|",
     ]
-    keys = ["setting", "dataset", "architecture", "loss"]
     main = main.assign(
         d=pd.Categorical(main["dataset"], DATASETS), a=pd.Categorical(main["architecture"], ARCHS)
     ).sort_values(["d", "a", "loss"], kind="stable")
-    for _, cell in main.groupby(keys, sort=False):
+    for _, cell in main.groupby(RUN_CELL, sort=False):
         by = cell.set_index("metric")
         if not {"ADE", "mean_abs_dESV"} <= set(by.index) or by["paper"].isna().all():
             continue  # the paper's cells only (the post-hoc rows are in tables/noise_cells.csv)
         a, d = by.loc["ADE"], by.loc["mean_abs_dESV"]
-        yes = {True: "yes", False: "no"}
+        sat = f" (saturated {a['saturated']}/{a['n_seeds']})" if a["saturated"] else ""
+        words = [w if isinstance(w, str) else "--" for w in (a["agreement"], d["agreement"])]
         out.append(
-            f"| {a['dataset'].upper()} | {method_label(a['architecture'], a['loss'])} | "
-            f"{a['n_seeds']} | {_fmt(a, 3)} | "
-            f"{a['paper']:.2f} | {_fmt(d, 3)} | "
-            f"{d['paper']:.3f} | {yes.get(a['agrees'], '--')}, {yes.get(d['agrees'], '--')} | "
-            f"{yes.get(a['spread_exceeds_tolerance'], '--')}, "
-            f"{yes.get(d['spread_exceeds_tolerance'], '--')} |"
+            f"| {a['dataset'].upper()} | {method_label(a['architecture'], a['loss'])}{sat} | "
+            f"{a['n_seeds']} | {_fmt(a, 3)} | {a['paper']:.2f} | {_fmt(d, 3)} | "
+            f"{d['paper']:.3f} | {', '.join(words).replace(' to tell', '')} |"
         )
+    families = ", ".join(dict.fromkeys(tests["family"])) if len(tests) else ""
     out += [
         "",
         "Paired tests over datasets × seeds (`tables/noise_tests.csv`): the mean difference "
         "with its bootstrap 95 % interval (expanded percentile: as wide as the t interval for "
-        "normal differences), the sign test and the paired t-test; the outcome "
-        f"follows the interval, from {MIN_UNITS} units on (fewer: inconclusive).",
+        "normal differences), the sign test and the paired t-test (the sign test where every "
+        "unit has the same difference). Every p is adjusted by Benjamini–Hochberg within its "
+        f"family (the rows of one claim or reading read by one test: {families}). A row "
+        "*supports* / *contradicts* the claim when its interval excludes 0 on that side **and** "
+        f"its adjusted p < {ALPHA:g}, from {MIN_UNITS} units on; else *inconclusive*, with the "
+        "units its test would need for 80 % power at the observed effect (at 0.05, "
+        "unadjusted).",
         "",
         *TEST_HEADER,
     ]
     of_claims = tests["claim"].str.match(r"C\d") if len(tests) else pd.Series(dtype=bool)
-    out += _test_rows(tests[of_claims])
+    out += _test_rows(tests[of_claims & (tests["claim"] != "C2")])
+    out += c2_table(tests)
     readings = tests[~of_claims]
     if len(readings):
         outcomes = readings["outcome"].value_counts()
@@ -497,28 +703,18 @@ def noise_markdown(
             f"of which {counts} (each in `tables/noise_tests.csv`).",
         ]
     if not ensemble.empty:
-        wide = ensemble.pivot_table(
-            index=["dataset", "architecture", "members"], columns="metric", values="value"
-        ).reset_index()
         out += [
             "",
             "Deep ensemble (beyond the paper): the NLL seeds of each cell moment-matched into one "
-            "Gaussian per pedestrian and step (`tables/noise_ensemble.csv`).",
-            "",
-            "| dataset | model | members | ADE [m] | mean \\|ΔESV\\| | ΔESV₂ |",
-            "|---|---|---:|---:|---:|---:|",
-        ]
-        out += [
-            f"| {r.dataset.upper()} | {method_label(r.architecture, 'nll')} ensemble | "
-            f"{r.members} | {r.ADE:.3f} | {r.mean_abs_dESV:.3f} | {r.dESV2:+.3f} |"
-            for r in wide.itertuples()
+            "Gaussian per pedestrian and step, scored (`tables/noise_ensemble.csv`) and planned "
+            "(`tables/tp_ensemble.md`).",
         ]
     out += paired_table(
         tests,
         "ensemble",
-        "The planned ensemble (`tables/tp_ensemble.md`) against a single seed drawn at random: "
-        "per unit (dataset, seed of the other row) the ensemble's number minus that seed's; "
-        "the ensemble is one per dataset, so the spread is the other row's over seeds.",
+        "The planned ensemble against a single seed drawn at random: per unit (dataset, seed of "
+        "the other row) the ensemble's number minus that seed's; the ensemble is one per "
+        "dataset, so the spread is the other row's over seeds.",
     )
     out += paired_table(
         tests,

@@ -9,9 +9,14 @@ its datasets and seeds pooled) and protocol:
   McNemar's exact test is the two-sided binomial test of ``cdf_only`` among the discordant
   pairs at ½ (``p_success``);
 - the paired difference of collision rate, CDF − NLL, with a bootstrap 95 % interval over
-  episode pairs (``cr_low``, ``cr_high``; :func:`bootstrap_interval`).
+  episode pairs (``cr_low``, ``cr_high``; :func:`~calibration.analysis.stats.bootstrap_interval`).
 
 A difference is significant at ``alpha`` when p < alpha, or when the interval excludes 0.
+
+Pooling ignores that the episodes of one model share its seed. Over units instead
+(:func:`unit_success`, :func:`unit_tables`): per dataset × seed, SR(CDF) − SR(NLL) over its
+episode pairs (the report's paired tests over units), and each unit's 2 × 2 table of loss ×
+success for the Cochran–Mantel–Haenszel test stratified by unit.
 """
 
 from __future__ import annotations
@@ -21,15 +26,15 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.stats import binomtest, norm
-from scipy.stats import t as student_t
 
-from calibration.analysis.tables import ARCH_LABEL, ARCHS
+from calibration.analysis.stats import bootstrap_interval, exact_sign_p
+from calibration.analysis.tables import ARCH_LABEL, ARCHS, method_label
 from calibration.planning.config import PROTOCOLS, metric_prefix
 
 log = logging.getLogger(__name__)
 TWIN = ["arch", "dataset", "split", "seed"]
 EPISODE = ["scenario", "pair"]
+UNIT = ["dataset", "split", "seed"]  # a unit of the tests over units: one model's seed
 COLUMNS = [
     "protocol",
     "architecture",
@@ -73,30 +78,6 @@ def paired_outcomes(runs: pd.DataFrame, prefix: str) -> pd.DataFrame:
     return nll.merge(cdf, on=[*TWIN, *EPISODE], suffixes=("_nll", "_cdf"), validate="one_to_one")
 
 
-def bootstrap_interval(
-    differences: np.ndarray, n_boot: int = 20000, seed: int = 0, level: float = 0.95
-) -> tuple[float, float]:
-    """Expanded percentile bootstrap interval of the mean of ``differences [n]`` (pairs
-    resampled; their order does not matter).
-
-    A plain percentile interval is too narrow for a dozen units: it has the spread of the
-    normal quantile and the n-denominator standard deviation. Its tails are widened so that,
-    for normal differences, it is the t interval (Hesterberg's expanded percentile interval:
-    tail Φ(−√(n/(n−1))·q), q the t quantile at 1 − (1 − level)/2 with n − 1 degrees of
-    freedom); with hundreds of pairs the widening vanishes."""
-    x, n = np.sort(differences), len(differences)
-    means = x[np.random.default_rng(seed).integers(0, n, (n_boot, n))].mean(1)
-    tail = norm.cdf(-np.sqrt(n / (n - 1)) * student_t.ppf(1 - (1 - level) / 2, n - 1))
-    low, high = np.quantile(means, [tail, 1 - tail])
-    return float(low), float(high)
-
-
-def exact_sign_p(wins: int, trials: int) -> float:
-    """Two-sided exact binomial p-value of ``wins`` of ``trials`` at ½ (1 when no trial):
-    McNemar's exact test on discordant pairs, the sign test on non-zero differences."""
-    return float(binomtest(wins, trials, 0.5).pvalue) if trials else 1.0
-
-
 def paired_test(pairs: pd.DataFrame, alpha: float = 0.05, n_boot: int = 4000) -> dict:
     """The statistics of ``COLUMNS`` (but protocol and architecture) for episode ``pairs``."""
     success = {loss: (pairs[f"outcome_{loss}"] == "success").to_numpy() for loss in ("nll", "cdf")}
@@ -125,16 +106,51 @@ def paired_test(pairs: pd.DataFrame, alpha: float = 0.05, n_boot: int = 4000) ->
     }
 
 
-def c2_statistics(runs: pd.DataFrame, alpha: float = 0.05, n_boot: int = 4000) -> pd.DataFrame:
-    """``COLUMNS``: one row per protocol × architecture that has episode pairs."""
-    rows = []
+def unit_success(pairs: pd.DataFrame) -> pd.Series:
+    """SR(CDF) − SR(NLL) per unit over its episode ``pairs``, indexed by ``UNIT``."""
+    success = pairs.assign(
+        **{loss: pairs[f"outcome_{loss}"] == "success" for loss in ("nll", "cdf")}
+    )
+    rates = success.groupby(UNIT)[["nll", "cdf"]].mean()
+    return rates["cdf"] - rates["nll"]
+
+
+def unit_tables(pairs: pd.DataFrame) -> np.ndarray:
+    """Per unit (``UNIT``) the 2 × 2 table [loss (CDF, NLL), (success, other)] of its
+    episode ``pairs``: ``[units, 2, 2]``."""
+    tables = []
+    for _, unit in pairs.groupby(UNIT, sort=True):
+        rows = [(unit[f"outcome_{loss}"] == "success").to_numpy() for loss in ("cdf", "nll")]
+        tables.append([[ok.sum(), (~ok).sum()] for ok in rows])
+    return np.array(tables, float).reshape(-1, 2, 2)
+
+
+def c2_unit_pairs(runs: pd.DataFrame) -> dict[tuple[str, str], pd.DataFrame]:
+    """(protocol, architecture) → its episode pairs, for those with any."""
+    out = {}
     for protocol in PROTOCOLS:
         pairs = paired_outcomes(runs, metric_prefix(protocol))
         for arch in ARCHS:
             mine = pairs[pairs["arch"] == arch]
             if len(mine):
-                stats = paired_test(mine, alpha, n_boot)
-                rows.append({"protocol": protocol, "architecture": arch, **stats})
+                out[(protocol, arch)] = mine
+    return out
+
+
+def c2_label(arch: str, protocol: str, how: str) -> str:
+    """The comparison label of a C2 row."""
+    sr = f"SR: {method_label(arch, 'cdf')} − {method_label(arch, 'nll')}"
+    return f"{arch}: {sr}, {how} (protocol {protocol})"
+
+
+def c2_statistics(
+    pairs: dict[tuple[str, str], pd.DataFrame], alpha: float = 0.05, n_boot: int = 4000
+) -> pd.DataFrame:
+    """``COLUMNS``: one row per (protocol, architecture) of :func:`c2_unit_pairs`."""
+    rows = [
+        {"protocol": protocol, "architecture": arch, **paired_test(mine, alpha, n_boot)}
+        for (protocol, arch), mine in pairs.items()
+    ]
     return pd.DataFrame(rows, columns=COLUMNS)
 
 

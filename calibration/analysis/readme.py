@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from calibration.analysis.claim_stats import claim_markdown
 from calibration.analysis.paired import c2_sentences
 from calibration.analysis.tables import (
     ARCH_LABEL,
@@ -466,19 +465,20 @@ def render_readme(
     out_dir: Path,
     summary: str,
     c2: pd.DataFrame | None = None,
-    per_dataset: tuple[pd.DataFrame, pd.DataFrame] | None = None,
+    opening: list[str] | None = None,
     readings: list[str] | None = None,
     verdicts: list[str] | None = None,
     specs: Mapping | None = None,
     progress: list[str] | None = None,
 ) -> str:
-    """The README's markdown (without its provenance header); ``c2``: the paired statistics
-    of :func:`calibration.analysis.paired.c2_statistics`; ``per_dataset``: claims C1 and
-    C3 by dataset, :func:`calibration.analysis.claim_stats.claim_statistics`; ``readings``:
+    """The README's markdown (without its provenance header), verdicts first; ``c2``: the
+    pooled statistics of :func:`calibration.analysis.paired.c2_statistics` (their own section
+    without ``verdicts``, which hold claim C2 over units); ``opening``: the verdicts' summary
+    after the report's first line (:func:`calibration.analysis.noise.headline`); ``readings``:
     the lines of :func:`calibration.analysis.choices.readings_markdown`; ``verdicts``: the
     lines of :func:`calibration.analysis.noise.noise_markdown` (after the claims, when given);
     ``specs``: the tables as the report scoped them (default ``TABLES``); ``progress``: what
-    the study still lacks, before the claims."""
+    the study still lacks, after the verdicts."""
     scope = (specs or TABLES)[HEADLINE].datasets
     over = (
         ""
@@ -490,10 +490,9 @@ def render_readme(
         "# Reproduction of “Rethinking Gaussian Trajectory Predictors”",
         "",
         summary,
-        "",
+        *(opening or [""]),
         left_out_line(excluded),
         "",
-        *(progress or []),
         "## The paper's claims",
         "",
         f"Each claim is tested on our numbers and, as a check of the test, on the paper's{over}.",
@@ -515,27 +514,21 @@ def render_readme(
         else "None of our verdicts rests on one seed.",
         "",
         *([*verdicts, ""] if verdicts else []),
-        "## Claims C1 and C3 dataset by dataset",
-        "",
-        "C1 (the CDF loss lowers mean |ΔESV|) and C3 (SLSTM+MHD is under-confident) per "
-        "in-distribution dataset: the difference of each seed's twins, mean ± std over seeds "
-        "(seeds in brackets), and the exact sign test over datasets × seeds. Numbers: "
-        "`tables/claims_per_dataset.csv`, `tables/claims_sign_test.csv`.",
-        "",
-        *(claim_markdown(*per_dataset) if per_dataset else ["Not computed."]),
+        *(progress or []),
     ]
-    out += ["", "## Claim C2 episode by episode", ""]
-    if c2 is None or c2.empty:
-        out.append("No NLL / CDF twins with planned episodes.")
-    else:
-        out += [
-            "Each NLL model against its CDF twin on the same episodes (scenario and start–goal "
-            "pair), every dataset and seed of the architecture pooled: McNemar's exact test "
-            "on paired success, and the paired collision-rate difference (CDF − NLL) with a "
-            "bootstrap 95 % interval. Numbers: `tables/c2_paired.csv`.",
-            "",
-            *c2_sentences(c2),
-        ]
+    if not verdicts:
+        out += ["## Claim C2 episode by episode", ""]
+        if c2 is None or c2.empty:
+            out.append("No NLL / CDF twins with planned episodes.")
+        else:
+            out += [
+                "Each NLL model against its CDF twin on the same episodes (scenario and "
+                "start–goal pair), every dataset and seed of the architecture pooled: McNemar's "
+                "exact test on paired success, and the paired collision-rate difference (CDF − "
+                "NLL) with a bootstrap 95 % interval. Numbers: `tables/c2_paired.csv`.",
+                "",
+                *c2_sentences(c2),
+            ]
     out += ["", "## The paper's open choices, measured", "", *(readings or ["Not computed."])]
     out += [
         "",

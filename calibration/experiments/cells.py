@@ -414,14 +414,14 @@ def ensemble_members(cfg: DictConfig) -> list[tuple[int, object]]:
 def ensemble_row(cfg: DictConfig, uri: str, run_id: str, differs: dict) -> str:
     """The ensemble row of the cell's run ``run_id`` (the lowest seed of
     :func:`ensemble_members`) in its side run ``differs``: the members' test predictions
-    moment-matched (:func:`calibration.analysis.noise.ensemble_predictions`, written as the side
+    moment-matched (:func:`calibration.analysis.ensemble.ensemble_predictions`, written as the side
     run's ``predictions.npz``) and scored (``test/*``), the members' cell keys and run ids kept
     (tags ``ensemble_cells``, ``ensemble_runs``), then the ensemble planned under each of its
     protocols not yet planned; returns the side run."""
     import mlflow
     import numpy as np
 
-    from calibration.analysis.noise import ensemble_predictions, prediction_metrics
+    from calibration.analysis.ensemble import ensemble_predictions, prediction_metrics
     from calibration.core import registry
     from calibration.core.tracking import joined_side_run, log_to_run
     from calibration.forecasting.scorecard import side_folder
