@@ -125,9 +125,9 @@ def test_the_space_reading_is_paired_over_each_datasets_seeds():
     assert (space["outcome"] == "supports").all() and (space["as_claimed"] == 6).all()
     lines = space_markdown(rows)
     eth = [line for line in lines if line.startswith("| ETH | VLSTM |")]
-    assert eth == [
-        "| ETH | VLSTM | displacement | 6 | 1.000 | -0.400 ± 0.000 | 0.425 ± 0.019 |",
-        "| ETH | VLSTM | position | 6 | 1.000 | -0.150 ± 0.000 | 0.200 ± 0.037 |",
+    assert eth == [  # displacement → position
+        "| ETH | VLSTM | 6, 6 | 1.000 → 1.000 | -0.400 ± 0.000 → -0.150 ± 0.000 | "
+        "0.425 ± 0.019 → 0.200 ± 0.037 |"
     ]
 
 

@@ -16,11 +16,11 @@ from calibration.analysis.noise import (
     above_paper,
     cell_spread,
     decide,
-    noise_markdown,
     paired_test,
     saturation,
     tolerance,
 )
+from calibration.analysis.verdicts import noise_markdown
 from calibration.metrics.esv import delta_esv
 from calibration.planning.predictors import moment_match
 

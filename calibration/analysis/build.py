@@ -25,9 +25,6 @@ from calibration.analysis.noise import (
     cell_spread,
     changed_verdicts,
     gap_values,
-    headline,
-    noise_markdown,
-    paired_table,
     paired_tests,
     wall_times,
 )
@@ -53,6 +50,7 @@ from calibration.analysis.tables import (
     run_values,
     table_cells,
 )
+from calibration.analysis.verdicts import headline, noise_markdown, paired_table
 from calibration.core.config import compose_config
 from calibration.planning.config import PlannerConfig
 

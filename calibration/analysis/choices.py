@@ -333,25 +333,31 @@ def readings_markdown(rows: pd.DataFrame, summary: pd.DataFrame, gap: pd.DataFra
     ]
     if summary.empty:
         return [*out, "No reading was measured in these runs."]
+    table, unmeasured = [], []
     for reading in READINGS:
         mine = summary[summary["reading"] == reading.name]
         if mine.empty:
-            out += [f"**{reading.name}** ({reading.question}): not measured in these runs.", ""]
-            continue
-        out += [
-            f"**{reading.name}** ({reading.question}; the study's default: {reading.default})",
-            "",
-            "| variant | cells | mean \\|ΔESV\\| | ADE | \\|ours − paper\\| of mean \\|ΔESV\\| "
-            "| ADE near | \\|ΔESV\\| near | ΔESV₂ sign |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|",
-        ]
-        for r in mine.itertuples():
-            out.append(
-                f"| {r.variant} | {r.cells} | {r.mean_abs_desv:.3f} | {r.ade:.3f} | "
-                f"{r.desv_gap_to_paper:.3f} | {r.ade_near_paper}/{r.with_paper} | "
-                f"{r.desv_near_paper}/{r.with_paper} | {r.desv2_sign_as_paper}/{r.with_paper} |"
+            unmeasured.append(
+                f"**{reading.name}** ({reading.question}): not measured in these runs."
             )
-        out.append("")
+            continue
+        for r in mine.itertuples():
+            default = " (default)" if r.variant == reading.default else ""
+            table.append(
+                f"| {reading.name}: {reading.question} | {r.variant}{default} | {r.cells} | "
+                f"{r.mean_abs_desv:.3f} | {r.ade:.3f} | {r.desv_gap_to_paper:.3f} | "
+                f"{r.ade_near_paper}/{r.with_paper} | {r.desv_near_paper}/{r.with_paper} | "
+                f"{r.desv2_sign_as_paper}/{r.with_paper} |"
+            )
+    if table:
+        out += [
+            "| reading | variant | cells | mean \\|ΔESV\\| | ADE | \\|ours − paper\\| of mean "
+            "\\|ΔESV\\| | ADE near | \\|ΔESV\\| near | ΔESV₂ sign |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+            *table,
+            "",
+        ]
+    out += [*unmeasured, ""] if unmeasured else []
     out += ["### Cells outside the paper's tolerance", ""]
     if gap.empty:
         return [*out, "None."]

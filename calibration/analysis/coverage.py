@@ -71,8 +71,8 @@ def coverage_gaps(runs: pd.DataFrame, p_col: float) -> pd.DataFrame:
 
 
 def coverage_markdown(table: pd.DataFrame, p_col: float) -> list[str]:
-    """Per dataset and row: the pooled coverage over steps with its interval, and its range
-    over the 12 steps."""
+    """Per dataset, one line: each row's pooled coverage over runs and steps with its interval
+    (the steps' range in ``tables/coverage.csv``)."""
     if table.empty:
         return []
     out = [
@@ -83,14 +83,12 @@ def coverage_markdown(table: pd.DataFrame, p_col: float) -> list[str]:
         "95 % intervals in `tables/coverage.csv` (split conformal guarantees ≥ "
         f"{1 - p_col:g} for exchangeable windows; docs/conformal.md says where ETH/UCY is not).",
         "",
-        "| dataset | row | runs | points | coverage [95 % CI] | steps: min – max |",
-        "|---|---|---:|---:|---:|---:|",
     ]
-    for (dataset, loss), g in table.groupby(["dataset", "loss"], sort=True):
-        n, k = int(g["points"].sum()), int(g["covered"].sum())
-        low, high = clopper_pearson(k, n)
-        out.append(
-            f"| {dataset.upper()} | {loss} | {int(g['runs'].max())} | {n} | {k / n:.3f} "
-            f"[{low:.3f}, {high:.3f}] | {g['coverage'].min():.3f} – {g['coverage'].max():.3f} |"
-        )
+    for dataset, rows in table.groupby("dataset", sort=True):
+        shown = []
+        for loss, g in rows.groupby("loss", sort=True):
+            n, k = int(g["points"].sum()), int(g["covered"].sum())
+            low, high = clopper_pearson(k, n)
+            shown.append(f"{loss} {k / n:.3f} [{low:.3f}, {high:.3f}]")
+        out.append(f"- {dataset.upper()}: " + "; ".join(shown) + ".")
     return out

@@ -375,32 +375,20 @@ def _cell(text: str) -> str:
 
 
 def _agreement(comparison: pd.DataFrame) -> str:
-    """Per metric over the distinct cells (no AVE; the ± columns in the CSV only): how many we
-    have and how far from the paper, with the metric's unit."""
+    """Per metric over the distinct cells (no AVE; no standard errors): the mean
+    |ours − paper| with the metric's unit and how many cells we have of the paper's."""
     cells = comparison[comparison["dataset"] != "ave"].drop_duplicates(
         ["setting", "dataset", "architecture", "loss", "metric"]
     )
-    lines = [
-        "| metric | cells (ours / paper) | mean ours | mean paper | mean \\|ours − paper\\| |",
-        "|---|---:|---:|---:|---:|",
-    ]
+    shown = []
     for metric, g in cells.groupby("metric", sort=False):
         if metric in STANDARD_ERRORS:
             continue
         unit = registry.BY_PAPER[metric].unit if metric in registry.BY_PAPER else ""
-        label = f"{metric} [{unit}]" if unit else metric
         have = g.dropna(subset=["ours"])
-        numbers = (
-            [
-                f"{have['ours'].mean():.3f}",
-                f"{have['paper'].mean():.3f}",
-                f"{have['difference'].abs().mean():.3f}",
-            ]
-            if len(have)
-            else ["--"] * 3
-        )
-        lines.append(f"| {label} | {len(have)} / {len(g)} | " + " | ".join(numbers) + " |")
-    return "\n".join(lines) + "\n"
+        gap = f"{have['difference'].abs().mean():.3f}" if len(have) else "--"
+        shown.append(f"{metric} {gap}{' ' + unit if unit else ''} ({len(have)}/{len(g)})")
+    return "mean |ours − paper| (cells ours/paper): " + "; ".join(shown)
 
 
 def protocol_paragraph(paper: pd.DataFrame, strict: pd.DataFrame) -> str:
@@ -474,9 +462,9 @@ def render_readme(
     """The README's markdown (without its provenance header), verdicts first; ``c2``: the
     pooled statistics of :func:`calibration.analysis.paired.c2_statistics` (their own section
     without ``verdicts``, which hold claim C2 over units); ``opening``: the verdicts' summary
-    after the report's first line (:func:`calibration.analysis.noise.headline`); ``readings``:
+    after the report's first line (:func:`calibration.analysis.verdicts.headline`); ``readings``:
     the lines of :func:`calibration.analysis.choices.readings_markdown`; ``verdicts``: the
-    lines of :func:`calibration.analysis.noise.noise_markdown` (after the claims, when given);
+    lines of :func:`calibration.analysis.verdicts.noise_markdown` (after the claims, when given);
     ``specs``: the tables as the report scoped them (default ``TABLES``); ``progress``: what
     the study still lacks, after the verdicts."""
     scope = (specs or TABLES)[HEADLINE].datasets
@@ -565,9 +553,9 @@ def render_readme(
     out += [
         "## Ours beside the paper",
         "",
-        "Every printed number of the paper with ours: `tables/paper_comparison.csv`.",
+        "Every printed number of the paper with ours: `tables/paper_comparison.csv` (per "
+        "metric over the distinct cells: " + _agreement(comparison) + ").",
         "",
-        _agreement(comparison),
         "## Figures",
         "",
     ]

@@ -111,10 +111,10 @@ def space_markdown(rows: pd.DataFrame) -> list[str]:
         "",
         "The training space, the other candidate: the NLL baselines trained on displacements "
         "(the default) and on positions, scored alike in position space, mean ± std over seeds "
-        "(`tables/readings.csv`, rows `space`):",
+        "(`tables/readings.csv`, rows `space`), displacement → position:",
         "",
-        "| dataset | model | space | seeds | ADE [m] | ΔESV₂ | mean \\|ΔESV\\| |",
-        "|---|---|---|---:|---:|---:|---:|",
+        "| dataset | model | seeds | ADE [m] | ΔESV₂ | mean \\|ΔESV\\| |",
+        "|---|---|---:|---:|---:|---:|",
     ]
     groups = mine.groupby(["dataset", "architecture", "variant"])  # displacement first
     summary = groups.agg(
@@ -125,12 +125,16 @@ def space_markdown(rows: pd.DataFrame) -> list[str]:
         mad=("mean_abs_desv", "mean"),
         mad_std=("mean_abs_desv", "std"),
     ).reset_index()
-    out += [
-        f"| {r.dataset.upper()} | {ARCH_LABEL[r.architecture]} | {r.variant} | {r.seeds} | "
-        f"{r.ade:.3f} | {r.desv2:+.3f} ± {np.nan_to_num(r.desv2_std):.3f} | "
-        f"{r.mad:.3f} ± {np.nan_to_num(r.mad_std):.3f} |"
-        for r in summary.itertuples()
-    ]
+    for (dataset, arch), g in summary.groupby(["dataset", "architecture"], sort=True):
+        if len(g) != 2:
+            continue
+        d, p = g.itertuples()  # displacement, position
+        out.append(
+            f"| {dataset.upper()} | {ARCH_LABEL[arch]} | {d.seeds}, {p.seeds} | {d.ade:.3f} → "
+            f"{p.ade:.3f} | {d.desv2:+.3f} ± {np.nan_to_num(d.desv2_std):.3f} → {p.desv2:+.3f} "
+            f"± {np.nan_to_num(p.desv2_std):.3f} | {d.mad:.3f} ± {np.nan_to_num(d.mad_std):.3f} "
+            f"→ {p.mad:.3f} ± {np.nan_to_num(p.mad_std):.3f} |"
+        )
     return out
 
 
@@ -190,30 +194,11 @@ def shift_markdown(speeds: pd.DataFrame, calibration: pd.DataFrame) -> list[str]
         for r in speeds.itertuples()
     ]
     if not calibration.empty:
-        summary = (
-            calibration.groupby(["dataset", "loss", "group"])
-            .agg(
-                runs=("seed", "size"),
-                tracks=("tracks", "mean"),
-                desv2=("dESV2", "mean"),
-                desv2_std=("dESV2", "std"),
-                mad=("mean_abs_dESV", "mean"),
-            )
-            .reset_index()
-        )
         out += [
             "",
             "Calibration of the test pedestrians observed at most as fast as the training "
-            "part's 95th percentile (*seen*) and faster (*faster*), mean ± std over the runs of "
-            "every architecture and seed (per run: `tables/noise_speed_calibration.csv`):",
-            "",
-            "| dataset | loss | group | runs | tracks | ΔESV₂ | mean \\|ΔESV\\| |",
-            "|---|---|---|---:|---:|---:|---:|",
-        ]
-        out += [
-            f"| {r.dataset.upper()} | {r.loss} | {r.group} | {r.runs} | "
-            f"{r.tracks:.0f} | {r.desv2:+.3f} ± {np.nan_to_num(r.desv2_std):.3f} | {r.mad:.3f} |"
-            for r in summary.itertuples()
+            "part's 95th percentile (*seen*) and faster (*faster*), per run: "
+            "`tables/noise_speed_calibration.csv`.",
         ]
         out += shift_findings(speeds, calibration)
     return out
