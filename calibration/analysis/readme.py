@@ -7,6 +7,7 @@ cells (``tables.KEYS`` + a value column): our seed means or the paper's printed 
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -563,4 +564,4 @@ def render_readme(
         if path.suffix == ".png":
             out += [f"![{path.stem}]({path.relative_to(out_dir).as_posix()})", ""]
     out += [f"- {name}: skipped — {_cell(why)}" for name, why in skipped.items()]
-    return "\n".join(out).rstrip() + "\n"
+    return re.sub(r"\n{3,}", "\n\n", "\n".join(out)).rstrip() + "\n"  # one blank line at most

@@ -179,13 +179,18 @@ def sign_power(n: int, share: float, alpha: float = ALPHA) -> float:
 
 
 def sign_units_for_power(
-    share: float, power: float = POWER, alpha: float = ALPHA, limit: int = 2000
+    share: float, power: float = POWER, alpha: float = ALPHA, limit: int = MAX_UNITS
 ) -> float:
     """The fewest non-zero units for which the exact sign test has ``power`` when a unit has
-    the claimed sign with probability ``share`` (NaN at ½; inf beyond ``limit``)."""
+    the claimed sign with probability ``share`` (NaN at ½; inf beyond ``limit``). The search
+    starts below the normal approximation's n, which the exact test never beats by half."""
     if not np.isfinite(share) or share == 0.5:
         return np.nan
-    for n in range(1, limit + 1):
+    spread = norm.ppf(1 - alpha / 2) * 0.5 + norm.ppf(power) * np.sqrt(share * (1 - share))
+    approx = (spread / (share - 0.5)) ** 2
+    if approx > 2 * limit:
+        return np.inf
+    for n in range(max(1, int(approx / 2)), limit + 1):
         if sign_power(n, share, alpha) >= power:
             return float(n)
     return np.inf

@@ -68,14 +68,13 @@ def paired_table(tests: pd.DataFrame, claim: str, intro: str) -> list[str]:
         return []
     decided = mine[mine["outcome"].isin(["supports", "contradicts"])]
     rest = len(mine) - len(decided)
-    lines = ["", intro, ""]
-    if len(decided):
-        lines += [*TEST_HEADER, *_test_rows(decided), ""]
-    return [
-        *lines,
+    count = (
         f"{len(decided)} of {len(mine)} decided; the {rest} inconclusive, with the units each "
-        f"would need for 80 % power: rows `{claim}` of `tables/noise_tests.csv`.",
-    ]
+        f"would need for 80 % power: rows `{claim}` of `tables/noise_tests.csv`."
+    )
+    if not len(decided):
+        return ["", f"{intro} {count}"]
+    return ["", intro, "", *TEST_HEADER, *_test_rows(decided), "", count]
 
 
 def c2_table(tests: pd.DataFrame) -> list[str]:
@@ -240,19 +239,15 @@ def noise_markdown(
             f"The readings' comparisons ({kinds}; not claims of the paper): {len(readings)}, "
             f"of which {counts} (each in `tables/noise_tests.csv`).",
         ]
-    if not ensemble.empty:
-        out += [
-            "",
-            "Deep ensemble (beyond the paper): the NLL seeds of each cell moment-matched into one "
-            "Gaussian per pedestrian and step, scored (`tables/noise_ensemble.csv`) and planned "
-            "(`tables/tp_ensemble.md`).",
-        ]
+    scored = " scored (`tables/noise_ensemble.csv`) and" if not ensemble.empty else ""
     out += paired_table(
         tests,
         "ensemble",
-        "The planned ensemble against a single seed drawn at random: per unit (dataset, seed of "
-        "the other row) the ensemble's number minus that seed's; the ensemble is one per "
-        "dataset, so the spread is the other row's over seeds.",
+        "Deep ensemble (beyond the paper): the NLL seeds of each cell moment-matched into one "
+        f"Gaussian per pedestrian and step,{scored} planned (`tables/tp_ensemble.md`), against a "
+        "single seed drawn at random: per unit (dataset, seed of the other row) the ensemble's "
+        "number minus that seed's; the ensemble is one per dataset, so the spread is the other "
+        "row's over seeds.",
     )
     out += paired_table(
         tests,
