@@ -7,6 +7,7 @@ cells (``tables.KEYS`` + a value column): our seed means or the paper's printed 
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,7 +15,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from calibration.analysis.claim_stats import claim_markdown
 from calibration.analysis.paired import c2_sentences
 from calibration.analysis.tables import (
     ARCH_LABEL,
@@ -376,32 +376,20 @@ def _cell(text: str) -> str:
 
 
 def _agreement(comparison: pd.DataFrame) -> str:
-    """Per metric over the distinct cells (no AVE; the ± columns in the CSV only): how many we
-    have and how far from the paper, with the metric's unit."""
+    """Per metric over the distinct cells (no AVE; no standard errors): the mean
+    |ours − paper| with the metric's unit and how many cells we have of the paper's."""
     cells = comparison[comparison["dataset"] != "ave"].drop_duplicates(
         ["setting", "dataset", "architecture", "loss", "metric"]
     )
-    lines = [
-        "| metric | cells (ours / paper) | mean ours | mean paper | mean \\|ours − paper\\| |",
-        "|---|---:|---:|---:|---:|",
-    ]
+    shown = []
     for metric, g in cells.groupby("metric", sort=False):
         if metric in STANDARD_ERRORS:
             continue
         unit = registry.BY_PAPER[metric].unit if metric in registry.BY_PAPER else ""
-        label = f"{metric} [{unit}]" if unit else metric
         have = g.dropna(subset=["ours"])
-        numbers = (
-            [
-                f"{have['ours'].mean():.3f}",
-                f"{have['paper'].mean():.3f}",
-                f"{have['difference'].abs().mean():.3f}",
-            ]
-            if len(have)
-            else ["--"] * 3
-        )
-        lines.append(f"| {label} | {len(have)} / {len(g)} | " + " | ".join(numbers) + " |")
-    return "\n".join(lines) + "\n"
+        gap = f"{have['difference'].abs().mean():.3f}" if len(have) else "--"
+        shown.append(f"{metric} {gap}{' ' + unit if unit else ''} ({len(have)}/{len(g)})")
+    return "mean |ours − paper| (cells ours/paper): " + "; ".join(shown)
 
 
 def protocol_paragraph(paper: pd.DataFrame, strict: pd.DataFrame) -> str:
@@ -466,19 +454,20 @@ def render_readme(
     out_dir: Path,
     summary: str,
     c2: pd.DataFrame | None = None,
-    per_dataset: tuple[pd.DataFrame, pd.DataFrame] | None = None,
+    opening: list[str] | None = None,
     readings: list[str] | None = None,
     verdicts: list[str] | None = None,
     specs: Mapping | None = None,
     progress: list[str] | None = None,
 ) -> str:
-    """The README's markdown (without its provenance header); ``c2``: the paired statistics
-    of :func:`calibration.analysis.paired.c2_statistics`; ``per_dataset``: claims C1 and
-    C3 by dataset, :func:`calibration.analysis.claim_stats.claim_statistics`; ``readings``:
+    """The README's markdown (without its provenance header), verdicts first; ``c2``: the
+    pooled statistics of :func:`calibration.analysis.paired.c2_statistics` (their own section
+    without ``verdicts``, which hold claim C2 over units); ``opening``: the verdicts' summary
+    after the report's first line (:func:`calibration.analysis.verdicts.headline`); ``readings``:
     the lines of :func:`calibration.analysis.choices.readings_markdown`; ``verdicts``: the
-    lines of :func:`calibration.analysis.noise.noise_markdown` (after the claims, when given);
+    lines of :func:`calibration.analysis.verdicts.noise_markdown` (after the claims, when given);
     ``specs``: the tables as the report scoped them (default ``TABLES``); ``progress``: what
-    the study still lacks, before the claims."""
+    the study still lacks, after the verdicts."""
     scope = (specs or TABLES)[HEADLINE].datasets
     over = (
         ""
@@ -490,10 +479,9 @@ def render_readme(
         "# Reproduction of “Rethinking Gaussian Trajectory Predictors”",
         "",
         summary,
-        "",
+        *(opening or [""]),
         left_out_line(excluded),
         "",
-        *(progress or []),
         "## The paper's claims",
         "",
         f"Each claim is tested on our numbers and, as a check of the test, on the paper's{over}.",
@@ -515,27 +503,21 @@ def render_readme(
         else "None of our verdicts rests on one seed.",
         "",
         *([*verdicts, ""] if verdicts else []),
-        "## Claims C1 and C3 dataset by dataset",
-        "",
-        "C1 (the CDF loss lowers mean |ΔESV|) and C3 (SLSTM+MHD is under-confident) per "
-        "in-distribution dataset: the difference of each seed's twins, mean ± std over seeds "
-        "(seeds in brackets), and the exact sign test over datasets × seeds. Numbers: "
-        "`tables/claims_per_dataset.csv`, `tables/claims_sign_test.csv`.",
-        "",
-        *(claim_markdown(*per_dataset) if per_dataset else ["Not computed."]),
+        *(progress or []),
     ]
-    out += ["", "## Claim C2 episode by episode", ""]
-    if c2 is None or c2.empty:
-        out.append("No NLL / CDF twins with planned episodes.")
-    else:
-        out += [
-            "Each NLL model against its CDF twin on the same episodes (scenario and start–goal "
-            "pair), every dataset and seed of the architecture pooled: McNemar's exact test "
-            "on paired success, and the paired collision-rate difference (CDF − NLL) with a "
-            "bootstrap 95 % interval. Numbers: `tables/c2_paired.csv`.",
-            "",
-            *c2_sentences(c2),
-        ]
+    if not verdicts:
+        out += ["## Claim C2 episode by episode", ""]
+        if c2 is None or c2.empty:
+            out.append("No NLL / CDF twins with planned episodes.")
+        else:
+            out += [
+                "Each NLL model against its CDF twin on the same episodes (scenario and "
+                "start–goal pair), every dataset and seed of the architecture pooled: McNemar's "
+                "exact test on paired success, and the paired collision-rate difference (CDF − "
+                "NLL) with a bootstrap 95 % interval. Numbers: `tables/c2_paired.csv`.",
+                "",
+                *c2_sentences(c2),
+            ]
     out += ["", "## The paper's open choices, measured", "", *(readings or ["Not computed."])]
     out += [
         "",
@@ -572,9 +554,9 @@ def render_readme(
     out += [
         "## Ours beside the paper",
         "",
-        "Every printed number of the paper with ours: `tables/paper_comparison.csv`.",
+        "Every printed number of the paper with ours: `tables/paper_comparison.csv` (per "
+        "metric over the distinct cells: " + _agreement(comparison) + ").",
         "",
-        _agreement(comparison),
         "## Figures",
         "",
     ]
@@ -582,4 +564,4 @@ def render_readme(
         if path.suffix == ".png":
             out += [f"![{path.stem}]({path.relative_to(out_dir).as_posix()})", ""]
     out += [f"- {name}: skipped — {_cell(why)}" for name, why in skipped.items()]
-    return "\n".join(out).rstrip() + "\n"
+    return re.sub(r"\n{3,}", "\n\n", "\n".join(out)).rstrip() + "\n"  # one blank line at most
