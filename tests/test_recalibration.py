@@ -309,7 +309,7 @@ def test_study_adds_the_post_hoc_rows_once(tmp_path, tracking_uri, data_dir):
     assert rows == {"nll": cell, "nll+scale": side.info.run_id}
     # Another freeze rule: the cell and its row are planned again, nothing is trained again.
     trained = Path(cell_run.data.tags["ckpt_best"]).stat().st_mtime_ns
-    assert {cell_run.data.tags[f"{p}_freeze"] for p in ("plan", "plan_strict")} == {"motion/2s"}
+    assert {cell_run.data.tags[f"{p}_freeze"] for p in ("plan", "plan_strict")} == {"standstill/5s"}
     OmegaConf.update(cfg, "planning.sim.freeze", "none")
     assert run_cell(cfg) == cell
     assert len(client.search_runs([side.info.experiment_id])) == 2
