@@ -547,10 +547,8 @@ def render_readme(
         ]
     others = [name for name in specs if name != HEADLINE]
     if others:
-        out += ["The other tables, each as Markdown, LaTeX and CSV (`tables/<name>.md|tex|csv`):"]
-        out.append("")
-        out += [f"- {specs[name].title}: `tables/{name}.md`" for name in others]
-        out.append("")
+        listed = "; ".join(f"{specs[name].title} (`{name}`)" for name in others)
+        out += [f"The other tables, each `tables/<name>.md|tex|csv`: {listed}.", ""]
     out += [
         "## Ours beside the paper",
         "",
@@ -563,5 +561,6 @@ def render_readme(
     for path in figures:
         if path.suffix == ".png":
             out += [f"![{path.stem}]({path.relative_to(out_dir).as_posix()})", ""]
-    out += [f"- {name}: skipped — {_cell(why)}" for name, why in skipped.items()]
+    if skipped:
+        out.append("Skipped: " + "; ".join(f"{n} ({_cell(why)})" for n, why in skipped.items()))
     return re.sub(r"\n{3,}", "\n\n", "\n".join(out)).rstrip() + "\n"  # one blank line at most

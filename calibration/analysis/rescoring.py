@@ -277,14 +277,14 @@ def scoring_markdown(summary: pd.DataFrame, base: pd.DataFrame, trained: pd.Data
             "in `sampled`, as their original code scores): mean |ΔESV| over the cells (cells "
             f"above the paper's; the paper's mean: ETH {paper.get('eth', np.nan):.3f}, HOTEL "
             f"{paper.get('hotel', np.nan):.3f}), and the one-sided sign test of ours-above-paper "
-            "over both. Per dataset and per cell: `tables/scoring_readings.csv`, "
-            "`tables/scoring_readings_cells.csv`.",
+            "over both. Pooled over the points here; per step, and per dataset and cell: "
+            "`tables/scoring_readings.csv`, `tables/scoring_readings_cells.csv`.",
             "",
             "| space | correlation | pooling | ETH | HOTEL | above paper | sign test p |",
             "|---|---|---|---:|---:|---:|---:|",
         ]
         keys = dict.fromkeys(zip(*(summary[k] for k in READING_KEYS), strict=True))
-        out += [_reading_line(summary, key) for key in keys]
+        out += [_reading_line(summary, key) for key in keys if "per_step" not in key]
     if base.empty:
         return out
     out += [

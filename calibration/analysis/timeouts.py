@@ -81,7 +81,8 @@ def cause_table(runs: pd.DataFrame) -> pd.DataFrame:
 
 
 def causes_markdown(table: pd.DataFrame, losses=("nll", "cdf")) -> list[str]:
-    """The report's paragraph: TR by cause of the Table III rows, per dataset and protocol."""
+    """The report's lines: per dataset and protocol, the Table III rows' TR split by cause
+    (mean over their cells and seeds; per cell in ``tables/timeout_causes.csv``)."""
     shown = table[table["loss"].isin(losses)]
     if shown.empty:
         return []
@@ -90,16 +91,17 @@ def causes_markdown(table: pd.DataFrame, losses=("nll", "cdf")) -> list[str]:
         "",
         "### Why episodes timed out",
         "",
-        f"TR split by cause (mean over seeds; freeze rule {rules}; every cell and row in "
-        "`tables/timeout_causes.csv`):",
+        f"TR of the NLL and CDF rows split by cause, mean over their cells and seeds (freeze "
+        f"rule {rules}; per cell: `tables/timeout_causes.csv`):",
         "",
-        "| dataset | protocol | model | TR | frozen | window end | recording end | time limit |",
-        "|---|---|---|---:|---:|---:|---:|---:|",
     ]
-    for r in shown.itertuples():
-        star = "*" if r.loss == "cdf" else ""
+    for (dataset, protocol), g in shown.groupby(["dataset", "protocol"], sort=True):
+        causes = ", ".join(
+            f"{cause.replace('_', ' ')} {g[cause].mean():.3f}"
+            for cause in TIMEOUT_CAUSES
+            if g[cause].mean() > 0
+        )
         out.append(
-            f"| {r.dataset.upper()} | {r.protocol} | {r.arch}{star} | {r.TR:.3f} | "
-            f"{r.frozen:.3f} | {r.window_end:.3f} | {r.recording_end:.3f} | {r.time_limit:.3f} |"
+            f"- {dataset.upper()}, `{protocol}`: TR {g['TR'].mean():.3f} ({causes or 'none'})"
         )
     return out
