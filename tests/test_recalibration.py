@@ -315,7 +315,7 @@ def test_study_adds_the_post_hoc_rows_once(tmp_path, tracking_uri, data_dir):
     assert len(client.search_runs([side.info.experiment_id])) == 2
     assert Path(cell_run.data.tags["ckpt_best"]).stat().st_mtime_ns == trained
     for run in (client.get_run(cell), client.get_run(side.info.run_id)):
-        assert {run.data.tags[f"{p}_freeze"] for p in ("plan", "plan_strict")} == {"none/2s"}
+        assert {run.data.tags[f"{p}_freeze"] for p in ("plan", "plan_strict")} == {"none/5s"}
 
 
 def test_a_split_without_validation_windows_names_the_fix(data_dir):

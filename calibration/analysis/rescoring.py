@@ -55,9 +55,12 @@ ORIGINAL_SPACE = {
 
 
 def test_runs(runs: pd.DataFrame) -> pd.DataFrame:
-    """The counted training runs (not the post-hoc rows) with their predictions file."""
-    own = runs[~runs["side_of"].map(lambda v: isinstance(v, str))]
-    return own[own["predictions"].map(lambda v: isinstance(v, str) and Path(v).is_file())]
+    """The counted training runs (not the post-hoc rows) with their predictions file (none
+    when no run has the tags)."""
+    runs = runs.reindex(columns=list(dict.fromkeys([*runs.columns, "side_of", "predictions"])))
+    own = runs.loc[~runs["side_of"].map(lambda v: isinstance(v, str)).astype(bool)]
+    on_disk = own["predictions"].map(lambda v: isinstance(v, str) and Path(v).is_file())
+    return own.loc[on_disk.astype(bool)]
 
 
 def _load(path: str) -> dict[str, np.ndarray]:
