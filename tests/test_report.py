@@ -540,7 +540,7 @@ def test_write_report_end_to_end(tracking_uri, tmp_path):
     row = left_out.set_index("run_id").loc[failed]
     assert row["run_name"] == "crashed" and "status FAILED" in row["reason"]
     assert readme.startswith("<!--\n") and "Runs left out: 1 (1 status)" in readme
-    assert "fig3_cdf: skipped" in readme
+    assert "Skipped: fig3_cdf (" in readme
     assert "ours: **holds**" in readme
     # claims first, then the headline table inline, the other tables as files beside it
     order = ["## The paper's claims", "### Table III:", "## Figures"]

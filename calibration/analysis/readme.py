@@ -492,8 +492,8 @@ def render_readme(
         seeds = f" ({_seeds(ours.seeds)})" if ours.seeds else ""
         out += [
             f"{i}. {claim.text} ({claim.source})",
-            f"   - ours: **{ours.word}**{seeds} — {ours.told(3)}",
-            f"   - paper's numbers: {paper.word} — {paper.evidence}",
+            f"   - ours: **{ours.word}**{seeds} — {ours.told(3)}; paper's numbers: {paper.word}"
+            f" — {paper.evidence}",
         ]
         one_seed += [str(i)] * (ours.seeds == 1)
     out += [
@@ -521,11 +521,12 @@ def render_readme(
     out += ["", "## The paper's open choices, measured", "", *(readings or ["Not computed."])]
     out += [
         "",
-        "## Planning protocols",
-        "",
-        protocol_paragraph(cells["tp_result"], cells["tp_result_strict"])
-        if {"tp_result", "tp_result_strict"} <= set(cells)
-        else "Table III was not planned under both protocols.",
+        "**Planning protocols.** "
+        + (
+            protocol_paragraph(cells["tp_result"], cells["tp_result_strict"])
+            if {"tp_result", "tp_result_strict"} <= set(cells)
+            else "Table III was not planned under both protocols."
+        ),
     ]
     out += [
         "",
@@ -550,17 +551,17 @@ def render_readme(
         listed = "; ".join(f"{specs[name].title} (`{name}`)" for name in others)
         out += [f"The other tables, each `tables/<name>.md|tex|csv`: {listed}.", ""]
     out += [
-        "## Ours beside the paper",
-        "",
-        "Every printed number of the paper with ours: `tables/paper_comparison.csv` (per "
-        "metric over the distinct cells: " + _agreement(comparison) + ").",
+        "**Ours beside the paper.** Every printed number of the paper with ours: "
+        "`tables/paper_comparison.csv` (per metric over the distinct cells: "
+        + _agreement(comparison)
+        + ").",
         "",
         "## Figures",
         "",
     ]
-    for path in figures:
-        if path.suffix == ".png":
-            out += [f"![{path.stem}]({path.relative_to(out_dir).as_posix()})", ""]
+    pngs = [path for path in figures if path.suffix == ".png"]
+    if pngs:
+        out += [" ".join(f"![{p.stem}]({p.relative_to(out_dir).as_posix()})" for p in pngs), ""]
     if skipped:
         out.append("Skipped: " + "; ".join(f"{n} ({_cell(why)})" for n, why in skipped.items()))
     return re.sub(r"\n{3,}", "\n\n", "\n".join(out)).rstrip() + "\n"  # one blank line at most

@@ -87,21 +87,18 @@ def causes_markdown(table: pd.DataFrame, losses=("nll", "cdf")) -> list[str]:
     if shown.empty:
         return []
     rules = ", ".join(f"`{r}`" for r in sorted(shown["freeze"].unique()))
-    out = [
-        "",
-        "### Why episodes timed out",
-        "",
-        f"TR of the NLL and CDF rows split by cause, mean over their cells and seeds (freeze "
-        f"rule {rules}; per cell: `tables/timeout_causes.csv`):",
-        "",
-    ]
+    parts = []
     for (dataset, protocol), g in shown.groupby(["dataset", "protocol"], sort=True):
         causes = ", ".join(
             f"{cause.replace('_', ' ')} {g[cause].mean():.3f}"
             for cause in TIMEOUT_CAUSES
             if g[cause].mean() > 0
         )
-        out.append(
-            f"- {dataset.upper()}, `{protocol}`: TR {g['TR'].mean():.3f} ({causes or 'none'})"
-        )
-    return out
+        parts.append(f"{dataset.upper()} `{protocol}` TR {g['TR'].mean():.3f} ({causes or 'none'})")
+    return [
+        "",
+        "### Why episodes timed out",
+        "",
+        f"TR of the NLL and CDF rows split by cause, mean over their cells and seeds (freeze "
+        f"rule {rules}; per cell: `tables/timeout_causes.csv`): " + "; ".join(parts) + ".",
+    ]
