@@ -548,8 +548,8 @@ def render_readme(
         ]
     others = [name for name in specs if name != HEADLINE]
     if others:
-        listed = "; ".join(f"{specs[name].title} (`{name}`)" for name in others)
-        out += [f"The other tables, each `tables/<name>.md|tex|csv`: {listed}.", ""]
+        listed = "; ".join(f"{specs[name].title} (`tables/{name}.md`)" for name in others)
+        out += [f"The other tables (each also as .tex and .csv): {listed}.", ""]
     out += [
         "**Ours beside the paper.** Every printed number of the paper with ours: "
         "`tables/paper_comparison.csv` (per metric over the distinct cells: "
