@@ -173,11 +173,13 @@ HEADLINE = [
 
 
 def pair_counts() -> tuple[float, ...]:
-    """Of the headline pairs: how many the seeds' spread exceeds, agree, lie within tolerance;
-    each followed by the number of pairs."""
+    """Of the headline pairs: how many are too noisy to tell (the paper inside our prediction
+    interval, which is wider than the tolerance), the pairs, how many disagree, and how many
+    lie within tolerance, of the pairs."""
     pairs = paper_pairs()
-    columns = ("spread_exceeds_tolerance", "agrees", "within_tolerance")
-    return tuple(x for c in columns for x in (pairs[c].sum(), len(pairs)))
+    agreement = pairs["agreement"].astype(str)
+    noisy, disagree = (agreement.str.startswith(w).sum() for w in ("too noisy", "disagrees"))
+    return noisy, len(pairs), disagree, pairs["within_tolerance"].sum(), len(pairs)
 
 
 QUOTES = [
@@ -212,9 +214,10 @@ QUOTES = [
     # the (cell, metric) pairs against the paper (noise_cells.csv)
     Quote(
         "README.md",
-        "in {} of the {} (cell, metric) pairs above the std over seeds alone exceeds the paper's "
-        "tolerance (ADE ±15 %, mean |ΔESV| ±0.03); the paper's number lies within our mean ± 2 "
-        "std in {} of {}, our mean within its tolerance in only {} of {}",
+        "prediction interval for one more seed in {} of the {} (cell, metric) pairs above, but "
+        "every one of those intervals is wider than the paper's tolerance (ADE ±15 %, mean |ΔESV| "
+        "±0.03): *too noisy to tell*; {} disagree, none agrees; our mean is within the tolerance "
+        "in {} of {}",
         pair_counts,
     ),
     # C1 and C3 (noise_tests.csv)
@@ -244,8 +247,8 @@ QUOTES = [
     # claim 11, the ensemble, pooling, shift, space, the checkpoint rule (noise_tests.csv)
     Quote(
         "README.md",
-        "(mean |ΔESV| differences {} to {}, every interval spanning zero; DSTIGCN's SR lower, "
-        "{} [{}, {}])",
+        "|ΔESV| differences {} to {}, every interval spanning zero; DSTIGCN's SR lower, "
+        "{} [{}, {}], but not after the adjustment",
         lambda: (
             *ends("C11", "mean |ΔESV|"),
             *interval("C11", "dstigcn: SR: DSTIGCN* − DSTIGCN + scaling"),
@@ -279,13 +282,13 @@ QUOTES = [
     ),
     Quote(
         "README.md",
-        "mean |ΔESV| on average for all four architectures ({} to {}), significantly for SLSTM* "
-        "({} [{}, {}]) and DSTIGCN* ({} [{}, {}]), but raises ADE for all four on average, "
-        "significantly for DSTIGCN* ({} m [{}, {}], {} of {} units)",
+        "mean |ΔESV| on average for all four architectures ({} to {}), significantly for "
+        "SLSTM* ({} [{}, {}]; DSTIGCN* {} not after the adjustment), but raises ADE for all "
+        "four on average, significantly for DSTIGCN* ({} m [{}, {}], {} of {} units)",
         lambda: (
             *ends("pooling", "mean |ΔESV|"),
             *interval("pooling", "mean |ΔESV|: SLSTM* pooling scene − batch"),
-            *interval("pooling", "mean |ΔESV|: DSTIGCN* pooling scene − batch"),
+            interval("pooling", "mean |ΔESV|: DSTIGCN* pooling scene − batch")[0],
             *interval("pooling", "ADE: DSTIGCN* pooling scene − batch"),
             paired_row("pooling", "ADE: DSTIGCN* pooling scene − batch")["opposite"],
             paired_row("pooling", "ADE: DSTIGCN* pooling scene − batch")["units"],
@@ -293,14 +296,13 @@ QUOTES = [
     ),
     Quote(
         "README.md",
-        "(|coverage − 0.8| {} to {}; VLSTM {}, inconclusive), but not closer than NLL + scaling "
-        "(farther for VLSTM {} [{}, {}] and SLSTM {})",
+        "(|coverage − 0.8| {} to {}), though none is decided after the adjustment, and not "
+        "closer than NLL + scaling (farther for VLSTM {} [{}, {}] and SLSTM {})",
         lambda: (
             *span(
                 interval("shift", f"{a}: test coverage gap: {b} + conformal − {b}")[0]
                 for a, b in ARCH_NAMES[1:]
             ),
-            interval("shift", "vlstm: test coverage gap: VLSTM + conformal − VLSTM")[0],
             *interval("shift", "vlstm: test coverage gap: VLSTM + conformal − VLSTM + scaling"),
             interval("shift", "slstm: test coverage gap: SLSTM + conformal − SLSTM + scaling")[0],
         ),
@@ -312,24 +314,24 @@ QUOTES = [
     ),
     Quote(
         "README.md",
-        "it costs SR for the CDF-trained models ({} to {}, *contradicts* for all four)",
+        "it costs SR for the CDF-trained models ({} to {}; *contradicts* for SLSTM* and "
+        "Social-STGCNN* after the adjustment)",
         lambda: span(interval("shift", f"{a}: SR: {b}* + ACI − {b}*")[0] for a, b in ARCH_NAMES),
     ),
     Quote(
         "README.md",
-        "(Social-STGCNN's falls most, {} [{}, {}]). Against scaling, conformal's SR is higher for "
-        "Social-STGCNN ({} [{}, {}]) and no different for the others (SLSTM {} [{}, {}])",
+        "(Social-STGCNN's falls most, {} [{}, {}]). Against scaling, conformal's SR is no "
+        "different (Social-STGCNN {} [{}, {}], adjusted p",
         intervals(
             "shift",
             "social_stgcnn: SR: Social-STGCNN + ACI − Social-STGCNN",
             "social_stgcnn: SR: Social-STGCNN + conformal − Social-STGCNN + scaling",
-            "slstm: SR: SLSTM + conformal − SLSTM + scaling",
         ),
     ),
     Quote(
         "README.md",
-        "mean |ΔESV| on ETH falls for SLSTM ({} [{}, {}]) and DSTIGCN ({} [{}, {}]) but not for "
-        "VLSTM ({} [{}, {}];",
+        "mean |ΔESV| on ETH falls for SLSTM ({} [{}, {}]; DSTIGCN {} [{}, {}], adjusted p 0.052) "
+        "but not for VLSTM ({} [{}, {}];",
         intervals(
             "space",
             *(
@@ -340,11 +342,10 @@ QUOTES = [
     ),
     Quote(
         "docs/fidelity.md",
-        "the last epoch calibrates worse for SLSTM (mean |ΔESV| {} [{}, {}]), SLSTM* "
-        "({} [{}, {}]), Social-STGCNN ({} [{}, {}]) and Social-STGCNN* ({} [{}, {}]), no better "
-        "for the others; "
-        "it predicts significantly better for none (DSTIGCN's ADE falls most, {} [{}, {}]; "
-        "DSTIGCN* {} [{}, {}])",
+        "epoch calibrates worse for SLSTM (mean |ΔESV| {} [{}, {}], adjusted p 0.007); its "
+        "intervals also exclude 0 for SLSTM* ({} [{}, {}]), Social-STGCNN ({} [{}, {}]) and "
+        "Social-STGCNN* ({} [{}, {}]), but not after the adjustment over the 16 rows; it predicts "
+        "significantly better for none (DSTIGCN's ADE falls most, {} [{}, {}])",
         intervals(
             "checkpoint",
             *(
@@ -352,7 +353,6 @@ QUOTES = [
                 for b in ("SLSTM", "SLSTM*", "Social-STGCNN", "Social-STGCNN*")
             ),
             "ADE: DSTIGCN epoch last − best",
-            "ADE: DSTIGCN* epoch last − best",
         ),
     ),
     # the level grid (noise_tests.csv): README, docs/fidelity.md
