@@ -11,6 +11,8 @@ line across a 12 m × 8 m area: enough for the in-distribution parts (train / va
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -81,3 +83,9 @@ def run_row(loss: str, seed: str, dataset: str = "eth", **columns) -> dict:
         "seed": seed,
         **columns,
     }
+
+
+def run_module(module: str, args: list[str], env: dict, cwd: Path) -> subprocess.CompletedProcess:
+    """``python -m <module> <args>`` in ``cwd`` with ``env``, its output captured as text."""
+    command = [sys.executable, "-m", module, *args]
+    return subprocess.run(command, cwd=cwd, env=env, capture_output=True, text=True)

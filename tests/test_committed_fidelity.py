@@ -6,11 +6,10 @@ from __future__ import annotations
 
 import os
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from synthetic import run_module
 
 ROOT = Path(__file__).resolve().parent.parent
 RECORD, REPORT = ROOT / "results" / "fidelity", ROOT / "reports" / "fidelity"
@@ -36,13 +35,7 @@ def test_committed_fidelity_tables_come_from_the_committed_record(real_data, tmp
     }
     out = tmp_path / "fidelity"
     args = ["profile=fidelity", f"out_dir={out}", f"paths.runs_dir={tmp_path}/runs"]
-    proc = subprocess.run(
-        [sys.executable, "-m", "calibration.report", *args],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-    )
+    proc = run_module("calibration.report", args, env, ROOT)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "0 stale, 0 refused" in proc.stdout
     committed = sorted((REPORT / "tables").glob("*.csv"))

@@ -7,14 +7,13 @@ from __future__ import annotations
 import gzip
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
 import mlflow
 import pandas as pd
 import pytest
+from synthetic import run_module
 
 from calibration.analysis.noise import wall_times
 from calibration.core.config import compose_config
@@ -96,13 +95,7 @@ def test_a_committed_cell_retrained_at_head_at_the_profiles_threads_gives_its_re
 
     env = os.environ | {"CALIBRATION_DATA": str(real_data)}  # torch's threads: the profile's
     args = [*record["overrides"], f"paths.runs_dir={tmp_path}/runs"]
-    proc = subprocess.run(
-        [sys.executable, "-m", "calibration.study", *args],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-    )
+    proc = run_module("calibration.study", args, env, ROOT)
     assert proc.returncode == 0, proc.stderr[-2000:]
     client = mlflow.MlflowClient(tracking_uri)
     (run,) = client.search_runs(["1"], "tags.cell_complete = 'true'")

@@ -301,7 +301,15 @@ def plan_episode(cfg: DictConfig, spec, cut) -> dict:
     scenarios = configured_scenarios(cfg.data.name, cfg.paths.data_dir, cut, planner_cfg, sim_cfg)
     scenario, pair = find_episode(scenarios, cfg.episode)
     row = run_scenarios(
-        [scenario], spec, planner_cfg, sim_cfg, 1, [pair], False, True, record_steps=True
+        [scenario],
+        spec,
+        planner_cfg,
+        sim_cfg,
+        1,
+        [pair],
+        progress=False,
+        keep_artefacts=True,
+        record_steps=True,
     ).iloc[0]
     episode = Episode(**{k: row[k] for k in Episode.__dataclass_fields__})
     stem = f"{scenario.name}:{pair}".replace("/", "-").replace(":", "_")

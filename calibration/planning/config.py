@@ -203,6 +203,10 @@ class SimConfig:
         if self.obs_len < 2 or self.goal_tolerance <= 0:
             raise ValueError(f"planning.sim needs obs_len >= 2 and goal_tolerance > 0: {self}.")
 
+    def time_steps(self, dt: float) -> int:
+        """Control steps of dt seconds within ``max_time_s``."""
+        return math.floor(self.max_time_s / dt + 1e-9)
+
     def freeze_steps(self, dt: float) -> int:
         """Control steps of dt seconds in the freeze window (at least 1)."""
         return max(1, round(self.freeze_window_s / dt))

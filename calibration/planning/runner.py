@@ -9,7 +9,6 @@ fails ends its episode as ``predictor_failure``; any other exception is recorded
 
 from __future__ import annotations
 
-import math
 import multiprocessing
 import os
 import traceback
@@ -178,7 +177,7 @@ def configured_scenarios(
     much of the recording past each window as the protocol may replay."""
     length = None
     if sim_cfg.past_window:
-        length = 1 + math.floor(sim_cfg.max_time_s / planner_cfg.dt + 1e-9)
+        length = 1 + sim_cfg.time_steps(planner_cfg.dt)
     return dataset_scenarios(
         dataset, data_dir, sim_cfg.window_frames, sim_cfg.window_stride, cut, length
     )

@@ -196,9 +196,9 @@ def step_row(step: int, state: np.ndarray, plan, sensed: int, goal: np.ndarray) 
     }
 
 
-def end_cause(steps: int, scenario: Scenario, planner_cfg: PlannerConfig, sim_cfg: SimConfig):
+def end_cause(steps: int, planner_cfg: PlannerConfig, sim_cfg: SimConfig) -> str:
     """The timeout cause of an episode that ran out of its ``steps`` (:func:`step_limit`)."""
-    if steps >= math.floor(sim_cfg.max_time_s / planner_cfg.dt + 1e-9):
+    if steps >= sim_cfg.time_steps(planner_cfg.dt):
         return "time_limit"
     return "recording_end" if sim_cfg.past_window else "window_end"
 
@@ -207,7 +207,7 @@ def step_limit(scenario: Scenario, planner_cfg: PlannerConfig, sim_cfg: SimConfi
     """Control steps an episode may take: the window's (``strict``) or the recording's
     (``paper``), and never more than ``max_time_s``."""
     recorded = scenario.n_steps if sim_cfg.past_window else scenario.window - 1
-    return min(recorded, int(math.floor(sim_cfg.max_time_s / planner_cfg.dt + 1e-9)))
+    return min(recorded, sim_cfg.time_steps(planner_cfg.dt))
 
 
 def simulate(
@@ -244,7 +244,7 @@ def simulate(
     history = {"path": path, "heading": [heading], "feasible": []}
     history["goal_distance"] = [float(np.linalg.norm(start - goal))]
     window, limit = sim_cfg.freeze_steps(planner_cfg.dt), step_limit(scenario, planner_cfg, sim_cfg)
-    cause = "" if at_goal else end_cause(limit, scenario, planner_cfg, sim_cfg)
+    cause = "" if at_goal else end_cause(limit, planner_cfg, sim_cfg)
     for step in range(0 if at_goal else limit):
         online.observe(step, scenario.at(step))  # frame `step` is observed now
         try:
