@@ -182,8 +182,27 @@ def pair_counts() -> tuple[float, ...]:
     return noisy, len(pairs), disagree, pairs["within_tolerance"].sum(), len(pairs)
 
 
+def freeze_tr(dataset: str, reading: str, predictor: str = "constant_velocity") -> float:
+    """TR under the ``paper`` protocol in ``docs/tables/freeze_study.csv`` (written by
+    ``python benchmarks/freeze_study.py --checkpoints results/fidelity --out <it>``)."""
+    t = pd.read_csv(ROOT / "docs" / "tables" / "freeze_study.csv")
+    row = t[(t["dataset"] == dataset) & (t["reading"] == reading) & (t["protocol"] == "paper")]
+    return row[row["predictor"] == predictor]["timeout"].item()
+
+
 QUOTES = [
     *HEADLINE,
+    # the freeze readings (docs/tables/freeze_study.csv)
+    Quote(
+        "README.md",
+        "the timeout rate is {} on ETH and {} on HOTEL, against {} / {} under the former rule",
+        lambda: (
+            freeze_tr("eth", "standstill 5 s"),
+            freeze_tr("hotel", "standstill 5 s"),
+            freeze_tr("eth", "motion 2 s (former default)"),
+            freeze_tr("hotel", "motion 2 s (former default)"),
+        ),
+    ),
     # compute (noise_wall.csv)
     Quote(
         "README.md",
