@@ -2,6 +2,7 @@
 # Reads MLflow only: the runs tagged profile=<profile.name>.
 defaults:
   - paths: default
+  - planning: default   # the freeze rule in force: rows planned under another print as --
   - profile: quick
   - _self_
 

@@ -60,17 +60,56 @@ def test_every_committed_cells_causes_add_up_to_its_timeout_rate():
 
 
 @pytest.mark.skipif(not RECORD.is_dir(), reason="no committed fidelity record")
-def test_the_fidelity_profile_plans_under_the_rule_its_record_was_planned_under():
-    """Else its study would call every committed cell unplanned (and re-plan the record)."""
-    from calibration.core.config import compose_config
-    from calibration.planning.config import freeze_label, from_node
+def test_the_report_reads_only_plannings_under_the_rule_in_force():
+    """A run planned under another freeze rule reads as not planned under that protocol: its
+    metrics and folder are blanked, and the provenance counts it (a re-plan fills it)."""
+    from types import SimpleNamespace
 
-    cfg = compose_config("study", ["model=vlstm", "loss=nll", "data=hotel", "profile=fidelity"])
-    rule = freeze_label(from_node(cfg.planning)[1])
-    planned = {
-        freeze_label(json.loads(path.read_text())["sim"])
+    from calibration.analysis.runs import _record
+
+    tags = {
+        "plan_protocol": "paper",
+        "plan_dir": "/a",
+        "plan_freeze": "standstill/5s",
+        "plan_strict_protocol": "strict",
+        "plan_strict_dir": "/b",
+    }  # strict: planned before the tag, so under the legacy rule
+    run = SimpleNamespace(
+        data=SimpleNamespace(
+            tags=tags,
+            params={},
+            metrics={"plan/success_rate": 0.9, "plan_strict/success_rate": 0.8},
+        ),
+        info=SimpleNamespace(run_id="r", run_name="n", status="FINISHED", start_time=0),
+    )
+    row = _record(run, "standstill/5s")
+    assert row["other_rule"] == ("strict (motion/2s)",)
+    assert row["plan/success_rate"] == 0.9 and row["plan_dir"] == "/a"
+    assert np.isnan(row["plan_strict/success_rate"]) and row["plan_strict_dir"] is None
+    legacy = _record(run, "motion/2s")
+    assert legacy["other_rule"] == ("paper (standstill/5s)",)
+    assert _record(run)["other_rule"] == ()  # no rule given: every planning reads
+
+
+@pytest.mark.skipif(not RECORD.is_dir(), reason="no committed fidelity record")
+def test_the_committed_report_counts_the_records_plannings_under_another_rule():
+    """The report's tally of plannings left out for their rule is the record's."""
+    import re
+
+    from calibration.core.config import compose_config
+    from calibration.planning.config import freeze_label, rule_in_force
+
+    rule = rule_in_force(compose_config("report", ["profile=fidelity"]).planning)
+    assert rule == rule_in_force(compose_config("study", ["profile=fidelity"]).planning)
+    other = sum(
+        freeze_label(json.loads(path.read_text())["sim"]) != rule
         for path in RECORD.glob("*/files-*/**/planning.json")
-    }
-    assert planned == {rule}
+    )
+    readme = (RECORD.parent.parent / "reports" / "fidelity" / "README.md").read_text()
+    quoted = re.search(r"rule (\S+?); (\d+) plannings", readme) or re.search(
+        r"rule (\S+?)\.", readme
+    )
+    assert quoted and quoted.group(1) == rule
+    assert (int(quoted.group(2)) if quoted.lastindex == 2 else 0) == other
     quick = compose_config("study", ["profile=quick"])
-    assert freeze_label(from_node(quick.planning)[1]) == "standstill/5s"
+    assert rule_in_force(quick.planning) == "standstill/5s"

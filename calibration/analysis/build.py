@@ -63,7 +63,7 @@ from calibration.analysis.tables import (
 from calibration.analysis.timeouts import cause_table, causes_markdown
 from calibration.analysis.verdicts import headline, noise_markdown, paired_table
 from calibration.core.config import compose_config
-from calibration.planning.config import PlannerConfig
+from calibration.planning.config import PlannerConfig, rule_in_force
 
 log = logging.getLogger(__name__)
 
@@ -178,6 +178,7 @@ def _write(cfg: Mapping, out: Path, collect: _Collect, progress: list[str]) -> l
         cfg["paths"]["mlflow_experiment"],
         dict(cfg["profile"]),
         list(cfg.get("cell_overrides") or ()),
+        rule_in_force(cfg["planning"]) if "planning" in cfg else None,
     )
     store = store_name(
         cfg["paths"]["results_dir"], cfg["profile"]["name"], runset.provenance.tracking_uri
@@ -232,6 +233,7 @@ def _write(cfg: Mapping, out: Path, collect: _Collect, progress: list[str]) -> l
         f"Profile `{cfg['profile']['name']}`: {prov.used} of "
         f"{prov.matched} runs matched by `{prov.query}` in experiment "
         f"`{prov.experiment}` ({prov.tracking_uri}); report code at {prov.git_commit}."
+        + (f" The {line}." if (line := prov.rule_line()) else "")
     )
     per_dataset = claim_statistics(values)
     paths.append(

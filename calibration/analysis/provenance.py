@@ -22,6 +22,20 @@ class Provenance:
     git_commit: str
     run_commits: tuple[str, ...]
     created: str
+    planning_rule: str = ""  # the freeze rule in force ("": planning read whatever its rule)
+    other_rule: int = 0  # plannings (run x protocol) of used runs under another rule, left out
+
+    def rule_line(self) -> str | None:
+        """The planning rule the report reads, and how many plannings it left out for theirs."""
+        if not self.planning_rule:
+            return None
+        left = (
+            f"; {self.other_rule} plannings (run x protocol) of the used runs were made under "
+            "another rule and print as -- until re-planned (`make reproduce` with this profile)"
+            if self.other_rule
+            else ""
+        )
+        return f"planning: episodes under the freeze rule {self.planning_rule}{left}"
 
     def lines(self) -> list[str]:
         return [
@@ -31,6 +45,7 @@ class Provenance:
             f"runs: {self.matched} matched, {self.used} used, {self.matched - self.used} excluded",
             f"git commit: {self.git_commit} (report); runs: {', '.join(self.run_commits) or '-'}",
             f"written: {self.created}",
+            *filter(None, [self.rule_line()]),
         ]
 
     def header(self, suffix: str) -> str:

@@ -28,7 +28,7 @@ import pandas as pd
 from calibration.analysis.provenance import Provenance
 from calibration.core import registry
 from calibration.core.tracking import RUN_TAGS, git_commit
-from calibration.planning.config import PROTOCOLS, metric_prefix
+from calibration.planning.config import LEGACY_FREEZE, PROTOCOLS, metric_prefix
 
 #: planning metrics per protocol: ``plan/`` (paper, Table III) and ``plan_strict/``
 PLAN_PREFIXES = tuple(metric_prefix(protocol) for protocol in PROTOCOLS)
@@ -173,10 +173,12 @@ class DefaultCells:
         return out
 
 
-def _record(run) -> dict:
-    """One MLflow run as a flat row; ``nan_metrics`` lists report metrics logged as NaN."""
+def _record(run, rule: str | None = None) -> dict:
+    """One MLflow run as a flat row; ``nan_metrics`` lists report metrics logged as NaN;
+    ``other_rule`` the protocols it was planned under a freeze rule other than ``rule`` (the
+    one in force; None: any), whose planning metrics and folder the row leaves out."""
     metrics, tags = run.data.metrics, run.data.tags
-    return {
+    row = {
         "params": dict(run.data.params),
         "run_id": run.info.run_id,
         "run_name": run.info.run_name,
@@ -190,6 +192,24 @@ def _record(run) -> dict:
             if k in metrics and math.isnan(metrics[k]) and not registry.metric(k).may_be_undefined
         ),
     }
+    row["other_rule"] = _other_rule(row, tags, rule)
+    return row
+
+
+def _other_rule(row: dict, tags: Mapping[str, str], rule: str | None) -> tuple[str, ...]:
+    """``<protocol> (<its rule>)`` of each protocol ``row`` was planned under a freeze rule
+    other than ``rule``; that protocol's metrics and folder are blanked in ``row``, so the run
+    reads as not planned there (a record planned again under ``rule`` fills them)."""
+    other = []
+    for protocol, prefix in zip(PROTOCOLS, PLAN_PREFIXES, strict=True):
+        planned = tags.get(f"{prefix}_protocol") == protocol or tags.get(f"{prefix}_dir")
+        used = tags.get(f"{prefix}_freeze", LEGACY_FREEZE)
+        if rule is None or not planned or used == rule:
+            continue
+        other.append(f"{protocol} ({used})")
+        row[f"{prefix}_dir"] = None
+        row.update({k: math.nan for k in METRIC_KEYS if k.startswith(f"{prefix}/")})
+    return tuple(other)
 
 
 def _text(value) -> str | None:
@@ -330,11 +350,14 @@ def load_runs(
     experiment: str,
     profile: str | Mapping,
     cell_overrides: Sequence[str] = (),
+    rule: str | None = None,
 ) -> RunSet:
     """Every run of ``experiment`` tagged ``profile``, checked (see module).
 
     ``profile``: the profile config (its ``name`` is the tag; the whole of it enters the
-    default cell keys), or the name of one in ``configs/profile/``."""
+    default cell keys), or the name of one in ``configs/profile/``. ``rule``: the freeze rule
+    in force (``planning.config.freeze_label``); a run planned under another reads as not
+    planned under that protocol (None: planning read whatever its rule)."""
     if not isinstance(profile, Mapping):
         from calibration.core.config import CONFIG_DIR, compose_config
 
@@ -358,7 +381,8 @@ def load_runs(
 
     client = MlflowClient(tracking_uri=tracking_uri)
     found = client.get_experiment_by_name(experiment)
-    records = [_record(run) for run in _search(client, found.experiment_id, query)] if found else []
+    found_runs = _search(client, found.experiment_id, query) if found else []
+    records = [_record(run, rule) for run in found_runs]
     if not records:
         raise NoRunsError(
             f"no runs in MLflow experiment '{experiment}' at {tracking_uri} match "
@@ -375,5 +399,7 @@ def load_runs(
         git_commit=git_commit(),
         run_commits=commits,
         created=datetime.now(UTC).isoformat(timespec="seconds"),
+        planning_rule=rule or "",
+        other_rule=int(runs["other_rule"].map(len).sum()),
     )
     return RunSet(runs, excluded, provenance)

@@ -149,10 +149,10 @@ def planned(run, protocol: str, cfg: DictConfig) -> bool:
     """Whether ``run`` was planned under ``protocol`` (the tag is written last) and under the
     freeze rule of ``cfg.planning`` (a run planned under another is planned again, never
     trained again; one from before the tag was planned under ``LEGACY_FREEZE``)."""
-    from calibration.planning.config import LEGACY_FREEZE, freeze_label, from_node
+    from calibration.planning.config import LEGACY_FREEZE, rule_in_force
 
     tags, prefix = run.data.tags, metric_prefix(protocol)
-    rule = freeze_label(from_node(cfg.planning)[1])
+    rule = rule_in_force(cfg.planning)
     return tags.get(f"{prefix}_protocol") == protocol and (
         tags.get(f"{prefix}_freeze", LEGACY_FREEZE) == rule
     )

@@ -48,6 +48,11 @@ def freeze_label(sim: SimConfig | dict) -> str:
     return f"{sim.freeze}/{sim.freeze_window_s:g}s"
 
 
+def rule_in_force(planning) -> str:
+    """:func:`freeze_label` of a composed ``planning`` node (DictConfig or mapping)."""
+    return freeze_label(from_node(OmegaConf.create(planning))[1])
+
+
 def metric_prefix(protocol: str) -> str:
     """MLflow key prefix of a protocol's metrics: ``plan`` (paper, Table III), ``plan_strict``."""
     return "plan" if protocol == "paper" else f"plan_{protocol}"
