@@ -218,3 +218,32 @@ def test_the_ensemble_is_set_against_each_seed_of_the_other_row():
     assert np.allclose(diff.to_numpy(), [0.12, 0.02, 0.07])
     paired = Comparison("ensemble", "vlstm", "SR", "nll+ensemble", "nll", 1)
     assert len(differences(pd.concat([nll, ensemble]), paired)) == 1  # seed by seed: one unit
+
+
+def test_a_method_comparison_is_read_on_each_dataset_apart_then_pooled():
+    """Claim 11 (CDF against NLL + scaling): a row per dataset (its own BH family) before the
+    pooled row, each the paired test of that dataset's units alone; the pooled row's adjusted p
+    is what it is without them."""
+    from calibration.analysis.noise import paired_tests
+    from calibration.analysis.verdicts import with_datasets
+
+    rng = np.random.default_rng(0)
+    frames = []
+    for dataset, shift in (("eth", -0.10), ("hotel", 0.02)):
+        for loss, offset in (("cdf", shift), ("nll+scale", 0.0)):
+            v = values("mean_abs_dESV", list(0.3 + offset + 0.01 * rng.standard_normal(6)), loss)
+            frames.append(v.assign(dataset=dataset))
+    rows = pd.DataFrame(columns=["reading", "architecture", "loss", "setting", "dataset"])
+    tests = paired_tests(pd.concat(frames, ignore_index=True), rows)
+    mine = tests[tests["comparison"].str.startswith("vlstm: mean |ΔESV|")]
+    assert list(mine["dataset"]) == ["eth", "hotel", ""]
+    assert list(mine["family"]) == ["C11 by dataset", "C11 by dataset", "C11"]
+    assert list(mine["units"]) == [6, 6, 12]
+    eth = pd.concat(frames[:2]).pivot_table(index="seed", columns="loss", values="value")
+    alone = ttest_1samp((eth["cdf"] - eth["nll+scale"]).to_numpy(), 0.0).pvalue
+    assert mine.iloc[0]["p"] == pytest.approx(alone)
+    assert mine.iloc[0]["outcome"] == "supports" and mine.iloc[1]["outcome"] != "supports"
+    pooled_only = decide(tests[tests["dataset"] == ""].drop(columns=["p_bh", "p_sign_bh"]))
+    assert pooled_only["p_bh"].tolist() == tests[tests["dataset"] == ""]["p_bh"].tolist()
+    shown = with_datasets(tests, tests[tests["dataset"] == ""].iloc[:1])
+    assert list(shown["dataset"]) == ["eth", "hotel", ""]

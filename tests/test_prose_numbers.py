@@ -67,6 +67,7 @@ def ends(claim: str, contains: str) -> tuple[float, float]:
     """The smallest- and the largest-magnitude mean difference over the rows of ``claim``
     whose comparison contains ``contains``, in that order."""
     t = table("noise_tests")
+    t = t[t["dataset"].isna()]  # pooled over datasets
     rows = t[(t["claim"] == claim) & t["comparison"].str.contains(contains, regex=False)]
     assert len(rows), (claim, contains)
     return span(rows["mean_difference"])
@@ -97,7 +98,7 @@ def level_grid() -> tuple[float, ...]:
     rows = [
         interval("level grid", f"{a}: mean |ΔESV|: {b}* (level grid) − {b}*") for a, b in ARCH_NAMES
     ]
-    p = table("noise_tests").query("claim == 'level grid'")["p_sign"]
+    p = table("noise_tests").query("claim == 'level grid' and dataset.isna()")["p_sign"]
     return (*(x for row in rows for x in row), p.min(), p.max())
 
 
@@ -117,7 +118,8 @@ def vlstm_cdf_hotel_seeds() -> tuple[float, ...]:
 
 def loop_units() -> tuple[float, ...]:
     """The fewest and most units of the loop coverage's rows."""
-    units = table("noise_tests").query("comparison.str.contains('loop coverage')")["units"]
+    rows = table("noise_tests").query("comparison.str.contains('loop coverage')")
+    units = rows[rows["dataset"].isna()]["units"]
     return units.min(), units.max()
 
 
@@ -502,6 +504,7 @@ def test_the_loop_coverage_units_are_the_planned_cells_with_region_coverage():
     lacking = cells_without_region_coverage()
     assert {(seed, commit[:7]) for _, _, seed, commit in lacking} == {("0", "c03854d")}
     rows = table("noise_tests").query("comparison.str.contains('loop coverage')")
+    rows = rows[rows["dataset"].isna()]  # pooled over datasets
     assert len(rows) == 8
     for row in rows.itertuples():
         arch = row.comparison.split(":")[0]

@@ -240,9 +240,13 @@ READING_COMPARISONS = (
         for m in ("mean_abs_desv", "ade")
     ),
 )
+#: The claims that compare calibration methods: each comparison is also tested on each dataset
+#: apart (family ``<claim> by dataset``, its rows before the pooled one; column ``dataset``).
+BY_DATASET = ("C11", "level grid", "ensemble", "shift")
 TEST_COLUMNS = [
     "claim",
     "family",
+    "dataset",
     "comparison",
     "expected",
     "test",
@@ -293,11 +297,14 @@ def _units_for_power(values: np.ndarray, signs: dict, test: str) -> float:
     return np.ceil(sign_units_for_power(signs["as_claimed"] / signed) * len(values) / signed)
 
 
-def paired_test(claim: str, label: str, expect: int, diff: pd.Series, saturated: str = "") -> dict:
+def paired_test(
+    claim: str, label: str, expect: int, diff: pd.Series, saturated: str = "", dataset: str = ""
+) -> dict:
     """The ``TEST_COLUMNS`` of one comparison's differences, but the adjusted p-values and the
     outcome (:func:`decide`); ``diff`` is indexed by unit (dataset, seed), and its order does
     not change the result. ``p`` is the t-test's, the sign test's where every unit has the same
-    difference (the t statistic is undefined); none below 2 units."""
+    difference (the t statistic is undefined); none below 2 units. ``dataset``: the one dataset
+    of a row read on one dataset apart ("": pooled over datasets)."""
     diff = diff.sort_index()  # one order, so one float sum, for one set of units
     values = diff.to_numpy(float)
     n = len(values)
@@ -308,6 +315,7 @@ def paired_test(claim: str, label: str, expect: int, diff: pd.Series, saturated:
     return {
         "claim": claim,
         "family": claim,
+        "dataset": dataset,
         "comparison": label,
         "expected": "< 0" if expect < 0 else "> 0",
         "test": test if n > 1 else "",
@@ -350,6 +358,7 @@ def c2_tests(
         needed = sign_units_for_power(share) * r["pairs"] / discordant if discordant else np.nan
         common = {
             "claim": "C2",
+            "dataset": "",
             "expected": "> 0",
             "units": int(r["pairs"]),
             "seeds": mine["seed"].nunique(),
@@ -429,13 +438,26 @@ def paired_tests(
             losses = [loss for loss in (c.loss, c.against) if loss]
             cells = [(IN_DIST, d, c.arch, loss) for d in datasets for loss in losses]
             label = f"{c.arch}: {c.label}"
+            if c.claim in BY_DATASET and len(datasets) > 1:
+                out += [
+                    paired_test(
+                        c.claim,
+                        f"{label} on {DATASET_LABEL[d]}",
+                        c.expect,
+                        diff[diff.index.get_level_values("dataset") == d],
+                        saturated_label(sat, [cell for cell in cells if cell[1] == d]),
+                        d,
+                    )
+                    | {"family": f"{c.claim} by dataset"}
+                    for d in datasets
+                ]
             out.append(paired_test(c.claim, label, c.expect, diff, saturated_label(sat, cells)))
     for c in READING_COMPARISONS:
         diff = reading_differences(rows, c)
         if len(diff):
             datasets = diff.index.get_level_values("dataset").unique()
             flagged = saturated_label(sat, [(IN_DIST, d, c.arch, c.loss) for d in datasets])
-            out.append(paired_test(c.claim, c.label, c.expect, diff, flagged))
+            out.append(paired_test(c.claim, c.label, c.expect, diff, flagged, c.dataset or ""))
     if pairs:
         out += c2_tests(pairs, pooled, sat)
     return decide(pd.DataFrame(out, columns=TEST_COLUMNS))

@@ -60,21 +60,56 @@ def _test_rows(tests: pd.DataFrame) -> list[str]:
     ]
 
 
+def _apart(tests: pd.DataFrame) -> pd.Series:
+    """Whether each row is read on one dataset apart (column ``dataset``; none without it)."""
+    if "dataset" not in tests:
+        return pd.Series(False, tests.index)
+    return tests["dataset"].fillna("") != ""
+
+
+def pooled(tests: pd.DataFrame) -> pd.DataFrame:
+    """The rows pooled over datasets (not those read on one dataset apart)."""
+    return tests[~_apart(tests)]
+
+
+def with_datasets(tests: pd.DataFrame, shown: pd.DataFrame) -> pd.DataFrame:
+    """``shown``'s pooled rows, each after its rows on one dataset apart (ETH, HOTEL, ...)."""
+    apart = tests[_apart(tests)]
+    parts = []
+    for _, row in shown.iterrows():
+        mine = apart[
+            (apart["claim"] == row["claim"])
+            & apart["comparison"].str.startswith(f"{row['comparison']} on ", na=False)
+        ]
+        parts += [mine, row.to_frame().T]
+    return pd.concat(parts, ignore_index=True) if parts else shown
+
+
 def paired_table(tests: pd.DataFrame, claim: str, intro: str) -> list[str]:
-    """A markdown table of the decided paired tests of ``claim`` after ``intro``, and how many
-    are inconclusive (none: no lines)."""
-    mine = tests[tests["claim"] == claim] if len(tests) else tests
+    """A markdown table of the decided paired tests of ``claim`` (pooled over datasets, each
+    after its rows on each dataset apart) after ``intro``, and how many are inconclusive
+    (none: no lines)."""
+    mine = pooled(tests[tests["claim"] == claim]) if len(tests) else tests
     if not len(mine):
         return []
     decided = mine[mine["outcome"].isin(["supports", "contradicts"])]
     rest = len(mine) - len(decided)
+    apart = tests[(tests["claim"] == claim) & _apart(tests)]
+    each = (
+        f" On each dataset apart, {apart['outcome'].isin(['supports', 'contradicts']).sum()} of "
+        f"{len(apart)} decided."
+        if len(apart)
+        else ""
+    )
     count = (
-        f"{len(decided)} of {len(mine)} decided; the {rest} inconclusive, with the units each "
-        f"would need for 80 % power: rows `{claim}` of `tables/noise_tests.csv`."
+        f"{len(decided)} of {len(mine)} decided over both datasets; the {rest} inconclusive, "
+        f"with the units each would need for 80 % power: rows `{claim}` of "
+        f"`tables/noise_tests.csv`.{each}"
     )
     if not len(decided):
         return ["", f"{intro} {count}"]
-    return ["", intro, "", *TEST_HEADER, *_test_rows(decided), "", count]
+    shown = with_datasets(tests, decided)
+    return ["", intro, "", *TEST_HEADER, *_test_rows(shown), "", count]
 
 
 def c2_table(tests: pd.DataFrame) -> list[str]:
@@ -230,7 +265,8 @@ def noise_markdown(
         *TEST_HEADER,
     ]
     of_claims = tests["claim"].str.match(r"C\d") if len(tests) else pd.Series(dtype=bool)
-    out += _test_rows(tests[of_claims & (tests["claim"] != "C2")])
+    claims = pooled(tests[of_claims & (tests["claim"] != "C2")])
+    out += _test_rows(with_datasets(tests, claims))
     out += c2_table(tests)
     readings = tests[~of_claims]
     if len(readings):
