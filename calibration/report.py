@@ -15,6 +15,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
+import calibration.planning.config  # noqa: F401 - registers the config group ``planning``
 from calibration.core.config import user_errors_exit
 
 

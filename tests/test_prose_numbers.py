@@ -132,6 +132,16 @@ ARCH_NAMES = [
 LABELS = {name: arch for arch, name in ARCH_NAMES}
 
 
+def ensemble_against_cdf_on_hotel() -> tuple[float, ...]:
+    """How many architectures' ensemble is above the CDF loss in mean |ΔESV| on HOTEL, then
+    the differences of SLSTM, Social-STGCNN, DSTIGCN and VLSTM."""
+    rows = [
+        paired_row("ensemble", f"{a}: mean |ΔESV|: {b} ensemble − {b}* on HOTEL")["mean_difference"]
+        for a, b in (ARCH_NAMES[1], ARCH_NAMES[2], ARCH_NAMES[3], ARCH_NAMES[0])
+    ]
+    return (sum(r > 0 for r in rows), *rows)
+
+
 @dataclass(frozen=True)
 class Quote:
     file: str
@@ -286,6 +296,33 @@ QUOTES = [
             "dstigcn: mean |ΔESV|: DSTIGCN ensemble − DSTIGCN",
             "social_stgcnn: mean |ΔESV|: Social-STGCNN ensemble − Social-STGCNN",
             "slstm: mean |ΔESV|: SLSTM ensemble − SLSTM*",
+        ),
+    ),
+    Quote(
+        "README.md",
+        "lowers mean |ΔESV| on ETH for SLSTM ({} [{}, {}]) and DSTIGCN ({} [{}, {}]), both "
+        "decided, and raises it on HOTEL for SLSTM ({} [{}, {}]) and Social-STGCNN "
+        "({} [{}, {}]), both decided against it; on HOTEL it is above the CDF loss for {} of 4 "
+        "architectures on average (SLSTM {}, Social-STGCNN {}, DSTIGCN {}; VLSTM {})",
+        lambda: (
+            *intervals(
+                "ensemble",
+                "slstm: mean |ΔESV|: SLSTM ensemble − SLSTM on ETH",
+                "dstigcn: mean |ΔESV|: DSTIGCN ensemble − DSTIGCN on ETH",
+                "slstm: mean |ΔESV|: SLSTM ensemble − SLSTM on HOTEL",
+                "social_stgcnn: mean |ΔESV|: Social-STGCNN ensemble − Social-STGCNN on HOTEL",
+            )(),
+            *ensemble_against_cdf_on_hotel(),
+        ),
+    ),
+    Quote(
+        "README.md",
+        "Social-STGCNN's SR against NLL + scaling goes opposite ways: {} on ETH, {} on HOTEL",
+        lambda: tuple(
+            paired_row(
+                "C11", f"social_stgcnn: SR: Social-STGCNN* − Social-STGCNN + scaling on {d}"
+            )["mean_difference"]
+            for d in ("ETH", "HOTEL")
         ),
     ),
     Quote(

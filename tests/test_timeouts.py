@@ -106,8 +106,8 @@ def test_the_committed_report_counts_the_records_plannings_under_another_rule():
         for path in RECORD.glob("*/files-*/**/planning.json")
     )
     readme = (RECORD.parent.parent / "reports" / "fidelity" / "README.md").read_text()
-    quoted = re.search(r"rule (\S+?); (\d+) plannings", readme) or re.search(
-        r"rule (\S+?)\.", readme
+    quoted = re.search(r"freeze rule (\S+?); (\d+) plannings", readme) or re.search(
+        r"freeze rule (\S+?)\.", readme
     )
     assert quoted and quoted.group(1) == rule
     assert (int(quoted.group(2)) if quoted.lastindex == 2 else 0) == other

@@ -233,7 +233,7 @@ def _write(cfg: Mapping, out: Path, collect: _Collect, progress: list[str]) -> l
         f"Profile `{cfg['profile']['name']}`: {prov.used} of "
         f"{prov.matched} runs matched by `{prov.query}` in experiment "
         f"`{prov.experiment}` ({prov.tracking_uri}); report code at {prov.git_commit}."
-        + (f" The {line}." if (line := prov.rule_line()) else "")
+        + (f" {line[0].upper()}{line[1:]}." if (line := prov.rule_line()) else "")
     )
     per_dataset = claim_statistics(values)
     paths.append(

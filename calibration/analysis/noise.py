@@ -449,7 +449,7 @@ def paired_tests(
                         d,
                     )
                     | {"family": f"{c.claim} by dataset"}
-                    for d in datasets
+                    for d in sorted(datasets, key=list(DATASETS).index)
                 ]
             out.append(paired_test(c.claim, label, c.expect, diff, saturated_label(sat, cells)))
     for c in READING_COMPARISONS:

@@ -35,7 +35,7 @@ class Provenance:
             if self.other_rule
             else ""
         )
-        return f"planning: episodes under the freeze rule {self.planning_rule}{left}"
+        return f"planning: episodes planned under the freeze rule {self.planning_rule}{left}"
 
     def lines(self) -> list[str]:
         return [
