@@ -93,3 +93,31 @@ def test_the_projection_counts_each_paper_cell_once(tracking_uri):
     line = reproduce.projected_paper_hours(tracking_uri, "projection", "claims")
     hours = reproduce.cell_training_seconds("vlstm", "nll", 0.01, 20) * 3 / 3600
     assert "1 cells × 3 seeds" in line and f"({hours:,.0f} job-hours)" in line
+
+
+def test_the_pool_wall_time_is_each_slot_taking_the_next_job_when_free():
+    assert reproduce.pool_wall_s([3.0, 1.0, 1.0, 1.0], jobs=2) == 3.0  # the short ones beside
+    assert reproduce.pool_wall_s([2.0, 2.0, 2.0], jobs=2) == 4.0
+    assert reproduce.pool_wall_s([2.0, 2.0, 2.0], jobs=1) == 6.0
+
+
+def test_the_stage_projection_counts_what_each_open_cell_still_does_once(tracking_uri):
+    """On an empty store each measured cell trains and plans every row: stage 1 trains and
+    plans NLL and NLL + scaling under both protocols, the shift stage (the same cells) adds
+    only conformal and ACI; a dataset without a measured cost is listed, not projected."""
+    cell = ["experiment=fidelity", "model=vlstm", "loss=nll"]
+    shift = ["study.recalibrations=[scale,conformal]", "study.online=[aci]"]
+    stages = [[[*cell, "data=zara,eth"]], [[*cell, *shift, "data=zara"]]]
+    costs = {("zara", "vlstm", "nll"): {"train": 3000.0, "paper": 90.0, "strict": 270.0}}
+    cells = reproduce.staged_cells(stages, "0,1")
+    lines = reproduce.projected_stages(stages, "0,1", cells, ["profile=fidelity"], costs, 2)
+    trained = 3000 + 2 * (90 + 270)  # train, then nll and nll+scale under both protocols
+    shifted = 2 * (90 + 270)  # nll+conformal and nll+aci under both
+    assert lines == [
+        f"stage 1: 2 open cells projected at {2 * trained / 3600:.1f} job-hours, about "
+        f"{trained / 3600:.1f} h wall on 2 jobs (stage_cost.csv)",
+        f"stage 2: 2 open cells projected at {2 * shifted / 3600:.1f} job-hours, about "
+        f"{shifted / 3600:.1f} h wall on 2 jobs (stage_cost.csv)",
+        "not projected (no measured cost in stage_cost.csv): 2 on eth",
+    ]
+    assert reproduce.projected_stages(stages, "0,1", [], ["profile=fidelity"], costs, 2) == []

@@ -218,7 +218,7 @@ def run_cell(cfg: DictConfig) -> str:
         say(f"skip {cell}: finished in run {run.info.run_id}")
         added = posthoc_rows(cfg, run.data.tags["ckpt_best"])
         if added:  # rows added to a finished cell count in its wall time too
-            add_wall_time(client, run.info.run_id, started)
+            add_cell_usage(client, run.info.run_id, started)
         write_record(cfg, uri, client.get_run(run.info.run_id), only_if_missing=not added)
         return run.info.run_id
     if run is not None and diverged(run):
@@ -263,16 +263,33 @@ def run_cell(cfg: DictConfig) -> str:
     posthoc_rows(cfg, tags["ckpt_best"])
     if cfg.study.readings:
         side_readings(cfg, uri, run_id)
-    add_wall_time(client, run_id, started)
+    add_cell_usage(client, run_id, started)
     write_record(cfg, uri, client.get_run(run_id))
     return run_id
 
 
-def add_wall_time(client, run_id: str, started: float) -> None:
+def add_cell_usage(client, run_id: str, started: float) -> None:
     """Add the seconds since ``started`` (``time.monotonic``) to the run's tag ``cell_wall_s``
-    (its earlier tries and rows summed)."""
-    spent = float(client.get_run(run_id).data.tags.get("cell_wall_s", 0))
+    (its earlier tries and rows summed), and keep in its tag ``peak_rss_mib`` the largest of
+    its earlier tries' and this job's :func:`peak_rss_mib`."""
+    tags = client.get_run(run_id).data.tags
+    spent = float(tags.get("cell_wall_s", 0))
     client.set_tag(run_id, "cell_wall_s", f"{spent + time.monotonic() - started:.1f}")
+    peak = max(float(tags.get("peak_rss_mib", 0)), peak_rss_mib())
+    client.set_tag(run_id, "peak_rss_mib", f"{peak:.0f}")
+
+
+def peak_rss_mib() -> float:
+    """This job's peak resident memory so far [MiB]: ``ru_maxrss`` of this process or of its
+    largest finished child process (planning workers), whichever is larger; the process's peak
+    since it started, so a process that ran several cells states the largest."""
+    import resource
+
+    peak = max(
+        resource.getrusage(who).ru_maxrss
+        for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+    )
+    return peak / (1024**2 if sys.platform == "darwin" else 1024)  # bytes on macOS, else KiB
 
 
 def side_readings(cfg: DictConfig, uri: str, run_id: str) -> None:
@@ -311,20 +328,11 @@ def row_protocols(cfg: DictConfig, row: str) -> list[str]:
     return list(cfg.study.protocols if row in BOTH_PROTOCOL_ROWS else cfg.study.beyond_protocols)
 
 
-def pending_rows(cfg: DictConfig, ckpt: str) -> list[tuple[str, str, dict, str | None]]:
-    """The cell's post-hoc rows not yet complete, as ``(kind, method, differs, side)``: each
-    of ``study.recalibrations`` (cells whose loss is in ``study.recalibrate_losses``), each
-    of ``study.online`` (planned cells of ``study.online_losses``) and the ensemble of
-    ``study.ensemble``'s seeds (planned cells, the lowest finished seed's: :func:`ensemble_members`)
-    whose side run of ``ckpt``'s run (``tracking.side_run``, which planning joins; ``side``,
-    its id or None) is not tagged ``cell_complete``, or was planned under another freeze rule
-    (:func:`planned`)."""
-    import mlflow
-
-    from calibration.core.tracking import find_side_run
-    from calibration.forecasting.forecaster import read_tracking
-    from calibration.forecasting.posthoc import recalibration_differs
-
+def configured_rows(cfg: DictConfig) -> list[tuple[str, str]]:
+    """The cell's post-hoc rows as ``(kind, method)``: each of ``study.recalibrations`` (cells
+    whose loss is in ``study.recalibrate_losses``), each of ``study.online`` (planned cells of
+    ``study.online_losses``) and the ensemble of ``study.ensemble``'s seeds (planned cells, the
+    lowest finished seed's: :func:`ensemble_members`; method: its seeds)."""
     loss = cfg.loss.name
     rows = [("recalibration", m) for m in cfg.study.recalibrations] * (
         loss in cfg.study.recalibrate_losses
@@ -335,6 +343,46 @@ def pending_rows(cfg: DictConfig, ckpt: str) -> list[tuple[str, str, dict, str |
     members = ensemble_members(cfg) if cfg.study.plan else []
     if members and members[0][0] == int(cfg.seed):
         rows.append(("ensemble", ",".join(str(seed) for seed, _ in members)))
+    return rows
+
+
+def row_name(cfg: DictConfig, kind: str, method: str) -> str:
+    """The table row of a post-hoc row: ``<loss>+<method>``, ``<loss>+ensemble``."""
+    return f"{cfg.loss.name}+{method if kind != 'ensemble' else kind}"
+
+
+def remaining_work(cfg: DictConfig) -> list[str]:
+    """What the cell still does, as items: ``train`` (no trained run yet) and one
+    ``<row>/<protocol>`` per planning left (its own row's protocols not yet planned under the
+    freeze rule, and every protocol of each post-hoc row not complete: :func:`pending_rows`;
+    every configured row for a cell not trained yet)."""
+    import mlflow
+
+    client = mlflow.MlflowClient(tracking_uri=prepare_tracking_uri(cfg.paths.tracking_uri))
+    run = latest_cell_run(client, cfg.paths.mlflow_experiment, cell_key(cfg))
+    ckpt = run.data.tags.get("ckpt_best") if run is not None else None
+    items = [] if ckpt else ["train"]
+    own = [p for p in cell_protocols(cfg) if not (ckpt and planned(run, p, cfg))]
+    items += [f"{cfg.loss.name}/{p}" for p in own]
+    rows = [row[:2] for row in pending_rows(cfg, ckpt)] if ckpt else configured_rows(cfg)
+    for kind, method in rows if cfg.study.plan else ():
+        row = row_name(cfg, kind, method)
+        items += [f"{row}/{p}" for p in row_protocols(cfg, row)]
+    return items
+
+
+def pending_rows(cfg: DictConfig, ckpt: str) -> list[tuple[str, str, dict, str | None]]:
+    """The cell's post-hoc rows (:func:`configured_rows`) not yet complete, as ``(kind, method,
+    differs, side)``: those whose side run of ``ckpt``'s run (``tracking.side_run``, which
+    planning joins; ``side``, its id or None) is not tagged ``cell_complete``, or was planned
+    under another freeze rule (:func:`planned`)."""
+    import mlflow
+
+    from calibration.core.tracking import find_side_run
+    from calibration.forecasting.forecaster import read_tracking
+    from calibration.forecasting.posthoc import recalibration_differs
+
+    rows = configured_rows(cfg)
     if not rows:
         return []
     tracking = read_tracking(ckpt)
@@ -349,8 +397,7 @@ def pending_rows(cfg: DictConfig, ckpt: str) -> list[tuple[str, str, dict, str |
         else:
             differs = {kind: method}
         side = find_side_run(uri, tracking["run_id"], differs)
-        row = f"{loss}+{method if kind != 'ensemble' else kind}"
-        protocols = row_protocols(cfg, row) if cfg.study.plan else []
+        protocols = row_protocols(cfg, row_name(cfg, kind, method)) if cfg.study.plan else []
         done = side is not None and client.get_run(side).data.tags.get("cell_complete") == "true"
         if not (done and all(planned(client.get_run(side), p, cfg) for p in protocols)):
             pending.append((kind, method, differs, side))
@@ -393,7 +440,7 @@ def posthoc_rows(cfg: DictConfig, ckpt: str) -> bool:
         scored = side is not None and "test/mean_abs_desv" in client.get_run(side).data.metrics
         if kind == "recalibration" and not scored:
             evaluate(eval_cfg)
-        for protocol in row_protocols(cfg, f"{cfg.loss.name}+{method}") if cfg.study.plan else ():
+        for protocol in row_protocols(cfg, row_name(cfg, kind, method)) if cfg.study.plan else ():
             plan_checkpoint(plan_cfg, ckpt, cfg.data.name, protocol)
         side = side or find_side_run(uri, tracking["run_id"], differs)  # made by the row itself
         client.set_tag(side, "cell_complete", "true")

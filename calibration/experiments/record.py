@@ -322,7 +322,8 @@ def _run_entry(run, files: Mapping[str, str], root: Path) -> dict:
 
 def provenance(run) -> dict:
     """Commit, machine, torch version, device, torch's CPU thread count as training ran
-    (``threads``; null for a run that did not tag it) and wall time of a training run."""
+    (``threads``; null for a run that did not tag it), wall time of a training run and, where
+    the run has the tag, the peak resident memory of its cell's job (``peak_rss_mib``)."""
     tags = run.data.tags
     out = {name: tags.get(tag, "unknown") for name, tag in PROVENANCE_TAGS.items()}
     out["git_commit"] = tags.get("git_commit", "unknown")
@@ -331,6 +332,8 @@ def provenance(run) -> dict:
     if wall is None and run.info.end_time and run.info.start_time:
         wall = (run.info.end_time - run.info.start_time) / 1000
     out["wall_s"] = round(float(wall), 1) if wall is not None else None
+    if tags.get("peak_rss_mib"):  # since 2026-12-22: the job's peak resident memory
+        out["peak_rss_mib"] = int(tags["peak_rss_mib"])
     return out
 
 

@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 EXPERIMENTS = ("table3", "table2", "table4", "appendix")
 RESUME = "re-run `make reproduce` to resume it."
@@ -110,6 +111,90 @@ def projected_paper_hours(tracking_uri: str, experiment: str, profile: str) -> s
         f"training: {counted} cells × {seeds} seeds at the paper's epochs, from the batch times "
         "measured in this run; planning every scenario comes on top"
     )
+
+
+#: The measured cost of stages not yet run (``benchmarks/stage_cost.py``), which
+#: :func:`projected_stages` reads.
+STAGE_COST = Path(__file__).resolve().parents[2] / "docs" / "tables" / "stage_cost.csv"
+
+
+def pool_wall_s(durations: list[float], jobs: int) -> float:
+    """Wall seconds of jobs of ``durations`` taken in order by the first free of ``jobs``
+    slots (as :func:`run_pool` takes them)."""
+    import heapq
+
+    free = [0.0] * jobs
+    for seconds in durations:
+        heapq.heappush(free, heapq.heappop(free) + seconds)
+    return max(free)
+
+
+def measured_costs(path: Path = STAGE_COST) -> dict[tuple[str, str, str], dict[str, float]]:
+    """``(dataset, architecture, loss) → {"train": s, <protocol>: s}`` of ``path``: a cell's
+    training (its epochs, evaluation and side evaluations) and one planned row per protocol, in
+    job-seconds; empty when ``path`` does not exist."""
+    import pandas as pd
+
+    if not path.is_file():
+        return {}
+    table = pd.read_csv(path)
+    table = table[table["architecture"] != "seed"]
+    return {
+        (r.dataset, r.architecture, r.loss): {
+            "train": r.train_job_h * 3600,
+            "paper": r.plan_paper_s,
+            "strict": r.plan_strict_s,
+        }
+        for r in table.itertuples()
+    }
+
+
+def projected_stages(
+    stages: list[list[list[str]]],
+    seeds: str,
+    open_cells: list[list[str]],
+    common: list[str],
+    costs: dict[tuple[str, str, str], dict[str, float]],
+    jobs: int,
+) -> list[str]:
+    """Lines: per stage, the projected cost of its open cells (of ``open_cells``) whose dataset,
+    model and loss ``costs`` measured (:func:`measured_costs`): what each still does
+    (:func:`calibration.experiments.cells.remaining_work`; an item two stages share counted in
+    the first) in job-hours, and in wall hours on ``jobs`` (:func:`pool_wall_s`); then how many
+    open cells have no measured cost."""
+    from collections import Counter
+
+    from calibration.core.config import compose_config, composing
+    from calibration.experiments.cells import remaining_work
+    from calibration.forecasting.fitting import cell_key
+
+    overrides = [o for o in common if not o.startswith("hydra")]
+    todo, seen, unmeasured, lines = {tuple(c) for c in open_cells}, set(), Counter(), []
+    with composing():
+        for number, stage in enumerate(stages, 1):
+            durations = []
+            for cell in (c for c in staged_cells([stage], seeds) if tuple(c) in todo):
+                chosen = dict(o.split("=", 1) for o in cell if "=" in o)
+                what = tuple(chosen.get(k, "") for k in ("data", "model", "loss"))
+                if what not in costs:
+                    unmeasured[what[0]] += 1
+                    continue
+                cfg = compose_config("study", [*cell, *overrides])
+                key = cell_key(cfg)
+                items = [i for i in remaining_work(cfg) if (key, i) not in seen]
+                seen |= {(key, i) for i in items}
+                durations.append(sum(costs[what][i.rsplit("/", 1)[-1]] for i in items))
+            if durations:
+                hours = sum(durations) / 3600
+                wall = pool_wall_s(durations, jobs) / 3600
+                lines.append(
+                    f"stage {number}: {len(durations)} open cells projected at {hours:.1f} "
+                    f"job-hours, about {wall:.1f} h wall on {jobs} jobs ({STAGE_COST.name})"
+                )
+    if unmeasured:
+        where = ", ".join(f"{n} on {data}" for data, n in sorted(unmeasured.items()))
+        lines.append(f"not projected (no measured cost in {STAGE_COST.name}): {where}")
+    return lines
 
 
 def study_command(sweep: list[str], common: list[str], *hydra: str) -> list[str]:
@@ -293,6 +378,9 @@ def reproduce(argv: list[str]) -> None:
     reading_cells = [cell for sweep in plan["readings"] for cell in cells_of(sweep)]
     own_cells = unsettled(staged_cells(plan.get("stages", []), seeds), common)
     jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
+    costs = measured_costs()
+    for line in projected_stages(plan.get("stages", []), seeds, own_cells, common, costs, jobs):
+        print(line, flush=True)
     pool = [
         [*sweep, *every_seed] for sweep in [*checks, *experiments[1:], *reading_cells]
     ] + own_cells
