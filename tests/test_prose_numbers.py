@@ -190,8 +190,105 @@ def freeze_tr(dataset: str, reading: str, predictor: str = "constant_velocity") 
     return row[row["predictor"] == predictor]["timeout"].item()
 
 
+STAGE_COST = ROOT / "docs" / "tables" / "stage_cost.csv"
+#: docs/fidelity.md's cost table: the cells of the ZARA / UNIV stage, then a seed's two totals
+STAGE_CELLS = [
+    ("dstigcn", "cdf", "DSTIGCN*"),
+    ("dstigcn", "nll", "DSTIGCN"),
+    ("social_stgcnn", "cdf", "Social-STGCNN*"),
+    ("social_stgcnn", "nll", "Social-STGCNN"),
+    ("slstm", "cdf", "SLSTM*"),
+    ("slstm", "nll", "SLSTM"),
+    ("vlstm", "cdf", "VLSTM*"),
+    ("vlstm", "nll", "VLSTM"),
+    ("slstm", "mhd", "SLSTM+MHD"),
+]
+STAGE_SEEDS = [
+    ("seed", "all", "a seed, all 9 cells"),
+    ("seed", "without dstigcn", "without DSTIGCN"),
+]
+
+
+def stage_cost(dataset: str, arch: str, loss: str) -> pd.Series:
+    """A row of ``docs/tables/stage_cost.csv`` (``python benchmarks/stage_cost.py``)."""
+    t = pd.read_csv(STAGE_COST)
+    found = t[(t["dataset"] == dataset) & (t["architecture"] == arch) & (t["loss"] == loss)]
+    assert len(found) == 1, (dataset, arch, loss)
+    return found.iloc[0]
+
+
+def stage_cost_row(dataset: str, arch: str, loss: str, label: str) -> Quote:
+    """A row of docs/fidelity.md's cost table against ``stage_cost.csv``."""
+    seed = arch == "seed"
+    measured = "— | — | — |" if seed else "{} | {} | {} |"
+    columns = ["epoch_s", "epoch_wall_s", "epochs"] * (not seed)
+    columns += ["train_job_h", "plannings", "plan_job_h", "job_h"]
+    columns += ["wall_h_2_jobs"] * seed + ["peak_rss_mib"]
+    wall = "{} |" if seed else "— |"
+    text = f"| {dataset.upper()} | {label} | {measured} {{}} | {{}} | {{}} | {{}} | {wall} {{}} |"
+    return Quote("docs/fidelity.md", text, lambda: tuple(stage_cost(dataset, arch, loss)[columns]))
+
+
+def dstigcn_seed_hours(dataset: str) -> float:
+    """Job-hours a seed of DSTIGCN's two cells of the stage on ``dataset``."""
+    return sum(stage_cost(dataset, "dstigcn", loss)["job_h"] for loss in ("cdf", "nll"))
+
+
+STAGE_ROWS = [
+    stage_cost_row(dataset, *row)
+    for dataset in ("zara", "univ")
+    for row in [*STAGE_CELLS, *STAGE_SEEDS]
+]
+
+
+def stage_cells_column(column: str) -> pd.Series:
+    t = pd.read_csv(STAGE_COST)
+    return t[t["architecture"] != "seed"][column]
+
+
 QUOTES = [
     *HEADLINE,
+    # the ZARA / UNIV stage's cost (docs/tables/stage_cost.csv)
+    *STAGE_ROWS,
+    Quote(
+        "docs/fidelity.md",
+        "(1-minute load {}–{} on its two cores), so the wall seconds were {}–{}× the CPU seconds",
+        lambda: (
+            stage_cells_column("load").min(),
+            stage_cells_column("load").max(),
+            (stage_cells_column("epoch_wall_s") / stage_cells_column("epoch_s")).min(),
+            (stage_cells_column("epoch_wall_s") / stage_cells_column("epoch_s")).max(),
+        ),
+    ),
+    Quote(
+        "docs/fidelity.md",
+        "A constant-velocity row took {} / {} s (paper / strict) on ZARA and {} / {} s on UNIV",
+        lambda: tuple(
+            stage_cost(d, "seed", "all")[f"plan_{p}_s"]
+            for d in ("zara", "univ")
+            for p in ("paper", "strict")
+        ),
+    ),
+    Quote(
+        "docs/fidelity.md",
+        "its two cells project to {} job-hours a seed on ZARA. On UNIV they project to {} "
+        "job-hours, within the rule too; a UNIV seed's wall time on two jobs is bounded by "
+        "DSTIGCN*'s single job ({} job-hours)",
+        lambda: (
+            dstigcn_seed_hours("zara"),
+            dstigcn_seed_hours("univ"),
+            stage_cost("univ", "dstigcn", "cdf")["job_h"],
+        ),
+    ),
+    Quote(
+        "docs/fidelity.md",
+        "The largest peak is DSTIGCN's on UNIV ({} MiB; its maps grow with the square of the "
+        "pedestrians per scene), ZARA's at most {} MiB",
+        lambda: (
+            stage_cost("univ", "seed", "all")["peak_rss_mib"],
+            stage_cost("zara", "seed", "all")["peak_rss_mib"],
+        ),
+    ),
     # the freeze readings (docs/tables/freeze_study.csv)
     Quote(
         "README.md",
@@ -446,6 +543,11 @@ def mismatch(quote: Quote, text: str) -> str | None:
 @pytest.mark.parametrize("quote", QUOTES, ids=lambda q: f"{q.file}: {q.text[:48]}")
 def test_a_quoted_number_is_its_tables(quote):
     assert mismatch(quote, normalised(quote.file)) is None
+
+
+def test_every_row_of_the_cost_table_is_checked():
+    rows = re.findall(r"^\| (?:ZARA|UNIV) \|.*$", (ROOT / "docs/fidelity.md").read_text(), re.M)
+    assert len(rows) == len(STAGE_ROWS) == len(pd.read_csv(STAGE_COST))
 
 
 def test_every_row_of_the_readme_headline_table_is_checked():
