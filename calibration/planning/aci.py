@@ -51,13 +51,14 @@ class OnlineCalibrator:
     """Checks and bookkeeping of one episode's online calibration (see module).
 
     ``level [L]``: the method's state (L = 1 or ``horizon``); ``scales()`` maps it to the
-    per-step covariance scales ``[horizon]``. The predictions of the last ``horizon`` steps
-    wait in a ring of ``horizon`` slots (the one made at step s in slot s mod H): ``index [H,
-    cap]`` (−1: an unused row) and ``terms [H, H, cap, 5]`` (slot, predicted step, pedestrian:
-    the mean and the precision terms of the covariance planned with), so a frame's checks are
-    one gather, whatever the number of pedestrians. ``checks_by_step`` /
-    ``misses_by_step [H]`` count per predicted step; ``alphas``: after each frame, the mean over
-    steps of the level each scale is the (1 − α) ellipse of, α = p_col^c.
+    per-step covariance scales ``[horizon]``, recomputed only when the level moves. The
+    predictions of the last ``horizon`` steps wait in a ring of H slots (the one made at step
+    m in slot m mod H): ``made [H]`` (its step), ``index [H, cap]`` (−1: an unused entry) and
+    ``terms [H, 5, H, cap]`` (slot; the mean and the precision terms p₀₀, 2 p₀₁, p₁₁ of the
+    covariance planned with; predicted step; pedestrian), so a frame's checks are one gather
+    of the ring, whatever the number of pedestrians. ``checks_by_step`` / ``misses_by_step
+    [H]`` count per predicted step; ``alphas``: after each frame, the mean over steps of the
+    level each scale is the (1 − α) ellipse of, α = p_col^c.
     """
 
     p_col: float
@@ -73,15 +74,19 @@ class OnlineCalibrator:
     def __post_init__(self) -> None:
         if not 0 < self.p_col < 1:
             raise ValueError(f"planning.planner.p_col={self.p_col} must be in (0, 1).")
+        H = self.horizon
         self.radius_sq = -2.0 * math.log(self.p_col)  # the planned (1 − p_col) ellipse, in d²
         self.scale_min = math.log(ALPHA_MAX) / math.log(self.p_col)
         self.level = np.full(self.levels, self._level_of(np.ones(self.levels)))
-        self._scales: np.ndarray | None = None
-        self.checks_by_step = np.zeros(self.horizon, dtype=np.int64)
-        self.misses_by_step = np.zeros(self.horizon, dtype=np.int64)
-        self._steps = np.full(self.horizon, -(self.horizon + 1))  # no prediction yet
-        self._index = np.full((self.horizon, 0), -1)
-        self._terms = np.ones((self.horizon, self.horizon, 0, 5))
+        self._stale = True  # the level moved since the scales were computed
+        self.checks_by_step = np.zeros(H, dtype=np.int64)
+        self.misses_by_step = np.zeros(H, dtype=np.int64)
+        self._tau = np.arange(H)  # τ − 1
+        self._lag = self._tau + 1  # τ
+        self._due = [(k - self._lag) % H for k in range(H)]  # at step ≡ k: slot of each τ
+        self._made = np.full(H, -(H + 1))  # no prediction yet
+        self._index = np.full((H, 0), -1)
+        self._terms = np.ones((H, 5, H, 0))
         self._grow(8)
 
     # the method: level ↔ scale and the update (a subclass overrides these)
@@ -93,19 +98,31 @@ class OnlineCalibrator:
         """The unclipped scales ``[L]`` of ``level [L]``."""
         return np.ones_like(level)
 
-    def _update(self, checked: np.ndarray, missed: np.ndarray) -> None:
+    def _update(self, checked: np.ndarray, missed: np.ndarray, total: int, n_missed: int) -> bool:
         """One frame's update from its ``checked`` / ``missed [H]`` counts per step (a
-        miss: the score passed the level's region)."""
+        miss: the score passed the level's region) and their sums; returns whether the level
+        moved."""
+        return False
 
-    def _alpha(self) -> float:
-        """The mean over steps of the α whose (1 − α) ellipse each scale is: p_col^c."""
-        return float(np.mean(self.p_col**self._scales))
+    def _alpha(self, scales: np.ndarray) -> float:
+        """The mean over steps of the α whose (1 − α) ellipse each scale ``[L]`` is: p_col^c."""
+        return float((self.p_col**scales).sum() / len(scales))
+
+    def _refresh(self) -> None:
+        """The clipped scales of the level: ``_scale`` ([L]; a float for one level),
+        ``_factor`` (what :meth:`planned` multiplies ``cov`` by), ``_unit`` (all 1) and the
+        level's α."""
+        c = np.minimum(np.maximum(self._scales_of(self.level), self.scale_min), self.scale_max)
+        self._scale, self._factor = c, c[:, None, None]
+        self._unit = not np.count_nonzero(c != 1.0)
+        self._alpha_now = self._alpha(c)
+        self._stale = False
 
     def start_from(self, scales: np.ndarray) -> None:
         """Warm start at the per-step covariance scales ``scales [H]`` (e.g. split conformal's;
         a single level takes their median)."""
         scales = np.asarray(scales, np.float64)
-        self._scales = None
+        self._stale = True
         self.level = self._level_of(
             scales if self.levels == self.horizon else np.median(scales)[None]
         )
@@ -113,64 +130,64 @@ class OnlineCalibrator:
     def drop_pending(self) -> None:
         """Forget the predictions still waiting for their frame (a new scene file), keep the
         level."""
-        self._steps[:] = -(self.horizon + 1)
+        self._made[:] = -(self.horizon + 1)
 
     def _grow(self, cap: int) -> None:
         H, n = self.horizon, self._index.shape[1]
-        index, terms = np.full((H, cap), -1), np.ones((H, H, cap, 5))
-        index[:, :n], terms[:, :, :n] = self._index, self._terms
+        index, terms = np.full((H, cap), -1), np.ones((H, 5, H, cap))
+        index[..., :n], terms[..., :n] = self._index, self._terms
         self._index, self._terms = index, terms
+        self._masks = np.zeros((2, H, cap), bool)  # a frame's checked / missed entries
 
     def scales(self) -> np.ndarray:
-        """The covariance factors ``[H]`` the planner applies now (exactly 1 at the start);
-        kept until the level moves."""
-        if self._scales is None:
-            c = np.clip(self._scales_of(self.level), self.scale_min, self.scale_max)
-            self._scales = np.broadcast_to(c, (self.horizon,))
-            self._unit = bool(np.all(c == 1.0))
-            self._alpha_now = self._alpha()
-        return self._scales
+        """The covariance factors ``[H]`` the planner applies now (exactly 1 at the start;
+        computed once per move of the level)."""
+        if self._stale:
+            self._refresh()
+        return np.full(self.horizon, self._scale)
 
     def observe(self, step: int, positions: np.ndarray) -> None:
         """Window frame ``step``'s observed ``positions [P, 2]`` (NaN: absent): check the
         predictions that targeted it, then update the level once."""
-        ages = step - self._steps
-        slots = np.flatnonzero((ages >= 1) & (ages <= self.horizon))
-        checked = None
-        if len(slots) and len(positions):  # an empty scene has nothing to check
-            index = self._index[slots]  # [m, cap]
-            used = index >= 0
-            seen = positions[np.where(used, index, 0)]  # [m, cap, 2]
-            ok = used & ~np.isnan(seen[..., 0])
-            counts = ok.sum(1)  # [m]
-            total = int(counts.sum())
-            self.skipped += int(used.sum()) - total
+        slots = self._due[step % self.horizon]  # [H]: where the step-τ predictions wait
+        due = self._made[slots] + self._lag == step  # made at step − τ
+        moved = False
+        if len(positions):  # an empty scene has nothing to check
+            index = self._index[slots]  # [H, cap]
+            used = (index >= 0) & due[:, None]
+            px, py = positions.T
+            x, y = px[index], py[index]  # [H, cap] each; −1 reads a real row, not used
+            ok, miss = self._masks
+            np.logical_and(used, x == x, out=ok)  # present (not NaN)
+            total = np.count_nonzero(ok)
+            self.skipped += np.count_nonzero(used) - total
             if total:
-                tau = ages[slots] - 1  # each slot is due at its own step
-                terms = self._terms[slots, tau]  # [m, cap, 5]: the step due now
-                dx, dy = seen[..., 0] - terms[..., 0], seen[..., 1] - terms[..., 1]
-                d2 = terms[..., 2] * dx * dx + 2 * terms[..., 3] * dx * dy + terms[..., 4] * dy * dy
-                checked = np.zeros(self.horizon, dtype=np.int64)
-                missed = np.zeros(self.horizon, dtype=np.int64)
-                checked[tau], missed[tau] = counts, (ok & (d2 > self.radius_sq)).sum(1)
+                terms = self._terms[slots, :, self._tau]  # [H, 5, cap]: the step due now
+                dx, dy = x - terms[:, 0], y - terms[:, 1]
+                d2 = terms[:, 2] * dx * dx + terms[:, 3] * dx * dy + terms[:, 4] * dy * dy
+                np.logical_and(ok, d2 > self.radius_sq, out=miss)
+                n_missed = np.count_nonzero(miss)
+                checked, missed = self._masks.sum(2)  # [H] each
                 self.checks += total
-                self.misses += int(missed.sum())
+                self.misses += n_missed
                 self.checks_by_step += checked
                 self.misses_by_step += missed
+                if self.replay is None:
+                    moved = self._update(checked, missed, total, n_missed)
         if self.replay is not None:
-            self.level, self._scales = self.replay[step], None
-        elif checked is not None:
-            self._update(checked, missed)
-            self._scales = None
-        self.scales()
+            self.level, moved = self.replay[step], True
+        self._stale |= moved
+        if self._stale:
+            self._refresh()
         self.alphas.append(self._alpha_now)
 
     def planned(self, step: int, index: np.ndarray, mean: np.ndarray, cov: np.ndarray):
         """Scale the covariances ``cov [N, H, 2, 2]`` of the predictions made at ``step`` by
         :meth:`scales` and keep them for the checks of the next ``horizon`` frames; returns
         the scaled covariances."""
-        c = self.scales()
-        planned = cov if self._unit else cov * c[:, None, None]
+        if self._stale:
+            self._refresh()
+        planned = cov if self._unit else cov * self._factor
         n, steps = mean.shape[:2]
         if steps != self.horizon:
             raise ValueError(
@@ -178,15 +195,17 @@ class OnlineCalibrator:
             )
         if n > self._index.shape[1]:
             self._grow(max(n, 2 * self._index.shape[1]))
-        slot = step % self.horizon
-        self._steps[slot] = step
-        self._index[slot] = -1
+        slot = step % steps
+        self._made[slot] = step
         self._index[slot, :n] = index
-        terms = self._terms[slot, :, :n]  # [H, n, 5]
-        terms[..., :2] = mean.swapaxes(0, 1)
-        a, b, d = (planned[:, :, i, j].T for i, j in ((0, 0), (0, 1), (1, 1)))
+        self._index[slot, n:] = -1
+        a, b, _, d = planned.reshape(n, steps, 4).T  # [H, N] each
         det = a * d - b * b
-        terms[..., 2], terms[..., 3], terms[..., 4] = d / det, -b / det, a / det
+        terms = self._terms[slot, :, :, :n]  # [5, H, N]
+        terms[:2] = mean.T
+        np.divide(d, det, out=terms[2])
+        np.divide(-2 * b, det, out=terms[3])
+        np.divide(a, det, out=terms[4])
         return planned
 
     @property
@@ -212,18 +231,29 @@ class AdaptiveConformal(OnlineCalibrator):
     def alpha(self) -> float:
         return float(self.level[0])
 
-    def _alpha(self) -> float:
-        return float(np.mean(self.level))  # unclipped, as it is updated
+    def _alpha(self, scales: np.ndarray) -> float:
+        return float(self.level.sum() / len(self.level))  # unclipped, as it is updated
 
     def _level_of(self, scales: np.ndarray) -> np.ndarray:
         return self.p_col**scales
 
     def _scales_of(self, level: np.ndarray) -> np.ndarray:
-        used = np.clip(level, ALPHA_MIN, ALPHA_MAX)
+        used = np.minimum(np.maximum(level, ALPHA_MIN), ALPHA_MAX)
         return np.log(used) / math.log(self.p_col)
 
-    def _update(self, checked: np.ndarray, missed: np.ndarray) -> None:
-        self.level += self.gamma * (self.p_col - missed.sum() / checked.sum())
+    def _update(self, checked: np.ndarray, missed: np.ndarray, total: int, n_missed: int) -> bool:
+        if not self.gamma:
+            return False
+        self.level[0] += self.gamma * (self.p_col - n_missed / total)
+        return True
+
+    def _refresh(self) -> None:
+        """One level: scalar math (the array version's values)."""
+        alpha = float(self.level[0])
+        used = min(max(alpha, ALPHA_MIN), ALPHA_MAX)
+        c = min(max(math.log(used) / math.log(self.p_col), self.scale_min), self.scale_max)
+        self._scale = self._factor = c
+        self._unit, self._alpha_now, self._stale = c == 1.0, alpha, False
 
     def scale(self) -> float:
         """The one covariance factor c(α) of every step."""
@@ -234,18 +264,24 @@ class AdaptiveConformal(OnlineCalibrator):
 class HorizonACI(AdaptiveConformal):
     """``aci_horizon``: α_τ ← α_τ + γ (p_col − err_τ) per frame, for each step τ checked."""
 
+    _refresh = OnlineCalibrator._refresh  # one level per step: the array version
+
     def __post_init__(self) -> None:
         self.levels = self.horizon
         super().__post_init__()
         self.scale_max = SCALE_MAX
 
     def _scales_of(self, level: np.ndarray) -> np.ndarray:
-        used = np.clip(level, self.p_col**SCALE_MAX, ALPHA_MAX)
+        used = np.minimum(np.maximum(level, self.p_col**SCALE_MAX), ALPHA_MAX)
         return np.log(used) / math.log(self.p_col)
 
-    def _update(self, checked: np.ndarray, missed: np.ndarray) -> None:
-        due = checked > 0
-        self.level[due] += self.gamma * (self.p_col - missed[due] / checked[due])
+    def _update(self, checked: np.ndarray, missed: np.ndarray, total: int, n_missed: int) -> bool:
+        if np.count_nonzero(checked) == self.horizon:  # steady state: every step checked
+            self.level += self.gamma * (self.p_col - missed / checked)
+        else:
+            due = checked > 0
+            self.level[due] += self.gamma * (self.p_col - missed[due] / checked[due])
+        return bool(self.gamma)
 
 
 @dataclass
@@ -267,6 +303,7 @@ class QuantileTracker(OnlineCalibrator):
     def _start_from_level(self) -> None:
         self.proportional = self.level.copy()  # q_τ before the integrator
         self.q0 = self.level.copy()
+        self._kq0 = self.ki * self.q0
         self.integral = np.zeros(self.horizon)  # E_τ
         self.updates = np.zeros(self.horizon)  # t_τ
 
@@ -280,15 +317,22 @@ class QuantileTracker(OnlineCalibrator):
     def _scales_of(self, level: np.ndarray) -> np.ndarray:
         return np.maximum(level, 0.0) ** 2 / self.radius_sq
 
-    def _update(self, checked: np.ndarray, missed: np.ndarray) -> None:
-        due = checked > 0
-        err = missed[due] / checked[due] - self.p_col
-        self.proportional[due] += self.eta * self.proportional[due] * err
-        self.integral[due] += err
-        self.updates[due] += 1
+    def _update(self, checked: np.ndarray, missed: np.ndarray, total: int, n_missed: int) -> bool:
+        if np.count_nonzero(checked) == self.horizon:  # steady state: every step checked
+            err = missed / checked - self.p_col
+            self.proportional += self.eta * self.proportional * err
+            self.integral += err
+            self.updates += 1
+        else:
+            due = checked > 0
+            err = missed[due] / checked[due] - self.p_col
+            self.proportional[due] += self.eta * self.proportional[due] * err
+            self.integral[due] += err
+            self.updates[due] += 1
         t = self.updates + 1
-        arg = np.clip(self.integral * np.log(t) / (self.csat * t), -1.5707, 1.5707)
-        self.level = self.proportional + self.ki * self.q0 * np.tan(arg)
+        arg = np.minimum(np.maximum(self.integral * np.log(t) / (self.csat * t), -1.5707), 1.5707)
+        self.level = self.proportional + self._kq0 * np.tan(arg)
+        return True
 
 
 def online_calibrator(planner_cfg, sim_cfg, replay: np.ndarray | None = None) -> OnlineCalibrator:

@@ -1,0 +1,165 @@
+"""The online calibrators (ring of pending predictions, cached scales, vectorised updates) give
+the values of the methods written plainly: one check at a time from a list of pending
+predictions, the level updated per frame from the per-step counts (``aci.py``'s docstring)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from calibration.planning.aci import AdaptiveConformal, HorizonACI, QuantileTracker
+
+P_COL, H, PEDS = 0.2, 7, 12
+GAMMA, ETA, KI, CSAT = 0.05, 0.05, 1.0, 5.0
+
+
+class Reference:
+    """``method`` (``none``, ``aci``, ``aci_horizon``, ``quantile``) without arrays: a list of
+    pending (made step, pedestrian, τ, mean, planned covariance) and per-step lists."""
+
+    def __init__(self, method: str, replay: np.ndarray | None = None):
+        self.method, self.replay = method, replay
+        self.radius_sq = -2 * math.log(P_COL)
+        self.lo = math.log(0.999) / math.log(P_COL)  # the smallest scale, c(α = 0.999)
+        self.pending, self.alphas = [], []
+        self.checks = self.misses = self.skipped = 0
+        self.checks_by_step, self.misses_by_step = [0] * H, [0] * H
+        self.start_from([1.0] * H)
+
+    def start_from(self, scales) -> None:
+        if self.method in ("none", "aci"):
+            self.level = [P_COL ** float(np.median(scales))]  # α
+        elif self.method == "aci_horizon":
+            self.level = [P_COL**s for s in scales]  # α_τ
+        else:
+            self.level = [math.sqrt(s * self.radius_sq) for s in scales]  # q_τ
+            self.proportional, self.q0 = list(self.level), list(self.level)
+            self.integral, self.updates = [0.0] * H, [0] * H
+
+    def scales(self) -> list[float]:
+        if self.method in ("none", "aci"):
+            alpha = min(max(self.level[0], 1e-3), 0.999)
+            c = math.log(alpha) / math.log(P_COL)
+            return [min(max(c, self.lo), math.log(1e-3) / math.log(P_COL))] * H
+        if self.method == "aci_horizon":
+            used = [min(max(a, P_COL**25), 0.999) for a in self.level]
+            return [min(max(math.log(a) / math.log(P_COL), self.lo), 25.0) for a in used]
+        return [min(max(max(q, 0.0) ** 2 / self.radius_sq, self.lo), 25.0) for q in self.level]
+
+    def alpha(self) -> float:
+        if self.method == "quantile":
+            return sum(P_COL**c for c in self.scales()) / H
+        return sum(self.level) / len(self.level)
+
+    def observe(self, step: int, positions: np.ndarray) -> None:
+        checked, missed, left = [0] * H, [0] * H, []
+        for made, ped, tau, mean, cov in self.pending:
+            if made + tau != step:
+                left.append((made, ped, tau, mean, cov))
+                continue
+            if np.isnan(positions[ped, 0]):
+                self.skipped += 1
+                continue
+            error = positions[ped] - mean
+            checked[tau - 1] += 1
+            missed[tau - 1] += int(error @ np.linalg.solve(cov, error) > self.radius_sq)
+        self.pending = [p for p in left if p[0] + p[2] > step]
+        self.checks, self.misses = self.checks + sum(checked), self.misses + sum(missed)
+        self.checks_by_step = [a + b for a, b in zip(self.checks_by_step, checked, strict=True)]
+        self.misses_by_step = [a + b for a, b in zip(self.misses_by_step, missed, strict=True)]
+        if self.replay is not None:
+            self.level = list(self.replay[step])
+        elif sum(checked) and self.method == "aci":
+            self.level[0] += GAMMA * (P_COL - sum(missed) / sum(checked))
+        elif sum(checked) and self.method == "aci_horizon":
+            for tau in range(H):
+                if checked[tau]:
+                    self.level[tau] += GAMMA * (P_COL - missed[tau] / checked[tau])
+        elif sum(checked) and self.method == "quantile":
+            for tau in range(H):
+                if checked[tau]:
+                    err = missed[tau] / checked[tau] - P_COL
+                    self.proportional[tau] += ETA * self.proportional[tau] * err
+                    self.integral[tau] += err
+                    self.updates[tau] += 1
+                t = self.updates[tau] + 1
+                arg = min(max(self.integral[tau] * math.log(t) / (CSAT * t), -1.5707), 1.5707)
+                self.level[tau] = self.proportional[tau] + KI * self.q0[tau] * math.tan(arg)
+        self.alphas.append(self.alpha())
+
+    def planned(self, step: int, index: np.ndarray, mean: np.ndarray, cov: np.ndarray):
+        scaled = cov * np.asarray(self.scales())[:, None, None]
+        for i, ped in enumerate(index):
+            for tau in range(1, H + 1):
+                self.pending.append((step, ped, tau, mean[i, tau - 1], scaled[i, tau - 1]))
+        return scaled
+
+
+def optimised(method: str, replay: np.ndarray | None):
+    if method == "aci_horizon":
+        return HorizonACI(P_COL, H, replay, gamma=GAMMA)
+    if method == "quantile":
+        return QuantileTracker(P_COL, H, replay, eta=ETA, ki=KI, csat=CSAT)
+    return AdaptiveConformal(P_COL, H, replay, gamma=GAMMA if method == "aci" else 0.0)
+
+
+def close(a, b) -> bool:
+    return np.allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("method", "warm", "replayed"),
+    [
+        ("none", False, False),
+        ("aci", False, False),
+        ("aci", True, False),
+        ("aci_horizon", False, False),
+        ("aci_horizon", True, False),
+        ("aci_horizon", False, True),
+        ("quantile", False, False),
+        ("quantile", True, False),
+    ],
+)
+def test_optimised_calibrator_follows_the_plain_reference(method, warm, replayed):
+    """Two scene files (the second after ``drop_pending``, its steps from 0 again), random
+    subsets of pedestrians in random order (more than the ring's first capacity), 10 % absent,
+    a step in ten without a prediction; every step: the scales, the α, the counts, the planned
+    covariances."""
+    rng = np.random.default_rng(7)
+    levels = 1 if method in ("none", "aci") else H
+    replay = rng.uniform(0.05, 0.6, size=(250, levels)) if replayed else None
+    fast, slow = optimised(method, replay), Reference(method, replay)
+    if warm:
+        start = rng.uniform(0.5, 3.0, size=H)
+        fast.start_from(start)
+        slow.start_from(start)
+    moved = 0
+    for steps in (250, 150):
+        fast.drop_pending()
+        slow.pending = []
+        for step in range(steps):
+            positions = rng.normal(scale=2.0, size=(PEDS, 2))
+            positions[rng.random(PEDS) < 0.1] = np.nan
+            fast.observe(step, positions)
+            slow.observe(step, positions)
+            assert close(fast.scales(), slow.scales()), (method, step)
+            assert close(fast.alphas, slow.alphas)
+            assert (fast.checks, fast.misses, fast.skipped) == (
+                slow.checks,
+                slow.misses,
+                slow.skipped,
+            )
+            assert fast.checks_by_step.tolist() == slow.checks_by_step
+            assert fast.misses_by_step.tolist() == slow.misses_by_step
+            if rng.random() < 0.1:
+                continue  # the predictor failed: nothing planned at this step
+            index = rng.permutation(PEDS)[: rng.integers(0, PEDS + 1)]
+            mean = rng.normal(scale=2.0, size=(len(index), H, 2))
+            root = rng.normal(size=(len(index), H, 2, 2))
+            cov = root @ root.swapaxes(-1, -2) + 0.1 * np.eye(2)
+            assert close(fast.planned(step, index, mean, cov), slow.planned(step, index, mean, cov))
+            moved += not close(slow.scales(), np.ones(H))
+    assert fast.checks > 5000 and 0 < fast.misses < fast.checks and fast.skipped > 300
+    assert moved > 300 or method == "none"  # the levels did move: the scales were tested
