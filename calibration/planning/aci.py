@@ -42,6 +42,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 ALPHA_MIN, ALPHA_MAX = 1e-3, 0.999
+#: The columns of :meth:`OnlineCalibrator.kept` before the caller's tags.
+KEPT_COLUMNS = ("step", "tau", "pedestrian", "d2", "missed")
 #: The largest covariance scale of the per-horizon methods (regions up to 5× the model's σ).
 SCALE_MAX = 25.0
 
@@ -85,6 +87,8 @@ class OnlineCalibrator:
         self._lag = self._tau + 1  # τ
         self._due = [(k - self._lag) % H for k in range(H)]  # at step ≡ k: slot of each τ
         self._made = np.full(H, -(H + 1))  # no prediction yet
+        self._kept: list[np.ndarray] | None = None  # the checks' rows (keep_checks)
+        self._tags = np.zeros((H, 0, 0))
         self._index = np.full((H, 0), -1)
         self._terms = np.ones((H, 5, H, 0))
         self._grow(8)
@@ -136,8 +140,22 @@ class OnlineCalibrator:
         H, n = self.horizon, self._index.shape[1]
         index, terms = np.full((H, cap), -1), np.ones((H, 5, H, cap))
         index[..., :n], terms[..., :n] = self._index, self._terms
-        self._index, self._terms = index, terms
+        tags = np.zeros((H, cap, self._tags.shape[2]))
+        tags[:, :n] = self._tags
+        self._index, self._terms, self._tags = index, terms, tags
         self._masks = np.zeros((2, H, cap), bool)  # a frame's checked / missed entries
+
+    def keep_checks(self, tags: int) -> None:
+        """From now on keep one row per check (:meth:`kept`): :data:`KEPT_COLUMNS` (the
+        prediction's step and τ, the pedestrian, its score d², 1 if it missed), then the
+        ``tags`` values :meth:`planned` was given with the prediction."""
+        self._kept = []
+        self._tags = np.zeros((self.horizon, self._index.shape[1], tags))
+
+    def kept(self) -> np.ndarray:
+        """The checks kept since :meth:`keep_checks`, ``[checks, 5 + tags]``, frame by frame."""
+        width = len(KEPT_COLUMNS) + self._tags.shape[2]
+        return np.concatenate(self._kept) if self._kept else np.zeros((0, width))
 
     def scales(self) -> np.ndarray:
         """The covariance factors ``[H]`` the planner applies now (exactly 1 at the start;
@@ -168,6 +186,14 @@ class OnlineCalibrator:
                 np.logical_and(ok, d2 > self.radius_sq, out=miss)
                 n_missed = np.count_nonzero(miss)
                 checked, missed = self._masks.sum(2)  # [H] each
+                if self._kept is not None:
+                    tau, entry = np.nonzero(ok)
+                    self._kept.append(
+                        np.column_stack(
+                            [step - 1 - tau, tau + 1, index[tau, entry], d2[tau, entry]]
+                            + [miss[tau, entry], self._tags[slots[tau], entry]]
+                        )
+                    )
                 self.checks += total
                 self.misses += n_missed
                 self.checks_by_step += checked
@@ -181,10 +207,18 @@ class OnlineCalibrator:
             self._refresh()
         self.alphas.append(self._alpha_now)
 
-    def planned(self, step: int, index: np.ndarray, mean: np.ndarray, cov: np.ndarray):
+    def planned(
+        self,
+        step: int,
+        index: np.ndarray,
+        mean: np.ndarray,
+        cov: np.ndarray,
+        tags: np.ndarray | None = None,
+    ):
         """Scale the covariances ``cov [N, H, 2, 2]`` of the predictions made at ``step`` by
         :meth:`scales` and keep them for the checks of the next ``horizon`` frames; returns
-        the scaled covariances."""
+        the scaled covariances. ``tags [N, tags]``: what :meth:`kept` reports with each of
+        their checks (with :meth:`keep_checks`)."""
         if self._stale:
             self._refresh()
         planned = cov if self._unit else cov * self._factor
@@ -206,6 +240,8 @@ class OnlineCalibrator:
         np.divide(d, det, out=terms[2])
         np.divide(-2 * b, det, out=terms[3])
         np.divide(a, det, out=terms[4])
+        if self._kept is not None:
+            self._tags[slot, :n] = tags
         return planned
 
     @property

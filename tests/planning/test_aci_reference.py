@@ -23,7 +23,7 @@ class Reference:
         self.method, self.replay = method, replay
         self.radius_sq = -2 * math.log(P_COL)
         self.lo = math.log(0.999) / math.log(P_COL)  # the smallest scale, c(α = 0.999)
-        self.pending, self.alphas = [], []
+        self.pending, self.alphas, self.kept = [], [], []
         self.checks = self.misses = self.skipped = 0
         self.checks_by_step, self.misses_by_step = [0] * H, [0] * H
         self.start_from([1.0] * H)
@@ -63,8 +63,10 @@ class Reference:
                 self.skipped += 1
                 continue
             error = positions[ped] - mean
+            d2 = error @ np.linalg.solve(cov, error)
             checked[tau - 1] += 1
-            missed[tau - 1] += int(error @ np.linalg.solve(cov, error) > self.radius_sq)
+            missed[tau - 1] += int(d2 > self.radius_sq)
+            self.kept.append((made, tau, ped, d2, d2 > self.radius_sq))
         self.pending = [p for p in left if p[0] + p[2] > step]
         self.checks, self.misses = self.checks + sum(checked), self.misses + sum(missed)
         self.checks_by_step = [a + b for a, b in zip(self.checks_by_step, checked, strict=True)]
@@ -126,11 +128,12 @@ def test_optimised_calibrator_follows_the_plain_reference(method, warm, replayed
     """Two scene files (the second after ``drop_pending``, its steps from 0 again), random
     subsets of pedestrians in random order (more than the ring's first capacity), 10 % absent,
     a step in ten without a prediction; every step: the scales, the α, the counts, the planned
-    covariances."""
+    covariances; at the end, every check kept, with the tags it was planned with."""
     rng = np.random.default_rng(7)
     levels = 1 if method in ("none", "aci") else H
     replay = rng.uniform(0.05, 0.6, size=(250, levels)) if replayed else None
     fast, slow = optimised(method, replay), Reference(method, replay)
+    fast.keep_checks(tags=2)  # tagged with (step, pedestrian) to check the association
     if warm:
         start = rng.uniform(0.5, 3.0, size=H)
         fast.start_from(start)
@@ -159,7 +162,15 @@ def test_optimised_calibrator_follows_the_plain_reference(method, warm, replayed
             mean = rng.normal(scale=2.0, size=(len(index), H, 2))
             root = rng.normal(size=(len(index), H, 2, 2))
             cov = root @ root.swapaxes(-1, -2) + 0.1 * np.eye(2)
-            assert close(fast.planned(step, index, mean, cov), slow.planned(step, index, mean, cov))
+            tags = np.column_stack([np.full(len(index), step), index])
+            scaled = fast.planned(step, index, mean, cov, tags=tags)
+            assert close(scaled, slow.planned(step, index, mean, cov))
             moved += not close(slow.scales(), np.ones(H))
+    rows = fast.kept()
+    assert rows.shape == (fast.checks, 7) and rows[:, 4].sum() == fast.misses
+    np.testing.assert_array_equal(rows[:, 5:], rows[:, [0, 2]])  # the tags came back with them
+    ours = sorted(map(tuple, rows[:, :5]))
+    theirs = sorted((float(m), float(t), float(p), d2, float(x)) for m, t, p, d2, x in slow.kept)
+    assert close(ours, theirs)
     assert fast.checks > 5000 and 0 < fast.misses < fast.checks and fast.skipped > 300
     assert moved > 300 or method == "none"  # the levels did move: the scales were tested
