@@ -72,6 +72,7 @@ def plan_dataset(
         for pair in planning.figures.pairs
     }
     record_steps = bool(planning.get("record_steps", False))
+    record_checks = bool(planning.get("record_checks", False))
     memory = prepare_memory(dataset, data_dir, cut, spec, planner_cfg, sim_cfg, scenarios)
     episodes = run_scenarios(
         scenarios,
@@ -82,10 +83,13 @@ def plan_dataset(
         keep_artefacts=drawn,
         record_steps=record_steps,
         memory=memory,
+        record_checks=record_checks,
     )
     out_dir.mkdir(parents=True, exist_ok=True)
     if record_steps:
         write_table(step_table(episodes, dataset), out_dir / "steps.csv")
+    if record_checks:
+        write_table(check_table(episodes, dataset), out_dir / "checks.csv")
     by_name = {scenario.name: scenario for scenario in scenarios}
     fields = [f.name for f in dataclasses.fields(Episode)]
     for row in episodes.to_dict("records"):
@@ -128,6 +132,26 @@ def step_table(episodes, dataset: str):
         for step in e.trace
     ]
     return pd.DataFrame(rows)
+
+
+def check_table(episodes, dataset: str):
+    """``checks.csv`` of ``planning.record_checks``: one row per check of a planned region in
+    every episode (``dataset, scenario, pair``, then ``simulator.CHECK_COLUMNS``)."""
+    import pandas as pd
+
+    from calibration.planning.simulator import CHECK_COLUMNS
+
+    integer = ["step", "tau", "pedestrian", "missed", "history", "sensed"]
+    tables = [
+        pd.DataFrame(e.checks, columns=list(CHECK_COLUMNS))
+        .astype({c: "int64" for c in integer})
+        .assign(dataset=dataset, scenario=e.scenario, pair=e.pair)
+        for e in episodes.itertuples()
+    ]
+    columns = ["dataset", "scenario", "pair", *CHECK_COLUMNS]
+    return (
+        pd.concat(tables, ignore_index=True)[columns] if tables else pd.DataFrame(columns=columns)
+    )
 
 
 def record(summary: dict[str, float], out_dir: Path, tracking_uri: str, run_id: str) -> None:

@@ -238,6 +238,7 @@ class PlanningConfig:
     sim: SimConfig = field(default_factory=SimConfig)
     workers: int | None = None  # episode processes (None: all cores)
     record_steps: bool = False  # true: steps.csv, one row per control step of every episode
+    record_checks: bool = False  # true: checks.csv, one row per check of a planned region
     figures: FiguresConfig = field(default_factory=FiguresConfig)
 
 

@@ -53,7 +53,9 @@ def _init_worker(
         _WORKER["predictor"] = exc
 
 
-def _run_episode(scenario: Scenario, pair: str, keep_artefacts: bool, steps: bool) -> dict:
+def _run_episode(
+    scenario: Scenario, pair: str, keep_artefacts: bool, steps: bool, checks: bool = False
+) -> dict:
     """One episode as a row; an exception becomes a ``timeout`` row with its message."""
     try:
         if isinstance(_WORKER["predictor"], Exception):
@@ -69,19 +71,20 @@ def _run_episode(scenario: Scenario, pair: str, keep_artefacts: bool, steps: boo
             _WORKER["sim_cfg"],
             pair,
             replay=memory.replay(scenario) if memory else None,
+            record_checks=checks,
         )
     except Exception as exc:  # noqa: BLE001 - one bad episode must not stop a dataset run
         episode = Episode(scenario.name, pair, _WORKER["sim_cfg"].protocol, error=_describe(exc))
         episode.timeout_cause = "error"
-    return _row(episode, keep_artefacts, steps)
+    return _row(episode, keep_artefacts, steps, checks)
 
 
-def _row(episode: Episode, keep_artefacts: bool, steps: bool = False) -> dict:
-    """``Episode.record()``, without the arrays unless ``keep_artefacts`` and without the
-    per-step ``trace`` unless ``steps``."""
+def _row(episode: Episode, keep_artefacts: bool, steps: bool = False, checks: bool = False) -> dict:
+    """``Episode.record()``, without the arrays unless ``keep_artefacts``, without the
+    per-step ``trace`` unless ``steps`` and without the per-check rows unless ``checks``."""
     row = episode.record()
     for column in ARTEFACT_COLUMNS:
-        if not (steps if column == "trace" else keep_artefacts):
+        if not {"trace": steps, "checks": checks}.get(column, keep_artefacts):
             del row[column]
     return row
 
@@ -104,13 +107,15 @@ def run_scenarios(
     keep_artefacts: bool | Collection[tuple[str, str]] = False,
     record_steps: bool = False,
     memory: Memory | None = None,
+    record_checks: bool = False,
 ) -> pd.DataFrame:
     """Episodes ``[len(scenarios) × len(pairs)]`` rows, in scenario then pair order.
 
     ``workers``: processes (default all cores); 1 runs in this process. ``keep_artefacts``
     keeps the ``path`` and ``predictions`` columns (arrays, for plots): of every episode
     (``True``) or of the (scenario name, pair) episodes listed (NaN in the other rows);
-    ``record_steps`` keeps every episode's ``trace`` (one dict per control step).
+    ``record_steps`` keeps every episode's ``trace`` (one dict per control step),
+    ``record_checks`` its ``checks`` (one row per check of a planned region).
     Episodes that raise become rows with an ``error``; a run in which every episode failed
     raises RuntimeError. ``memory``: the online calibrator's levels carried over the dataset
     (``memory.prepare_memory``; ``None``: each episode starts its own).
@@ -125,7 +130,7 @@ def run_scenarios(
         return (scenario.name, pair) in keep_artefacts
 
     tasks = [
-        (scenario, pair, keep(scenario, pair), record_steps)
+        (scenario, pair, keep(scenario, pair), record_steps, record_checks)
         for scenario in scenarios
         for pair in pairs
     ]
@@ -149,15 +154,16 @@ def run_scenarios(
                     try:
                         rows[i] = future.result()
                     except Exception as exc:  # noqa: BLE001 - e.g. a worker that died
-                        scenario, pair, kept, _ = tasks[i]
+                        scenario, pair, kept = tasks[i][:3]
                         episode = Episode(
                             scenario.name, pair, sim_cfg.protocol, error=_describe(exc)
                         )
                         episode.timeout_cause = "error"
-                        rows[i] = _row(episode, kept, record_steps)
+                        rows[i] = _row(episode, kept, record_steps, record_checks)
                     bar.advance(task_bar)
-    any_kept = any(kept for _, _, kept, _ in tasks)
-    episodes = pd.DataFrame(rows, columns=list(_row(Episode("", ""), any_kept, record_steps)))
+    any_kept = any(task[2] for task in tasks)
+    template = _row(Episode("", ""), any_kept, record_steps, record_checks)
+    episodes = pd.DataFrame(rows, columns=list(template))
     if len(episodes) and (episodes["error"] != "").all():
         raise RuntimeError(
             f"every one of the {len(episodes)} episodes failed, so there is nothing to score; "

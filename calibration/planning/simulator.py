@@ -32,7 +32,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from calibration.planning.aci import online_calibrator
+from calibration.planning.aci import KEPT_COLUMNS, online_calibrator
 from calibration.planning.config import PlannerConfig, SimConfig
 from calibration.planning.geometry import closest_approach, rollout, segment_point_distance
 from calibration.planning.mpc import MPC
@@ -42,8 +42,15 @@ from calibration.planning.scenarios import Scenario
 OUTCOMES = ("success", "collision", "timeout", "predictor_failure")
 #: Why a timeout happened (``Episode.timeout_cause``; empty for the other outcomes).
 TIMEOUT_CAUSES = ("frozen", "window_end", "recording_end", "time_limit", "error")
-#: Episode columns holding arrays (for plots) or per-step rows; drop them before writing a table.
-ARTEFACT_COLUMNS = ("path", "predictions", "trace")
+#: Episode columns holding arrays (for plots), per-step or per-check rows; drop them before
+#: writing a table.
+ARTEFACT_COLUMNS = ("path", "predictions", "trace", "checks")
+#: What ``record_checks`` tags each prediction with: the frames of its observed history that
+#: were seen (fewer than ``obs_len``: padded), its distance to the robot when it was made (m),
+#: 1 if it was among the MPC's sensed pedestrians.
+CHECK_TAGS = ("history", "distance_m", "sensed")
+#: ``Episode.checks`` columns: one row per check of a planned region (``aci.KEPT_COLUMNS``).
+CHECK_COLUMNS = KEPT_COLUMNS + CHECK_TAGS
 
 
 class PredictorFailure(ValueError):
@@ -68,6 +75,8 @@ class Episode:
     predicted positions (every pedestrian and predicted step whose frame the episode reached)
     that fell inside the (1 − p_col) ellipse planned with; ``region_skipped``: those absent at
     their frame; ``aci_alpha_final`` / ``aci_alpha_mean``: the online level (``aci.py``).
+    ``checks [region_checks, 8]`` (with ``record_checks``): each of those checks,
+    :data:`CHECK_COLUMNS`.
     """
 
     scenario: str
@@ -100,6 +109,7 @@ class Episode:
     path: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     predictions: list = field(default_factory=list)
     trace: list = field(default_factory=list)
+    checks: np.ndarray = field(default_factory=lambda: np.zeros((0, len(CHECK_COLUMNS))))
 
     def record(self) -> dict:
         """The episode as one flat row (arrays kept as objects) for a DataFrame."""
@@ -155,6 +165,18 @@ def scene_predictions(
     except Exception as exc:  # noqa: BLE001 - any failure of the predictor ends the episode
         raise PredictorFailure(f"the predictor raised {type(exc).__name__}: {exc}") from exc
     return index, obs, *_checked(*prediction, len(index), horizon)
+
+
+def check_tags(
+    scenario: Scenario, step: int, index: np.ndarray, robot: np.ndarray, sensed, obs_len: int
+) -> np.ndarray:
+    """:data:`CHECK_TAGS` ``[N, 3]`` of the predictions made at window frame ``step`` for the
+    pedestrians ``index [N]``, the robot at ``robot [2]``, ``sensed`` the rows in the MPC."""
+    now = scenario.history + step
+    recent = scenario.positions[max(0, now - obs_len + 1) : now + 1, index]  # [T ≤ obs_len, N, 2]
+    seen = np.count_nonzero(~np.isnan(recent[..., 0]), axis=0)
+    distance = np.linalg.norm(scenario.positions[now, index] - robot, axis=1)
+    return np.column_stack([seen, distance, np.isin(np.arange(len(index)), sensed)])
 
 
 def frozen(rule: str, history: dict[str, list], steps: int, sim_cfg: SimConfig) -> bool:
@@ -220,10 +242,12 @@ def simulate(
     pair: str = "custom",
     heading: float | None = None,
     replay: np.ndarray | None = None,
+    record_checks: bool = False,
 ) -> Episode:
     """Run one episode from ``start [2]`` to ``goal [2]`` through ``scenario``, starting with
     ``heading`` (rad; default: facing the goal); ``replay``: the online calibrator's levels
-    per step from a pass over the dataset (``memory.py``)."""
+    per step from a pass over the dataset (``memory.py``); ``record_checks``: keep every check
+    of the planned regions (``Episode.checks``)."""
     start, goal = np.asarray(start, np.float64), np.asarray(goal, np.float64)
     H = planner_cfg.horizon
     present = ~np.isnan(scenario.positions[scenario.history :, :, 0])
@@ -241,6 +265,8 @@ def simulate(
     at_goal = np.linalg.norm(start - goal) < sim_cfg.goal_tolerance
     outcome = "success" if at_goal else "timeout"
     online = online_calibrator(planner_cfg, sim_cfg, replay)
+    if record_checks:
+        online.keep_checks(len(CHECK_TAGS))
     history = {"path": path, "heading": [heading], "feasible": []}
     history["goal_distance"] = [float(np.linalg.norm(start - goal))]
     window, limit = sim_cfg.freeze_steps(planner_cfg.dt), step_limit(scenario, planner_cfg, sim_cfg)
@@ -253,8 +279,11 @@ def simulate(
             outcome, episode.error, cause = "predictor_failure", f"step {step}: {failure}", ""
             break
         try:
-            cov = online.planned(step, index, mean, cov)
             sensed = _sense(state[:2], obs, planner_cfg, mpc.n_slots)
+            tags = None
+            if record_checks:
+                tags = check_tags(scenario, step, index, state[:2], sensed, sim_cfg.obs_len)
+            cov = online.planned(step, index, mean, cov, tags)
             mean, cov = mean[sensed], cov[sensed]
             plan = mpc.plan(state, goal, obs[sensed, -1], mean, cov, previous)
         except Exception as exc:  # noqa: BLE001 - the steps so far are kept, the error recorded
@@ -297,6 +326,8 @@ def simulate(
     episode.goal_distance_m = float(np.linalg.norm(trace[-1] - goal))
     episode.region_coverage, episode.region_checks = online.coverage, online.checks
     episode.region_skipped = online.skipped
+    if record_checks:
+        episode.checks = online.kept()
     if online.alphas:
         episode.aci_alpha_final = float(online.alphas[-1])
         episode.aci_alpha_mean = float(np.mean(online.alphas))
