@@ -5,15 +5,30 @@ Per dataset and method: the planner's loop coverage of its (1 − p_col) regions
 control steps). Needs CALIBRATION_DATA.
 
     python benchmarks/online_study.py eth hotel
+
+``--split`` instead records every check of the planned regions (``planning.record_checks``)
+and splits the loop coverage by the pedestrian's observed history (all ``obs_len`` frames
+seen, or padded), by the predicted step τ, by the distance to the robot when the prediction
+was made, and picks out the checks the offline test windows would count (full history and
+all ``horizon`` future frames observed): without online calibration and with per-horizon ACI
+and memory across episodes, for constant velocity and, with ``--checkpoints``, the record's
+seed-0 NLL checkpoints (``--archs``). Writes ``--out`` (CSV).
+
+    python benchmarks/online_study.py --split eth hotel --checkpoints results/fidelity \\
+        --archs social_stgcnn --out docs/tables/loop_coverage_split.csv
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
+from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
+from calibration.planning.closed_loop import check_table, predictor_spec
 from calibration.planning.config import PlannerConfig, SimConfig
 from calibration.planning.memory import prepare_memory
 from calibration.planning.predictors import PredictorSpec
@@ -28,6 +43,9 @@ METHODS = [
     ("quantile (episode)", {"calibration": "quantile"}),
     ("quantile (dataset)", {"calibration": "quantile", "aci_memory": "dataset"}),
 ]
+SPLIT_METHODS = [METHODS[0], METHODS[3]]
+#: distance to the robot when the prediction was made: bins (m; the sensing range is 5 m)
+DISTANCES = ([0.0, 2.0, 5.0, math.inf], ["<2 m", "2-5 m", ">=5 m"])
 
 
 def study(data_dir: str, datasets, protocol: str, workers: int) -> pd.DataFrame:
@@ -55,18 +73,101 @@ def study(data_dir: str, datasets, protocol: str, workers: int) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def coverage_split(checks: pd.DataFrame, obs_len: int, horizon: int) -> pd.DataFrame:
+    """Loop coverage of ``checks`` (``closed_loop.check_table`` rows) per group: ``all``;
+    ``history`` full (``obs_len`` frames seen) or padded; ``tau``; ``distance`` (bins of
+    :data:`DISTANCES`); ``sensed``: among the MPC's pedestrians or not; ``window``: as the
+    offline test windows count (full history and all ``horizon`` steps of the prediction
+    checked) or not. Columns: split, group, checks, share (of all checks), coverage."""
+    full = checks["history"] >= obs_len
+    prediction = ["scenario", "pair", "step", "pedestrian"]
+    complete = checks.groupby(prediction)["tau"].transform("size") == horizon
+    groups = {
+        "all": pd.Series("all", index=checks.index),
+        "history": pd.Series(np.where(full, "full", "padded"), index=checks.index),
+        "tau": checks["tau"].map("{:02d}".format),
+        "distance": pd.cut(checks["distance_m"], DISTANCES[0], right=False, labels=DISTANCES[1]),
+        "sensed": pd.Series(np.where(checks["sensed"] == 1, "in MPC", "not"), index=checks.index),
+        "window": pd.Series(np.where(full & complete, "test-window", "other"), index=checks.index),
+    }
+    inside = 1 - checks["missed"]
+    rows = [
+        {"split": split, "group": str(group), "checks": len(part), "coverage": part.mean()}
+        for split, labels in groups.items()
+        for group, part in inside.groupby(labels, observed=True)
+    ]
+    table = pd.DataFrame(rows)
+    return table.assign(share=table["checks"] / len(checks))[
+        ["split", "group", "checks", "share", "coverage"]
+    ]
+
+
+def split_study(
+    data_dir: str,
+    datasets,
+    protocol: str,
+    workers: int,
+    record: Path | None,
+    archs,
+    max_scenarios: int | None,
+) -> pd.DataFrame:
+    from freeze_study import seed0_checkpoints
+
+    planner, tables = PlannerConfig(), []
+    for dataset in datasets:
+        predictors = {"constant_velocity": (PredictorSpec(kind="constant_velocity"), 0.7)}
+        if record is not None:
+            found = seed0_checkpoints(record, dataset)
+            predictors |= {a: predictor_spec("checkpoint", found[a], {}, None) for a in archs}
+        for name, (spec, cut) in predictors.items():
+            for label, options in SPLIT_METHODS:
+                sim = SimConfig(protocol=protocol, **options)
+                scenarios = configured_scenarios(dataset, data_dir, cut, planner, sim)
+                scenarios = scenarios[:max_scenarios]
+                memory = prepare_memory(dataset, data_dir, cut, spec, planner, sim, scenarios)
+                episodes = run_scenarios(
+                    scenarios, spec, planner, sim, workers, memory=memory, record_checks=True
+                )
+                split = coverage_split(check_table(episodes, dataset), sim.obs_len, planner.horizon)
+                split.insert(0, "method", label)
+                split.insert(0, "predictor", name)
+                split.insert(0, "dataset", dataset)
+                split.insert(3, "episodes", len(episodes))
+                tables.append(split)
+                print(split.round(3).to_string(index=False))
+    return pd.concat(tables, ignore_index=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("datasets", nargs="*", default=["eth", "hotel"])
     parser.add_argument("--protocol", default="paper")
     parser.add_argument("--workers", type=int, default=os.cpu_count())
+    parser.add_argument("--split", action="store_true", help="loop coverage split (docstring)")
+    parser.add_argument("--checkpoints", type=Path, help="a results record, e.g. results/fidelity")
+    parser.add_argument("--archs", nargs="+", default=["social_stgcnn"])
+    parser.add_argument("--max-scenarios", type=int, help="the first few scenarios per dataset")
+    parser.add_argument("--out", type=Path, help="write the table as CSV")
     args = parser.parse_args()
     data_dir = os.environ.get("CALIBRATION_DATA")
     if not data_dir:
         raise SystemExit("set CALIBRATION_DATA to the ETH/UCY folder.")
-    print(
-        study(data_dir, args.datasets, args.protocol, args.workers).round(3).to_string(index=False)
-    )
+    if args.split:
+        table = split_study(
+            data_dir,
+            args.datasets,
+            args.protocol,
+            args.workers,
+            args.checkpoints,
+            args.archs,
+            args.max_scenarios,
+        )
+    else:
+        table = study(data_dir, args.datasets, args.protocol, args.workers)
+        print(table.round(3).to_string(index=False))
+    if args.out:
+        table.to_csv(args.out, index=False)
+        print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":
