@@ -21,16 +21,15 @@ seed-0 NLL checkpoints (``--archs``). Writes ``--out`` (CSV).
 from __future__ import annotations
 
 import argparse
-import math
 import os
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from calibration.planning.closed_loop import check_table, predictor_spec
 from calibration.planning.config import PlannerConfig, SimConfig
 from calibration.planning.memory import prepare_memory
+from calibration.planning.metrics import coverage_split
 from calibration.planning.predictors import PredictorSpec
 from calibration.planning.runner import configured_scenarios, run_scenarios
 
@@ -44,8 +43,6 @@ METHODS = [
     ("quantile (dataset)", {"calibration": "quantile", "aci_memory": "dataset"}),
 ]
 SPLIT_METHODS = [METHODS[0], METHODS[3]]
-#: distance to the robot when the prediction was made: bins (m; the sensing range is 5 m)
-DISTANCES = ([0.0, 2.0, 5.0, math.inf], ["<2 m", "2-5 m", ">=5 m"])
 
 
 def study(data_dir: str, datasets, protocol: str, workers: int) -> pd.DataFrame:
@@ -71,35 +68,6 @@ def study(data_dir: str, datasets, protocol: str, workers: int) -> pd.DataFrame:
             )
             print(pd.DataFrame(rows[-1:]).round(3).to_string(index=False, header=False))
     return pd.DataFrame(rows)
-
-
-def coverage_split(checks: pd.DataFrame, obs_len: int, horizon: int) -> pd.DataFrame:
-    """Loop coverage of ``checks`` (``closed_loop.check_table`` rows) per group: ``all``;
-    ``history`` full (``obs_len`` frames seen) or padded; ``tau``; ``distance`` (bins of
-    :data:`DISTANCES`); ``sensed``: among the MPC's pedestrians or not; ``window``: as the
-    offline test windows count (full history and all ``horizon`` steps of the prediction
-    checked) or not. Columns: split, group, checks, share (of all checks), coverage."""
-    full = checks["history"] >= obs_len
-    prediction = ["scenario", "pair", "step", "pedestrian"]
-    complete = checks.groupby(prediction)["tau"].transform("size") == horizon
-    groups = {
-        "all": pd.Series("all", index=checks.index),
-        "history": pd.Series(np.where(full, "full", "padded"), index=checks.index),
-        "tau": checks["tau"].map("{:02d}".format),
-        "distance": pd.cut(checks["distance_m"], DISTANCES[0], right=False, labels=DISTANCES[1]),
-        "sensed": pd.Series(np.where(checks["sensed"] == 1, "in MPC", "not"), index=checks.index),
-        "window": pd.Series(np.where(full & complete, "test-window", "other"), index=checks.index),
-    }
-    inside = 1 - checks["missed"]
-    rows = [
-        {"split": split, "group": str(group), "checks": len(part), "coverage": part.mean()}
-        for split, labels in groups.items()
-        for group, part in inside.groupby(labels, observed=True)
-    ]
-    table = pd.DataFrame(rows)
-    return table.assign(share=table["checks"] / len(checks))[
-        ["split", "group", "checks", "share", "coverage"]
-    ]
 
 
 def split_study(

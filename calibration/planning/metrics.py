@@ -5,10 +5,11 @@ One outcome per episode (success / collision / timeout / predictor failure, rate
 standard error of the mean); the timeout rate split by its causes; intrusion ratio (%)
 averaged over all episodes; minimum intrusion distance averaged over the episodes that had
 an intrusion; the coverage of the planned (1 − p_col) ellipses, pooled over every checked
-position. Keys follow ``<prefix>/<name>``: ``plan/`` under the paper protocol,
-``plan_strict/`` under the strict one (:func:`calibration.planning.config.metric_prefix`);
-the names are exactly the ``plan`` group of :mod:`calibration.core.registry`, which
-describes each (unit, direction, paper column).
+position (from the per-check rows of ``planning.record_checks``, also split by what the
+prediction saw: :func:`coverage_split`). Keys follow ``<prefix>/<name>``: ``plan/`` under the
+paper protocol, ``plan_strict/`` under the strict one
+(:func:`calibration.planning.config.metric_prefix`); the names are exactly the ``plan`` group
+of :mod:`calibration.core.registry`, which describes each (unit, direction, paper column).
 """
 
 from __future__ import annotations
@@ -20,6 +21,9 @@ import pandas as pd
 
 from calibration.core import registry
 from calibration.planning.simulator import OUTCOMES, TIMEOUT_CAUSES
+
+#: Distance to the robot when the prediction was made: bin edges (m; sensing range 5 m), labels.
+DISTANCES = ([0.0, 2.0, 5.0, math.inf], ["<2 m", "2-5 m", ">=5 m"])
 
 
 def _mean_se(values: pd.Series) -> tuple[float, float]:
@@ -72,3 +76,32 @@ def summarise(episodes: pd.DataFrame, prefix: str = "plan") -> dict[str, float]:
     crashed = (episodes["error"] != "") & (episodes["outcome"] != "predictor_failure")
     out["errors"] = float(crashed.sum())
     return registry.record("plan", out, prefix)
+
+
+def coverage_split(checks: pd.DataFrame, obs_len: int, horizon: int) -> pd.DataFrame:
+    """Loop coverage of ``checks`` (``closed_loop.check_table`` rows) per group: ``all``;
+    ``history`` full (``obs_len`` frames seen) or padded; ``tau``; ``distance`` (bins of
+    :data:`DISTANCES`); ``sensed``: among the MPC's pedestrians or not; ``window``: as the
+    offline test windows count (full history and all ``horizon`` steps of the prediction
+    checked) or not. Columns: split, group, checks, share (of all checks), coverage."""
+    full = checks["history"] >= obs_len
+    prediction = ["scenario", "pair", "step", "pedestrian"]
+    complete = checks.groupby(prediction)["tau"].transform("size") == horizon
+    groups = {
+        "all": pd.Series("all", index=checks.index),
+        "history": pd.Series(np.where(full, "full", "padded"), index=checks.index),
+        "tau": checks["tau"].map("{:02d}".format),
+        "distance": pd.cut(checks["distance_m"], DISTANCES[0], right=False, labels=DISTANCES[1]),
+        "sensed": pd.Series(np.where(checks["sensed"] == 1, "in MPC", "not"), index=checks.index),
+        "window": pd.Series(np.where(full & complete, "test-window", "other"), index=checks.index),
+    }
+    inside = 1 - checks["missed"]
+    rows = [
+        {"split": split, "group": str(group), "checks": len(part), "coverage": part.mean()}
+        for split, labels in groups.items()
+        for group, part in inside.groupby(labels, observed=True)
+    ]
+    table = pd.DataFrame(rows)
+    return table.assign(share=table["checks"] / len(checks))[
+        ["split", "group", "checks", "share", "coverage"]
+    ]

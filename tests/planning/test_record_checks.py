@@ -1,16 +1,19 @@
 """``planning.record_checks``: one row per check of a planned region, whose tags (history
-seen, distance to the robot, sensed) are those of the step the prediction was made at."""
+seen, distance to the robot, sensed) are those of the step the prediction was made at; the
+loop coverage split by them."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 from planning_helpers import scenario_of
 
 from calibration.planning.closed_loop import check_table
 from calibration.planning.config import PlannerConfig, SimConfig
+from calibration.planning.metrics import coverage_split
 from calibration.planning.predictors import PredictorSpec
 from calibration.planning.runner import run_scenarios
 from calibration.planning.simulator import CHECK_COLUMNS
@@ -72,3 +75,40 @@ def test_each_check_carries_the_facts_of_its_prediction():
     plain = run_scenarios([scenario], PredictorSpec(), planner, sim, 1, pairs, progress=False)
     assert "checks" not in plain  # off by default, and recording changes nothing
     assert plain["region_checks"].tolist() == episodes["region_checks"].tolist()
+
+
+def test_the_split_counts_each_check_in_its_groups():
+    """Three 3-step predictions: one with full history whose steps are all checked (what a
+    test window counts), one padded, one with full history but cut short; coverage per group
+    by hand."""
+    rows = [  # step, tau, pedestrian, missed, history, distance_m, sensed
+        (0, 1, 0, 0, 8, 1.0, 1),
+        (0, 2, 0, 1, 8, 1.5, 1),
+        (0, 3, 0, 0, 8, 4.0, 1),
+        (0, 1, 1, 1, 3, 6.0, 0),
+        (0, 2, 1, 1, 3, 2.0, 0),
+        (1, 1, 2, 0, 8, 3.0, 1),
+        (1, 2, 2, 0, 8, 3.0, 1),
+    ]
+    columns = ["step", "tau", "pedestrian", "missed", "history", "distance_m", "sensed"]
+    checks = pd.DataFrame(rows, columns=columns).assign(scenario="s", pair="p", d2=0.0)
+    split = coverage_split(checks, obs_len=8, horizon=3).set_index(["split", "group"])
+    expected = {
+        ("all", "all"): (7, 4 / 7),
+        ("history", "full"): (5, 4 / 5),
+        ("history", "padded"): (2, 0.0),
+        ("tau", "01"): (3, 2 / 3),
+        ("tau", "02"): (3, 1 / 3),
+        ("tau", "03"): (1, 1.0),
+        ("distance", "<2 m"): (2, 0.5),
+        ("distance", "2-5 m"): (4, 3 / 4),
+        ("distance", ">=5 m"): (1, 0.0),
+        ("sensed", "in MPC"): (5, 4 / 5),
+        ("sensed", "not"): (2, 0.0),
+        ("window", "test-window"): (3, 2 / 3),
+        ("window", "other"): (4, 0.5),
+    }
+    assert set(split.index) == set(expected)
+    for key, (n, coverage) in expected.items():
+        assert split.loc[key, "checks"] == n and split.loc[key, "share"] == n / 7
+        assert split.loc[key, "coverage"] == pytest.approx(coverage)
