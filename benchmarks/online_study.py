@@ -12,7 +12,8 @@ seen, or padded), by the predicted step τ, by the distance to the robot when th
 was made, and picks out the checks the offline test windows would count (full history and
 all ``horizon`` future frames observed): without online calibration and with per-horizon ACI
 and memory across episodes, for constant velocity and, with ``--checkpoints``, the record's
-seed-0 NLL checkpoints (``--archs``). Writes ``--out`` (CSV).
+seed-0 NLL checkpoints (``--archs``), beside their coverage on the test windows offline (split
+``offline``: raw, and split conformal). Writes ``--out`` (CSV).
 
     python benchmarks/online_study.py --split eth hotel --checkpoints results/fidelity \\
         --archs social_stgcnn --out docs/tables/loop_coverage_split.csv
@@ -24,8 +25,10 @@ import argparse
 import os
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
+from calibration.forecasting.posthoc import inside_region
 from calibration.planning.closed_loop import check_table, predictor_spec
 from calibration.planning.config import PlannerConfig, SimConfig
 from calibration.planning.memory import prepare_memory
@@ -43,6 +46,8 @@ METHODS = [
     ("quantile (dataset)", {"calibration": "quantile", "aci_memory": "dataset"}),
 ]
 SPLIT_METHODS = [METHODS[0], METHODS[3]]
+#: (method label, folder under the checkpoint's eval/) of the offline test-window predictions
+OFFLINE = [("none", "."), ("split conformal", "recalibration-conformal")]
 
 
 def study(data_dir: str, datasets, protocol: str, workers: int) -> pd.DataFrame:
@@ -68,6 +73,19 @@ def study(data_dir: str, datasets, protocol: str, workers: int) -> pd.DataFrame:
             )
             print(pd.DataFrame(rows[-1:]).round(3).to_string(index=False, header=False))
     return pd.DataFrame(rows)
+
+
+def offline_coverage(predictions: Path, p_col: float) -> pd.DataFrame:
+    """The coverage of the (1 − p_col) region on the test windows of a run's
+    ``predictions.npz``, over every step and per step, as :func:`coverage_split` rows."""
+    p = np.load(predictions)
+    inside = inside_region(p["gt"], p["pos_mean"], p["pos_cov"], p_col)  # [windows, T]
+    rows = [("all", inside.size, inside.mean())]
+    rows += [(f"{t + 1:02d}", len(inside), inside[:, t].mean()) for t in range(inside.shape[1])]
+    table = pd.DataFrame(rows, columns=["group", "checks", "coverage"]).assign(split="offline")
+    return table.assign(share=table["checks"] / inside.size)[
+        ["split", "group", "checks", "share", "coverage"]
+    ]
 
 
 def split_study(
@@ -103,7 +121,17 @@ def split_study(
                 split.insert(3, "episodes", len(episodes))
                 tables.append(split)
                 print(split.round(3).to_string(index=False))
-    return pd.concat(tables, ignore_index=True)
+            if spec.kind == "checkpoint":  # the same checkpoint on the test windows, offline
+                evaluated = Path(spec.checkpoint).parent / "eval"
+                for label, folder in OFFLINE:
+                    offline = offline_coverage(
+                        evaluated / folder / "predictions.npz", planner.p_col
+                    )
+                    tables.append(
+                        offline.assign(dataset=dataset, predictor=name, method=label, episodes=0)
+                    )
+    columns = ["dataset", "predictor", "method", "episodes", "split", "group", "checks"]
+    return pd.concat(tables, ignore_index=True)[[*columns, "share", "coverage"]]
 
 
 def main() -> None:
