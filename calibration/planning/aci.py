@@ -114,11 +114,11 @@ class OnlineCalibrator:
 
     def _refresh(self) -> None:
         """The clipped scales of the level: ``_scale`` ([L]; a float for one level),
-        ``_factor`` (what :meth:`planned` multiplies ``cov`` by), ``_unit`` (all 1) and the
-        level's α."""
+        ``_factor`` (what :meth:`planned` multiplies ``cov`` by), ``_unit`` (whether it may
+        skip that: never with a scale per step, where checking costs more than the product)
+        and the level's α."""
         c = np.minimum(np.maximum(self._scales_of(self.level), self.scale_min), self.scale_max)
-        self._scale, self._factor = c, c[:, None, None]
-        self._unit = not np.count_nonzero(c != 1.0)
+        self._scale, self._factor, self._unit = c, c[:, None, None], False
         self._alpha_now = self._alpha(c)
         self._stale = False
 
@@ -341,7 +341,7 @@ class QuantileTracker(OnlineCalibrator):
         self.q0 = self.level.copy()
         self._kq0 = self.ki * self.q0
         self.integral = np.zeros(self.horizon)  # E_τ
-        self.updates = np.zeros(self.horizon)  # t_τ
+        self.t_next = np.ones(self.horizon)  # t_τ + 1, t_τ the updates of step τ so far
 
     def start_from(self, scales: np.ndarray) -> None:
         super().start_from(scales)
@@ -358,14 +358,14 @@ class QuantileTracker(OnlineCalibrator):
             err = missed / checked - self.p_col
             self.proportional += self.eta * self.proportional * err
             self.integral += err
-            self.updates += 1
+            self.t_next += 1
         else:
             due = checked > 0
             err = missed[due] / checked[due] - self.p_col
             self.proportional[due] += self.eta * self.proportional[due] * err
             self.integral[due] += err
-            self.updates[due] += 1
-        t = self.updates + 1
+            self.t_next[due] += 1
+        t = self.t_next
         arg = np.minimum(np.maximum(self.integral * np.log(t) / (self.csat * t), -1.5707), 1.5707)
         self.level = self.proportional + self._kq0 * np.tan(arg)
         return True
