@@ -10,8 +10,10 @@ control steps). Needs CALIBRATION_DATA.
 and splits the loop coverage by the pedestrian's observed history (all ``obs_len`` frames
 seen, or padded), by the predicted step τ, by the distance to the robot when the prediction
 was made, and picks out the checks the offline test windows would count (full history and
-all ``horizon`` future frames observed): without online calibration and with per-horizon ACI
-and memory across episodes, for constant velocity and, with ``--checkpoints``, the record's
+all ``horizon`` future frames observed): without online calibration (also with the
+pedestrians whose history is short left out of the predictor's input, ``short_history=skip``,
+as the test windows leave them out of the scene) and with per-horizon ACI and memory across
+episodes, for constant velocity and, with ``--checkpoints``, the record's
 seed-0 NLL checkpoints (``--archs``), beside their coverage on the test windows offline (split
 ``offline``: raw, and split conformal). Writes ``--out`` (CSV).
 
@@ -45,7 +47,11 @@ METHODS = [
     ("quantile (episode)", {"calibration": "quantile"}),
     ("quantile (dataset)", {"calibration": "quantile", "aci_memory": "dataset"}),
 ]
-SPLIT_METHODS = [METHODS[0], METHODS[3]]
+SPLIT_METHODS = [
+    METHODS[0],
+    ("none, short histories skipped", {"short_history": "skip"}),
+    METHODS[3],
+]
 #: (method label, folder under the checkpoint's eval/) of the offline test-window predictions
 OFFLINE = [("none", "."), ("split conformal", "recalibration-conformal")]
 
