@@ -140,6 +140,46 @@ def split_study(
     return pd.concat(tables, ignore_index=True)[[*columns, "share", "coverage"]]
 
 
+#: (column heading, split, group) of the docs table (:func:`split_markdown`)
+SPLIT_COLUMNS = [
+    ("all", "all", "all"),
+    ("full history", "history", "full"),
+    ("padded", "history", "padded"),
+    ("τ = 1", "tau", "01"),
+    ("τ = 12", "tau", "12"),
+    ("< 2 m", "distance", "<2 m"),
+    ("2–5 m", "distance", "2-5 m"),
+    ("≥ 5 m", "distance", ">=5 m"),
+    ("as test windows", "window", "test-window"),
+    ("offline", "offline", "all"),
+]
+
+
+def split_markdown(table: pd.DataFrame) -> str:
+    """The docs table of a :func:`split_study` table: per dataset, predictor and method the
+    coverage of each :data:`SPLIT_COLUMNS` group (the padded share of checks in brackets;
+    offline rows: the test windows)."""
+    table = table.assign(
+        group=table["group"].astype(str).str.zfill(2).where(table["split"] == "tau", table["group"])
+    )
+    head = ["dataset", "predictor", "method", *(name for name, _, _ in SPLIT_COLUMNS)]
+    lines = ["| " + " | ".join(head) + " |", "|---|---|---|" + "---:|" * len(SPLIT_COLUMNS)]
+    keys = ["dataset", "predictor", "method"]
+    for (dataset, predictor, method), rows in table.groupby(keys, sort=False):
+        cells = rows.set_index(["split", "group"])
+        values = []
+        for _, split, group in SPLIT_COLUMNS:
+            if (split, group) not in cells.index:
+                values.append("")
+                continue
+            value = f"{cells.loc[(split, group), 'coverage']:.3f}"
+            if group == "padded":
+                value += f" ({cells.loc[(split, group), 'share']:.2f})"
+            values.append(value)
+        lines.append("| " + " | ".join([dataset.upper(), predictor, method, *values]) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("datasets", nargs="*", default=["eth", "hotel"])
@@ -150,7 +190,11 @@ def main() -> None:
     parser.add_argument("--archs", nargs="+", default=["social_stgcnn"])
     parser.add_argument("--max-scenarios", type=int, help="the first few scenarios per dataset")
     parser.add_argument("--out", type=Path, help="write the table as CSV")
+    parser.add_argument("--markdown", type=Path, help="print the docs table of this --split CSV")
     args = parser.parse_args()
+    if args.markdown:
+        print(split_markdown(pd.read_csv(args.markdown)))
+        return
     data_dir = os.environ.get("CALIBRATION_DATA")
     if not data_dir:
         raise SystemExit("set CALIBRATION_DATA to the ETH/UCY folder.")
@@ -164,6 +208,7 @@ def main() -> None:
             args.archs,
             args.max_scenarios,
         )
+        print(split_markdown(table))
     else:
         table = study(data_dir, args.datasets, args.protocol, args.workers)
         print(table.round(3).to_string(index=False))

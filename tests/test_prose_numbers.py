@@ -508,3 +508,121 @@ def test_the_loop_coverage_units_are_the_planned_cells_with_region_coverage():
         loss = "cdf" if "*" in row.comparison else "nll"
         covered = [c for c in planned_cells() if c[:2] == (arch, loss) and c[4]]
         assert row.units == len(covered), row.comparison
+
+
+# docs/conformal.md: why the loop covers less than the test windows
+SPLIT_CSV = ROOT / "docs" / "tables" / "loop_coverage_split.csv"
+
+
+def split_value(dataset: str, predictor: str, method: str, split: str, group: str) -> float:
+    """A coverage of ``docs/tables/loop_coverage_split.csv`` (written by ``python
+    benchmarks/online_study.py --split ... --out <it>``)."""
+    t = pd.read_csv(SPLIT_CSV, dtype={"group": str})
+    row = t[
+        (t["dataset"] == dataset)
+        & (t["predictor"] == predictor)
+        & (t["method"] == method)
+        & (t["split"] == split)
+        & (t["group"] == group)
+    ]
+    return row["coverage"].item()
+
+
+def padded_shares() -> tuple[float, float]:
+    t = pd.read_csv(SPLIT_CSV, dtype={"group": str}).query("group == 'padded'")["share"]
+    return 100 * t.min(), 100 * t.max()
+
+
+SSTGCNN, CV, NONE = "social_stgcnn", "constant_velocity", "none"
+SKIP, ACI = "none, short histories skipped", "aci_horizon (dataset)"
+SPLIT_QUOTES = [
+    Quote(
+        "docs/conformal.md",
+        "(Social-STGCNN, HOTEL: {} within 2 m, {} beyond 5 m)",
+        lambda: tuple(
+            split_value("hotel", SSTGCNN, NONE, "distance", g) for g in ("<2 m", ">=5 m")
+        ),
+    ),
+    Quote(
+        "docs/conformal.md",
+        "(HOTEL: {} in the loop against {} offline",
+        lambda: (
+            split_value("hotel", SSTGCNN, NONE, "tau", "01"),
+            split_value("hotel", SSTGCNN, NONE, "offline", "01"),
+        ),
+    ),
+    Quote(
+        "docs/conformal.md",
+        "Padded pedestrians are {}–{} % of the loop's checks, and the trained model covers them "
+        "at {} (HOTEL) and {} (ETH)",
+        lambda: (
+            *padded_shares(),
+            *(split_value(d, SSTGCNN, NONE, "history", "padded") for d in ("hotel", "eth")),
+        ),
+    ),
+    Quote(
+        "docs/conformal.md",
+        "cover {} in the loop against {} offline, so history and complete futures explain the "
+        "whole gap (loop {})",
+        lambda: (
+            split_value("eth", SSTGCNN, NONE, "window", "test-window"),
+            split_value("eth", SSTGCNN, NONE, "offline", "all"),
+            split_value("eth", SSTGCNN, NONE, "all", "all"),
+        ),
+    ),
+    Quote(
+        "docs/conformal.md",
+        "On HOTEL they cover {} against {}, so a part is left. Padded neighbours also lower the "
+        "full-history pedestrians' coverage through the social graph: skipping them raises it "
+        "from {} to {}, and the test-window checks from {} to {}.",
+        lambda: (
+            split_value("hotel", SSTGCNN, NONE, "window", "test-window"),
+            split_value("hotel", SSTGCNN, NONE, "offline", "all"),
+            split_value("hotel", SSTGCNN, NONE, "history", "full"),
+            split_value("hotel", SSTGCNN, SKIP, "history", "full"),
+            split_value("hotel", SSTGCNN, NONE, "window", "test-window"),
+            split_value("hotel", SSTGCNN, SKIP, "window", "test-window"),
+        ),
+    ),
+    Quote(
+        "docs/conformal.md",
+        "We have not pinned down the rest ({} against {}).",
+        lambda: (
+            split_value("hotel", SSTGCNN, SKIP, "window", "test-window"),
+            split_value("hotel", SSTGCNN, NONE, "offline", "all"),
+        ),
+    ),
+    Quote(
+        "docs/conformal.md",
+        "its full-history checks cover {} and {} (HOTEL) with or without the padded neighbours",
+        lambda: tuple(split_value("hotel", CV, m, "history", "full") for m in (NONE, SKIP)),
+    ),
+    Quote(
+        "docs/conformal.md",
+        "brings the average to {} (HOTEL) and {} (ETH). It does so by over-covering full "
+        "histories ({}) while padded ones stay at {}.",
+        lambda: (
+            split_value("hotel", SSTGCNN, ACI, "all", "all"),
+            split_value("eth", SSTGCNN, ACI, "all", "all"),
+            split_value("hotel", SSTGCNN, ACI, "history", "full"),
+            split_value("hotel", SSTGCNN, ACI, "history", "padded"),
+        ),
+    ),
+]
+
+
+@pytest.mark.parametrize("quote", SPLIT_QUOTES, ids=lambda q: q.text[:48])
+def test_a_quoted_loop_coverage_split_is_its_csv(quote):
+    assert mismatch(quote, normalised(quote.file)) is None
+
+
+def test_the_loop_coverage_split_table_is_rendered_from_its_csv():
+    """The table in docs/conformal.md is ``online_study.py --markdown`` of the committed CSV."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from online_study import split_markdown
+
+    rendered = split_markdown(pd.read_csv(SPLIT_CSV))
+    assert rendered in (ROOT / "docs" / "conformal.md").read_text(encoding="utf-8")
+    assert rendered.count("\n") == 1 + 14  # heading, rule, 7 rows per dataset
