@@ -110,7 +110,7 @@ class OnlineCalibrator:
 
     def _alpha(self, scales: np.ndarray) -> float:
         """The mean over steps of the α whose (1 − α) ellipse each scale ``[L]`` is: p_col^c."""
-        return float((self.p_col**scales).sum() / len(scales))
+        return float((self.p_col**scales).sum()) / len(scales)
 
     def _refresh(self) -> None:
         """The clipped scales of the level: ``_scale`` ([L]; a float for one level),
@@ -172,7 +172,9 @@ class OnlineCalibrator:
         moved = False
         if len(positions):  # an empty scene has nothing to check
             index = self._index[slots]  # [H, cap]
-            used = (index >= 0) & due[:, None]
+            used = index >= 0
+            if np.count_nonzero(due) < self.horizon:  # not in steady state
+                used &= due[:, None]
             px, py = positions.T
             x, y = px[index], py[index]  # [H, cap] each; −1 reads a real row, not used
             ok, miss = self._masks
@@ -268,7 +270,7 @@ class AdaptiveConformal(OnlineCalibrator):
         return float(self.level[0])
 
     def _alpha(self, scales: np.ndarray) -> float:
-        return float(self.level.sum() / len(self.level))  # unclipped, as it is updated
+        return float(self.level.sum()) / len(self.level)  # unclipped, as it is updated
 
     def _level_of(self, scales: np.ndarray) -> np.ndarray:
         return self.p_col**scales
