@@ -538,7 +538,12 @@ SKIP, ACI = "none, short histories skipped", "aci_horizon (dataset)"
 SPLIT_QUOTES = [
     Quote(
         "docs/conformal.md",
-        "(Social-STGCNN, HOTEL: {} within 2 m, {} beyond 5 m)",
+        "hardly changes with the distance (HOTEL: {} within 2 m, {} beyond 5 m)",
+        lambda: tuple(split_value("hotel", CV, NONE, "distance", g) for g in ("<2 m", ">=5 m")),
+    ),
+    Quote(
+        "docs/conformal.md",
+        "the nearest regions cover more (HOTEL: {} within 2 m, {} beyond 5 m)",
         lambda: tuple(
             split_value("hotel", SSTGCNN, NONE, "distance", g) for g in ("<2 m", ">=5 m")
         ),
