@@ -5,17 +5,36 @@ Per dataset and method: the planner's loop coverage of its (1 − p_col) regions
 control steps). Needs CALIBRATION_DATA.
 
     python benchmarks/online_study.py eth hotel
+
+``--split`` instead records every check of the planned regions (``planning.record_checks``)
+and splits the loop coverage by the pedestrian's observed history (all ``obs_len`` frames
+seen, or padded), by the predicted step τ, by the distance to the robot when the prediction
+was made, and picks out the checks the offline test windows would count (full history and
+all ``horizon`` future frames observed): without online calibration (also with the
+pedestrians whose history is short left out of the predictor's input, ``short_history=skip``,
+as the test windows leave them out of the scene) and with per-horizon ACI and memory across
+episodes, for constant velocity and, with ``--checkpoints``, the record's
+seed-0 NLL checkpoints (``--archs``), beside their coverage on the test windows offline (split
+``offline``: raw, and split conformal). Writes ``--out`` (CSV).
+
+    python benchmarks/online_study.py --split eth hotel --checkpoints results/fidelity \\
+        --archs social_stgcnn --out docs/tables/loop_coverage_split.csv
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
+from calibration.forecasting.posthoc import inside_region
+from calibration.planning.closed_loop import check_table, predictor_spec
 from calibration.planning.config import PlannerConfig, SimConfig
 from calibration.planning.memory import prepare_memory
+from calibration.planning.metrics import coverage_split
 from calibration.planning.predictors import PredictorSpec
 from calibration.planning.runner import configured_scenarios, run_scenarios
 
@@ -28,6 +47,13 @@ METHODS = [
     ("quantile (episode)", {"calibration": "quantile"}),
     ("quantile (dataset)", {"calibration": "quantile", "aci_memory": "dataset"}),
 ]
+SPLIT_METHODS = [
+    METHODS[0],
+    ("none, short histories skipped", {"short_history": "skip"}),
+    METHODS[3],
+]
+#: (method label, folder under the checkpoint's eval/) of the offline test-window predictions
+OFFLINE = [("none", "."), ("split conformal", "recalibration-conformal")]
 
 
 def study(data_dir: str, datasets, protocol: str, workers: int) -> pd.DataFrame:
@@ -55,18 +81,140 @@ def study(data_dir: str, datasets, protocol: str, workers: int) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def offline_coverage(predictions: Path, p_col: float) -> pd.DataFrame:
+    """The coverage of the (1 − p_col) region on the test windows of a run's
+    ``predictions.npz``, over every step and per step, as :func:`coverage_split` rows."""
+    p = np.load(predictions)
+    inside = inside_region(p["gt"], p["pos_mean"], p["pos_cov"], p_col)  # [windows, T]
+    rows = [("all", inside.size, inside.mean())]
+    rows += [(f"{t + 1:02d}", len(inside), inside[:, t].mean()) for t in range(inside.shape[1])]
+    table = pd.DataFrame(rows, columns=["group", "checks", "coverage"]).assign(split="offline")
+    return table.assign(share=table["checks"] / inside.size)[
+        ["split", "group", "checks", "share", "coverage"]
+    ]
+
+
+def split_study(
+    data_dir: str,
+    datasets,
+    protocol: str,
+    workers: int,
+    record: Path | None,
+    archs,
+    max_scenarios: int | None,
+) -> pd.DataFrame:
+    from freeze_study import seed0_checkpoints
+
+    planner, tables = PlannerConfig(), []
+    for dataset in datasets:
+        predictors = {"constant_velocity": (PredictorSpec(kind="constant_velocity"), 0.7)}
+        if record is not None:
+            found = seed0_checkpoints(record, dataset)
+            predictors |= {a: predictor_spec("checkpoint", found[a], {}, None) for a in archs}
+        for name, (spec, cut) in predictors.items():
+            for label, options in SPLIT_METHODS:
+                sim = SimConfig(protocol=protocol, **options)
+                scenarios = configured_scenarios(dataset, data_dir, cut, planner, sim)
+                scenarios = scenarios[:max_scenarios]
+                memory = prepare_memory(dataset, data_dir, cut, spec, planner, sim, scenarios)
+                episodes = run_scenarios(
+                    scenarios, spec, planner, sim, workers, memory=memory, record_checks=True
+                )
+                split = coverage_split(check_table(episodes, dataset), sim.obs_len, planner.horizon)
+                split.insert(0, "method", label)
+                split.insert(0, "predictor", name)
+                split.insert(0, "dataset", dataset)
+                split.insert(3, "episodes", len(episodes))
+                tables.append(split)
+                print(split.round(3).to_string(index=False))
+            if spec.kind == "checkpoint":  # the same checkpoint on the test windows, offline
+                evaluated = Path(spec.checkpoint).parent / "eval"
+                for label, folder in OFFLINE:
+                    offline = offline_coverage(
+                        evaluated / folder / "predictions.npz", planner.p_col
+                    )
+                    tables.append(
+                        offline.assign(dataset=dataset, predictor=name, method=label, episodes=0)
+                    )
+    columns = ["dataset", "predictor", "method", "episodes", "split", "group", "checks"]
+    return pd.concat(tables, ignore_index=True)[[*columns, "share", "coverage"]]
+
+
+#: (column heading, split, group) of the docs table (:func:`split_markdown`)
+SPLIT_COLUMNS = [
+    ("all", "all", "all"),
+    ("full history", "history", "full"),
+    ("padded", "history", "padded"),
+    ("τ = 1", "tau", "01"),
+    ("τ = 12", "tau", "12"),
+    ("< 2 m", "distance", "<2 m"),
+    ("2–5 m", "distance", "2-5 m"),
+    ("≥ 5 m", "distance", ">=5 m"),
+    ("as test windows", "window", "test-window"),
+    ("offline", "offline", "all"),
+]
+
+
+def split_markdown(table: pd.DataFrame) -> str:
+    """The docs table of a :func:`split_study` table: per dataset, predictor and method the
+    coverage of each :data:`SPLIT_COLUMNS` group (the padded share of checks in brackets;
+    offline rows: the test windows)."""
+    table = table.assign(
+        group=table["group"].astype(str).str.zfill(2).where(table["split"] == "tau", table["group"])
+    )
+    head = ["dataset", "predictor", "method", *(name for name, _, _ in SPLIT_COLUMNS)]
+    lines = ["| " + " | ".join(head) + " |", "|---|---|---|" + "---:|" * len(SPLIT_COLUMNS)]
+    keys = ["dataset", "predictor", "method"]
+    for (dataset, predictor, method), rows in table.groupby(keys, sort=False):
+        cells = rows.set_index(["split", "group"])
+        values = []
+        for _, split, group in SPLIT_COLUMNS:
+            if (split, group) not in cells.index:
+                values.append("")
+                continue
+            value = f"{cells.loc[(split, group), 'coverage']:.3f}"
+            if group == "padded":
+                value += f" ({cells.loc[(split, group), 'share']:.2f})"
+            values.append(value)
+        lines.append("| " + " | ".join([dataset.upper(), predictor, method, *values]) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("datasets", nargs="*", default=["eth", "hotel"])
     parser.add_argument("--protocol", default="paper")
     parser.add_argument("--workers", type=int, default=os.cpu_count())
+    parser.add_argument("--split", action="store_true", help="loop coverage split (docstring)")
+    parser.add_argument("--checkpoints", type=Path, help="a results record, e.g. results/fidelity")
+    parser.add_argument("--archs", nargs="+", default=["social_stgcnn"])
+    parser.add_argument("--max-scenarios", type=int, help="the first few scenarios per dataset")
+    parser.add_argument("--out", type=Path, help="write the table as CSV")
+    parser.add_argument("--markdown", type=Path, help="print the docs table of this --split CSV")
     args = parser.parse_args()
+    if args.markdown:
+        print(split_markdown(pd.read_csv(args.markdown)))
+        return
     data_dir = os.environ.get("CALIBRATION_DATA")
     if not data_dir:
         raise SystemExit("set CALIBRATION_DATA to the ETH/UCY folder.")
-    print(
-        study(data_dir, args.datasets, args.protocol, args.workers).round(3).to_string(index=False)
-    )
+    if args.split:
+        table = split_study(
+            data_dir,
+            args.datasets,
+            args.protocol,
+            args.workers,
+            args.checkpoints,
+            args.archs,
+            args.max_scenarios,
+        )
+        print(split_markdown(table))
+    else:
+        table = study(data_dir, args.datasets, args.protocol, args.workers)
+        print(table.round(3).to_string(index=False))
+    if args.out:
+        table.to_csv(args.out, index=False)
+        print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":
