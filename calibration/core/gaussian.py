@@ -38,20 +38,27 @@ class Gaussian2D:
         sigma_min: float = SIGMA_MIN,
         sigma_max: float = SIGMA_MAX,
         rho_max: float = RHO_MAX,
+        bounded: bool = True,
     ) -> Gaussian2D:
         """Raw network outputs ``[..., 5]`` → Gaussian.
 
         σ = exp(raw) clamped to ``[sigma_min, sigma_max]`` and ρ = rho_max · tanh(raw), so the
         covariance is positive definite (det ≥ σx²σy²(1 − rho_max²) > 0) for any finite input.
+        ``bounded=False``: σ = exp(raw) and ρ = tanh(raw), unclamped, as the original code
+        bases build them (``train.loop=original``); saturated outputs then give a singular or
+        non-finite covariance.
         """
         if raw.shape[-1] != 5:
             raise ValueError(
                 f"raw Gaussian parameters need 5 values in the last dim, got {raw.shape}"
             )
         mean = raw[..., :2]
-        log_lo, log_hi = math.log(sigma_min), math.log(sigma_max)
-        sigma = torch.exp(raw[..., 2:4].clamp(log_lo, log_hi))
-        rho = rho_max * torch.tanh(raw[..., 4])
+        if bounded:
+            log_lo, log_hi = math.log(sigma_min), math.log(sigma_max)
+            sigma = torch.exp(raw[..., 2:4].clamp(log_lo, log_hi))
+            rho = rho_max * torch.tanh(raw[..., 4])
+        else:
+            sigma, rho = torch.exp(raw[..., 2:4]), torch.tanh(raw[..., 4])
         sx, sy = sigma[..., 0], sigma[..., 1]
         cxy = rho * sx * sy
         cov = torch.stack((torch.stack((sx * sx, cxy), -1), torch.stack((cxy, sy * sy), -1)), -2)

@@ -166,6 +166,18 @@ class SizeBucketSampler(Sampler[list[int]]):
         yield from (batches[k] for k in rng.permutation(len(batches)))
 
 
+class UniformSampler(SizeBucketSampler):
+    """Batches of scenes as the original loops draw them (``train.loop=original``): a uniform
+    permutation seeded by (seed, epoch), cut into consecutive batches, the last one short;
+    without shuffling, the scenes in their order (the split's file and time order)."""
+
+    def __iter__(self):
+        n = len(self.sizes)
+        order = np.random.default_rng((self.seed, self.epoch)).permutation(n)
+        order = order if self.shuffle else np.arange(n)
+        yield from (order[i : i + self.batch_size].tolist() for i in range(0, n, self.batch_size))
+
+
 def scene_loader(
     scenes: SceneSet,
     batch_size: int,
@@ -173,10 +185,12 @@ def scene_loader(
     seed: int = 0,
     num_workers: int = 0,
     pool: int | None = 20,
+    uniform: bool = False,
 ) -> DataLoader:
-    """Batches of whole scenes, bucketed by size (see :class:`SizeBucketSampler`), reshuffled
-    every epoch."""
-    sampler = SizeBucketSampler(np.diff(scenes.ptr), batch_size, shuffle, seed, pool)
+    """Batches of whole scenes, bucketed by size (see :class:`SizeBucketSampler`) or, with
+    ``uniform``, in a uniform order (:class:`UniformSampler`), reshuffled every epoch."""
+    kind = UniformSampler if uniform else SizeBucketSampler
+    sampler = kind(np.diff(scenes.ptr), batch_size, shuffle, seed, pool)
     return DataLoader(  # batch_size=None: the sampler's items are whole batches
         SceneBatches(scenes),
         sampler=sampler,
@@ -203,6 +217,7 @@ class TrajectoryDataModule(L.LightningDataModule):
         num_workers: int = 0,
         seed: int = 0,
         bucket_pool: int | None = 20,
+        uniform: bool = False,
     ) -> None:
         super().__init__()
         self.options = dict(
@@ -219,6 +234,7 @@ class TrajectoryDataModule(L.LightningDataModule):
         self.num_workers = num_workers
         self.seed = seed
         self.bucket_pool = bucket_pool
+        self.uniform = uniform  # training batches in a uniform order (train.loop=original)
         self.parts: dict[str, SceneSet] = {}
 
     def setup(self, stage: str | None = None) -> None:
@@ -237,7 +253,13 @@ class TrajectoryDataModule(L.LightningDataModule):
         self.setup()
         size = self.batch_size if shuffle else self.eval_batch_size
         return scene_loader(
-            self.parts[part], size, shuffle, self.seed, self.num_workers, self.bucket_pool
+            self.parts[part],
+            size,
+            shuffle,
+            self.seed,
+            self.num_workers,
+            self.bucket_pool,
+            uniform=self.uniform,
         )
 
     def train_dataloader(self) -> DataLoader:

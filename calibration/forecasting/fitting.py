@@ -49,15 +49,29 @@ def cell_epochs(cfg: DictConfig, model_epochs: int) -> tuple[int, str]:
     return training_epochs(model_epochs, cfg.profile.max_epochs, rules, cell)
 
 
+def training_loop(cfg: DictConfig) -> str:
+    """The config's ``train.loop`` (``ours`` where a config predates it)."""
+    return OmegaConf.select(cfg, "train.loop", default="ours")
+
+
 def module_options(cfg: DictConfig) -> dict:
-    """Plain-container arguments of ``Forecaster`` from a composed train config."""
+    """Plain-container arguments of ``Forecaster`` from a composed train config. A loop other
+    than ``ours`` is among them (so in :func:`cell_key`), with the network options it implies
+    (:data:`~calibration.forecasting.loops.ORIGINAL_NET`); ``ours`` leaves both as they were,
+    so today's cell keys stand."""
+    from calibration.forecasting.loops import ORIGINAL_NET
+
     loss = {  # regime and space are the config's, not the loss's (space: cfg.space)
         k: v
         for k, v in OmegaConf.to_container(cfg.loss, resolve=True).items()
         if k not in ("regime", "space")
     }
-    return dict(
-        model={"name": cfg.model.name, **OmegaConf.to_container(cfg.model.net, resolve=True)},
+    net = OmegaConf.to_container(cfg.model.net, resolve=True)
+    loop = training_loop(cfg)
+    if loop != "ours":
+        net |= ORIGINAL_NET.get(cfg.model.name, {})
+    options = dict(
+        model={"name": cfg.model.name, **net},
         loss=loss,
         optim=training_settings(cfg),
         space=cfg.space,
@@ -69,6 +83,7 @@ def module_options(cfg: DictConfig) -> dict:
             "seed": cfg.seed,
         },
     )
+    return options | ({"loop": loop} if loop != "ours" else {})
 
 
 def cell_key(cfg: DictConfig) -> str:
@@ -98,6 +113,7 @@ def run_tags(cfg: DictConfig) -> dict[str, str]:
         "dataset": cfg.data.name,
         "split": cfg.split.name,
         "space": cfg.space,
+        "loop": training_loop(cfg),
         "seed": str(cfg.seed),
         "profile": cfg.profile.name,
         "epoch_budget": cell_epochs(cfg, training_settings(cfg)["epochs"])[1],
@@ -146,7 +162,8 @@ def resume_point(cfg: DictConfig, options: dict) -> dict:
 
     def identity(opts: dict) -> dict:
         optim = {k: v for k, v in opts["optim"].items() if k != "epochs"}
-        return {k: opts.get(k) for k in ("model", "loss", "space", "meta")} | {"optim": optim}
+        same = {k: opts.get(k) for k in ("model", "loss", "space", "meta")}
+        return same | {"optim": optim, "loop": opts.get("loop", "ours")}
 
     diffs = differing_keys(identity(saved), identity(options))
     if diffs:
@@ -241,9 +258,10 @@ def train(
         constant_velocity_ade,
         read_checkpoint,
     )
+    from calibration.forecasting.loops import loop_errors
 
     check_space(cfg.space)
-    refuse(training_errors(cfg))
+    refuse(training_errors(cfg) + loop_errors(training_loop(cfg), cfg.model.name, cfg.loss.name))
     options = module_options(cfg)
     tracking = resume_point(cfg, options)
     if cfg.trainer.threads:
@@ -261,10 +279,14 @@ def train(
         bucket_pool=optim.get("bucket_pool", 20),
         num_workers=cfg.trainer.num_workers,
         seed=cfg.seed,
+        uniform=module.loop == "original",
     )
     datamodule.setup()  # fail on bad data before a run is opened
     divergence = DivergenceCheck(
-        constant_velocity_ade(datamodule.parts["val"]), cfg.divergence.max_ade_ratio, cfg.monitor
+        constant_velocity_ade(datamodule.parts["val"]),
+        cfg.divergence.max_ade_ratio,
+        cfg.monitor,
+        fail=module.loop == "ours",  # the originals train on: the run is flagged instead
     )
 
     from mlflow.tracking import MlflowClient
@@ -333,7 +355,8 @@ def train(
         }
         best = read_checkpoint(paths["ckpt_best"])
         chosen = {"best_step": best["global_step"], "best_epoch": best["epoch"]}
-        for key, value in (paths | chosen).items():
+        flagged = {"diverged": divergence.flag} if divergence.flag else {}
+        for key, value in (paths | chosen | flagged).items():
             logger.experiment.set_tag(logger.run_id, key, value)
     except BaseException as err:
         if logger._run_id is None:  # stopped before the run was created

@@ -20,7 +20,9 @@ from torchmetrics import MeanMetric
 from calibration import PRED_LEN
 from calibration.core.gaussian import Gaussian2D
 from calibration.data.datamodule import SceneBatch
+from calibration.forecasting.loops import check_loop, epoch_positions, kept, original_loss
 from calibration.losses import NLLLoss, build_loss
+from calibration.losses.nll import scene_nll
 from calibration.metrics import ADE, FDE, DeltaESV
 from calibration.models import build_model
 
@@ -53,7 +55,8 @@ class Forecaster(L.LightningModule):
     validation metrics are in position space, as the test metrics, whichever space trains.
     ``meta`` carries run facts (dataset, split, data options) for evaluation and tracking.
     ``optimizer_impl``: how torch runs the update (:data:`OPTIMIZER_IMPLS`); not part of what
-    is trained except under ``fused``.
+    is trained except under ``fused``. ``loop``: ``ours`` or ``original``, the original code
+    bases' loss weighting, likelihood and validation (:mod:`calibration.forecasting.loops`).
     """
 
     def __init__(
@@ -64,10 +67,13 @@ class Forecaster(L.LightningModule):
         space: str = "position",
         meta: dict | None = None,
         optimizer_impl: str = "foreach",
+        loop: str = "ours",
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
         check_space(space)
+        self.loop = check_loop(loop)
+        self.bounded = loop == "ours"  # σ and ρ clamped (ours) or not (the originals)
         options = dict(model)
         self.net = build_model(options.pop("name"), **options)
         options = dict(loss)
@@ -77,19 +83,21 @@ class Forecaster(L.LightningModule):
         self.val_nll = MeanMetric()
         self.val_ade = ADE()
         self.val_fde = FDE()
+        self.val_scene_loss = MeanMetric(nan_strategy="disable")  # val/loss of loop=original
+        self.val_unusable = False  # loop=original: a validation batch with unusable Gaussians
         self.train_loss_sum: Tensor | None = None  # train/loss of the running epoch
         self.train_loss_scenes = 0
 
     def forward(self, obs: Tensor, mask: Tensor) -> Gaussian2D:
         """Per-step displacement Gaussians of the horizon, leading shape ``[B, N, 12]``."""
-        return Gaussian2D.from_raw(self.net(obs, mask)[:, :, -PRED_LEN:])
+        return Gaussian2D.from_raw(self.net(obs, mask)[:, :, -PRED_LEN:], bounded=self.bounded)
 
     def distributions(self, batch: SceneBatch) -> tuple[Gaussian2D, Gaussian2D, Tensor]:
         """(displacement, position) Gaussians of the horizon, leading shape ``[B, N, 12]``, and
         the raw outputs for the observed transitions (``[B, N, S, 5]``, S = 0 unless the
         architecture was built with ``score_observed``)."""
         raw = self.net(batch.obs, batch.mask)
-        disp = Gaussian2D.from_raw(raw[:, :, -PRED_LEN:])
+        disp = Gaussian2D.from_raw(raw[:, :, -PRED_LEN:], bounded=self.bounded)
         return disp, disp.cumulate(batch.obs[:, :, -1], dim=2), raw[:, :, :-PRED_LEN]
 
     def observed_loss(self, batch: SceneBatch, raw: Tensor) -> Tensor:
@@ -109,35 +117,69 @@ class Forecaster(L.LightningModule):
         space = self.hparams.space
         return (pos if space == "position" else disp), batch.targets(space)
 
-    def _shared_step(self, batch: SceneBatch, stage: str) -> Tensor:
+    def _shared_step(self, batch: SceneBatch, stage: str, batch_idx: int = 0) -> Tensor:
         disp, pos, observed = self.distributions(batch)
         gauss, target = self.in_space(batch, disp, pos)
         step_mask = batch.step_mask
-        if stage != "train":
-            finite = torch.isfinite(gauss.mean).all(-1) & torch.isfinite(gauss.cov).flatten(-2).all(
-                -1
+        if self.loop == "original":
+            return self._original_step(batch, stage, batch_idx, gauss, target, pos)
+        if stage != "train" and not usable(gauss, step_mask):
+            raise Diverged(
+                f"diverged: non-finite predictions in validation at epoch "
+                f"{self.current_epoch}; {DivergenceCheck.HINT}."
             )
-            if not finite[step_mask.bool()].all():
-                raise Diverged(
-                    f"diverged: non-finite predictions in validation at epoch "
-                    f"{self.current_epoch}; {DivergenceCheck.HINT}."
-                )
         loss = self.criterion(gauss.mean, gauss.cov, target, step_mask)
         if stage == "train" and observed.shape[2]:  # horizon and observation steps weigh alike
             steps = observed.shape[2]
             loss = (PRED_LEN * loss + steps * self.observed_loss(batch, observed)) / (
                 PRED_LEN + steps
             )
-        n_scenes = batch.obs.shape[0]
-        self.log_loss(stage, loss, n_scenes)
+        self.log_loss(stage, loss, batch.obs.shape[0])
         if stage != "train":
-            fut = batch.fut  # position space, as test/ (whichever space trains)
-            nll = self.nll(pos.mean, pos.cov, fut, step_mask)
-            self.val_nll.update(nll, weight=step_mask.sum())  # per (pedestrian, step), as test/
-            self.val_esv.update(pos.mean, pos.cov, fut, step_mask)
-            self.val_ade.update(pos.mean, batch.fut, batch.mask)
-            self.val_fde.update(pos.mean, batch.fut, batch.mask)
+            self.update_val_metrics(batch, pos)
         return loss
+
+    def update_val_metrics(self, batch: SceneBatch, pos: Gaussian2D) -> None:
+        """The validation metrics, in position space as test/ (whichever space trains)."""
+        step_mask = batch.step_mask
+        nll = self.nll(pos.mean, pos.cov, batch.fut, step_mask)
+        self.val_nll.update(nll, weight=step_mask.sum())  # per (pedestrian, step), as test/
+        self.val_esv.update(pos.mean, pos.cov, batch.fut, step_mask)
+        self.val_ade.update(pos.mean, batch.fut, batch.mask)
+        self.val_fde.update(pos.mean, batch.fut, batch.mask)
+
+    def _original_step(
+        self,
+        batch: SceneBatch,
+        stage: str,
+        batch_idx: int,
+        gauss: Gaussian2D,
+        target: Tensor,
+        pos: Gaussian2D,
+    ) -> Tensor:
+        """``train.loop=original``: the kept scenes' mean NLLs, as :func:`original_loss` sums
+        them for a step and ``val/loss`` averages them (:mod:`calibration.forecasting.loops`);
+        unusable predictions flag the run instead of failing it."""
+        per_scene = scene_nll(gauss.mean, gauss.cov, target, batch.step_mask)
+        optim = self.hparams.optim
+        per_forward = optim["batch_size"]
+        group = per_forward * optim.get("accumulate", 1)
+        if stage == "train":
+            last_batch = batch_idx == self.trainer.num_training_batches - 1
+            position, last = epoch_positions(batch_idx, per_forward, len(per_scene), last_batch)
+        else:
+            position, last = batch.scene_index, len(self.trainer.val_dataloaders.dataset) - 1
+        keep = kept(position.to(per_scene.device), group, last)
+        if stage == "train":
+            loss = original_loss(per_scene, keep, per_forward)
+            self.log_loss(stage, loss * per_forward / keep.sum().clamp_min(1), int(keep.sum()))
+            return loss
+        self.val_scene_loss.update(torch.where(keep, per_scene, 0.0), weight=keep.float())
+        if usable(pos, batch.step_mask):
+            self.update_val_metrics(batch, pos)
+        else:
+            self.val_unusable = True
+        return per_scene
 
     def log_loss(self, stage: str, loss: Tensor, n_scenes: int) -> None:
         """``val/loss`` through ``self.log``; ``train/loss`` as the epoch's mean over scenes,
@@ -160,12 +202,21 @@ class Forecaster(L.LightningModule):
             self.log("train/loss", mean, prog_bar=True)
 
     def training_step(self, batch: SceneBatch, batch_idx: int) -> Tensor:
-        return self._shared_step(batch, "train")
+        return self._shared_step(batch, "train", batch_idx)
 
     def validation_step(self, batch: SceneBatch, batch_idx: int) -> None:
-        self._shared_step(batch, "val")
+        self._shared_step(batch, "val", batch_idx)
 
     def on_validation_epoch_end(self) -> None:
+        if self.loop == "original":
+            self.log("val/loss", self.val_scene_loss.compute(), prog_bar=True)
+            self.val_scene_loss.reset()
+            if self.val_unusable:  # the divergence check flags the run; the epoch is no best
+                self.log_dict({k: math.nan for k in ("val/ade", "val/fde", "val/nll")})
+                for metric in (self.val_esv, self.val_ade, self.val_fde, self.val_nll):
+                    metric.reset()
+                self.val_unusable = False
+                return
         esv = self.val_esv.compute()
         self.log_dict({f"val/{k}": v for k, v in esv.items()})
         self.log("val/ade", self.val_ade.compute(), prog_bar=True)
@@ -316,6 +367,13 @@ def load_predictor(path: str | Path) -> CheckpointPredictor:
     return CheckpointPredictor(path)
 
 
+def usable(gauss: Gaussian2D, step_mask: Tensor) -> bool:
+    """Whether every valid entry of ``step_mask [B, N, T]`` has a finite mean and a finite,
+    non-singular covariance (the unbounded Gaussians of ``train.loop=original`` may not)."""
+    finite = torch.isfinite(gauss.mean).all(-1) & torch.isfinite(gauss.cov).flatten(-2).all(-1)
+    return bool((finite & (gauss.det() > 0))[step_mask].all())
+
+
 class Diverged(ValueError):
     """Training produced non-finite values or errors far beyond a trivial predictor's."""
 
@@ -338,7 +396,9 @@ class DivergenceCheck(L.Callback):
     """Fail a training that diverged: a non-finite training loss or validation metric (at
     once), or, when training ends, a validation ADE of the best epoch by ``monitor`` (the
     checkpoint the cell scores) above ``max_ratio`` × ``reference_ade`` (the constant-velocity
-    predictor's on the same split). Raises :class:`Diverged` with the reason.
+    predictor's on the same split). Raises :class:`Diverged` with the reason; with
+    ``fail=False`` (``train.loop=original``) it keeps the first reason as :attr:`flag` and
+    training goes on, as the originals' loops do.
 
     The best epoch, not the last, is judged: a run whose last epochs wander off while its best
     checkpoint is sound is what checkpoint selection is for, and dropping it would keep only
@@ -347,16 +407,30 @@ class DivergenceCheck(L.Callback):
 
     HINT = "lower the learning rate (model.train.<regime>.lr) or clip gradients"
 
-    def __init__(self, reference_ade: float, max_ratio: float, monitor: str = "val/loss") -> None:
+    def __init__(
+        self,
+        reference_ade: float,
+        max_ratio: float,
+        monitor: str = "val/loss",
+        fail: bool = True,
+    ) -> None:
         self.reference_ade = reference_ade
         self.max_ratio = max_ratio
         self.monitor = monitor
+        self.fail = fail
         self.best = {"score": math.inf, "ade": None, "epoch": None}  # kept in the checkpoint
+        self.flag: str | None = None  # fail=False: the first reason, the run trains on
+
+    def diverged(self, reason: str) -> None:
+        """Raise :class:`Diverged` (``fail``), or keep the first reason as :attr:`flag`."""
+        if self.fail:
+            raise Diverged(reason)
+        self.flag = self.flag or reason
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         loss = outputs["loss"] if isinstance(outputs, dict) else outputs
         if loss is not None and not torch.isfinite(loss):
-            raise Diverged(
+            self.diverged(
                 f"diverged: training loss {float(loss)} at epoch {trainer.current_epoch}, "
                 f"step {trainer.global_step}; {self.HINT}."
             )
@@ -365,7 +439,7 @@ class DivergenceCheck(L.Callback):
         metrics = self._val_metrics(trainer)
         bad = sorted(k for k, v in metrics.items() if not np.isfinite(v))
         if bad:
-            raise Diverged(
+            self.diverged(
                 f"diverged: non-finite {', '.join(bad)} at epoch {trainer.current_epoch}; "
                 f"{self.HINT}."
             )
@@ -380,17 +454,19 @@ class DivergenceCheck(L.Callback):
         if ade is None:  # no validation by the monitor: the last one
             ade, epoch = self._val_metrics(trainer).get("val/ade"), trainer.current_epoch - 1
         if ade is not None and ade > self.max_ratio * self.reference_ade:
-            raise Diverged(
+            self.diverged(
                 f"diverged: val ADE {ade:.3g} m > {self.max_ratio:g} × the constant-velocity "
                 f"predictor's {self.reference_ade:.3g} m at the best epoch by {self.monitor} "
                 f"({epoch + 1} of {trainer.current_epoch}); {self.HINT}."
             )
 
     def state_dict(self) -> dict:
-        return dict(self.best)
+        return dict(self.best, flag=self.flag)
 
     def load_state_dict(self, state_dict: dict) -> None:
-        self.best = dict(state_dict)
+        state = dict(state_dict)
+        self.flag = state.pop("flag", None)
+        self.best = state
 
     @staticmethod
     def _val_metrics(trainer) -> dict[str, float]:

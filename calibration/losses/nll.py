@@ -13,6 +13,8 @@ covariances) without touching the value or receiving gradient.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor, nn
 
@@ -51,3 +53,20 @@ class NLLLoss(nn.Module):
         """Inputs as in the module docstring → scalar."""
         g, x, _ = valid_entries(mean, cov, target, mask)
         return -g.log_prob(x).mean()
+
+
+#: The original code bases' density floor: −log max(density, 1e-20) (``train.loop=original``).
+DENSITY_FLOOR = 1e-20
+
+
+def scene_nll(mean: Tensor, cov: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """Each scene's mean NLL over its valid (pedestrian, step) entries, with the original code
+    bases' density floor (the NLL capped at −log 1e-20 ≈ 46.05, without gradient beyond it, as
+    their clamp of the density): inputs as in the module docstring → ``[B]`` (NaN for a scene
+    without a valid entry)."""
+    g, x, _ = valid_entries(mean, cov, target, mask)
+    nll = (-g.log_prob(x)).clamp_max(-math.log(DENSITY_FLOOR))
+    b = mean.shape[0]
+    scene = torch.arange(b, device=mask.device)[:, None, None].expand(mask.shape)[mask]
+    total = nll.new_zeros(b).index_add(0, scene, nll)
+    return total / torch.bincount(scene, minlength=b).to(nll.dtype)
