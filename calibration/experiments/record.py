@@ -65,7 +65,7 @@ ARTIFACT_DIRS = {"predictions": "", "plan_dir": "plan", "plan_strict_dir": "plan
 LEFT_OUT = (".png", ".pdf")  # rollout figures
 ROOT = "@ckpt_dir"  # the training run's checkpoint folder, in a record's path tags
 #: Groups of a Hydra override that can change a cell (``calibration.forecasting.fitting.cell_key``).
-CELL_GROUPS = ("model", "loss", "data", "split", "windows", "profile", "seed", "space")
+CELL_GROUPS = ("model", "loss", "data", "split", "windows", "profile", "seed", "space", "train")
 PROVENANCE_TAGS = {"host": "host", "torch": "torch_version", "device": "device"}
 
 

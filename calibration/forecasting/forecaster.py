@@ -24,9 +24,11 @@ from calibration.forecasting.loops import check_loop, epoch_positions, kept, ori
 from calibration.losses import NLLLoss, build_loss
 from calibration.losses.nll import scene_nll
 from calibration.metrics import ADE, FDE, DeltaESV
+from calibration.metrics.esv import SIGMA_LEVELS
 from calibration.models import build_model
 
 SPACES = ("position", "displacement")
+ESV_KEYS = (*(f"desv_{k}" for k in SIGMA_LEVELS), "mean_abs_desv")  # DeltaESV's compute()
 OPTIMIZERS = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD, "rmsprop": torch.optim.RMSprop}
 #: How torch runs the optimiser's update (``trainer.optimizer_impl``): ``foreach`` (multi-tensor
 #: kernels, bit-identical to ``loop``, torch's per-parameter loop and its CPU default), or
@@ -174,7 +176,8 @@ class Forecaster(L.LightningModule):
             loss = original_loss(per_scene, keep, per_forward)
             self.log_loss(stage, loss * per_forward / keep.sum().clamp_min(1), int(keep.sum()))
             return loss
-        self.val_scene_loss.update(torch.where(keep, per_scene, 0.0), weight=keep.float())
+        # the kept values, not weights: with nan_strategy="disable" torchmetrics drops weights
+        self.val_scene_loss.update(per_scene[keep])
         if usable(pos, batch.step_mask):
             self.update_val_metrics(batch, pos)
         else:
@@ -211,19 +214,20 @@ class Forecaster(L.LightningModule):
         if self.loop == "original":
             self.log("val/loss", self.val_scene_loss.compute(), prog_bar=True)
             self.val_scene_loss.reset()
-            if self.val_unusable:  # the divergence check flags the run; the epoch is no best
-                self.log_dict({k: math.nan for k in ("val/ade", "val/fde", "val/nll")})
-                for metric in (self.val_esv, self.val_ade, self.val_fde, self.val_nll):
-                    metric.reset()
-                self.val_unusable = False
-                return
-        esv = self.val_esv.compute()
-        self.log_dict({f"val/{k}": v for k, v in esv.items()})
-        self.log("val/ade", self.val_ade.compute(), prog_bar=True)
-        self.log("val/fde", self.val_fde.compute())
-        self.log("val/nll", self.val_nll.compute())
-        for metric in (self.val_esv, self.val_ade, self.val_fde, self.val_nll):
+        metrics = (self.val_esv, self.val_ade, self.val_fde, self.val_nll)
+        if self.val_unusable:  # loop=original: NaN, so the check flags it and it is no best
+            values = dict.fromkeys(ESV_KEYS + ("ade", "fde", "nll"), math.nan)
+        else:
+            values = self.val_esv.compute() | {
+                k: m.compute() for k, m in zip(("ade", "fde", "nll"), metrics[1:], strict=True)
+            }
+        self.log_dict({f"val/{k}": values[k] for k in ESV_KEYS})
+        self.log("val/ade", values["ade"], prog_bar=True)
+        self.log("val/fde", values["fde"])
+        self.log("val/nll", values["nll"])
+        for metric in metrics:
             metric.reset()
+        self.val_unusable = False
 
     def configure_optimizers(self):
         optim = self.hparams.optim
@@ -449,7 +453,10 @@ class DivergenceCheck(L.Callback):
             self.best = {"score": score, "ade": metrics.get("val/ade"), "epoch": epoch}
 
     def on_train_end(self, trainer, pl_module) -> None:
-        """The ADE test judges the trained model (early epochs may lag any yardstick)."""
+        """The ADE test judges the trained model (early epochs may lag any yardstick). A
+        flagged run without one finite epoch by ``monitor`` has nothing to score: it fails."""
+        if self.flag and self.best["epoch"] is None:
+            raise Diverged(f"{self.flag} (and no epoch had a finite {self.monitor})")
         ade, epoch = self.best["ade"], self.best["epoch"]
         if ade is None:  # no validation by the monitor: the last one
             ade, epoch = self._val_metrics(trainer).get("val/ade"), trainer.current_epoch - 1
