@@ -92,7 +92,7 @@ def cell_name(row) -> str:
 
 #: The parts of a study config that make its cell (see
 #: :func:`~calibration.forecasting.fitting.cell_key`).
-CELL_GROUPS = ("model", "loss", "data", "split", "windows", "profile", "seed", "space")
+CELL_GROUPS = ("model", "loss", "data", "split", "windows", "profile", "seed", "space", "train")
 
 
 @cache
