@@ -178,7 +178,7 @@ class Forecaster(L.LightningModule):
             return loss
         # the kept values, not weights: with nan_strategy="disable" torchmetrics drops weights
         self.val_scene_loss.update(per_scene[keep])
-        if usable(pos, batch.step_mask):
+        if usable(pos, batch.step_mask, nonsingular=True):
             self.update_val_metrics(batch, pos)
         else:
             self.val_unusable = True
@@ -371,11 +371,14 @@ def load_predictor(path: str | Path) -> CheckpointPredictor:
     return CheckpointPredictor(path)
 
 
-def usable(gauss: Gaussian2D, step_mask: Tensor) -> bool:
-    """Whether every valid entry of ``step_mask [B, N, T]`` has a finite mean and a finite,
-    non-singular covariance (the unbounded Gaussians of ``train.loop=original`` may not)."""
-    finite = torch.isfinite(gauss.mean).all(-1) & torch.isfinite(gauss.cov).flatten(-2).all(-1)
-    return bool((finite & (gauss.det() > 0))[step_mask].all())
+def usable(gauss: Gaussian2D, step_mask: Tensor, nonsingular: bool = False) -> bool:
+    """Whether every valid entry of ``step_mask [B, N, T]`` has a finite mean and covariance,
+    and with ``nonsingular`` a positive determinant (the unbounded Gaussians of
+    ``train.loop=original`` may be singular; ours never are)."""
+    ok = torch.isfinite(gauss.mean).all(-1) & torch.isfinite(gauss.cov).flatten(-2).all(-1)
+    if nonsingular:
+        ok &= gauss.det() > 0
+    return bool(ok[step_mask].all())
 
 
 class Diverged(ValueError):
