@@ -198,6 +198,7 @@ class TrajectoryDataModule(L.LightningDataModule):
         val_share: float = 0.1,
         min_peds: int = 2,
         use_extras: bool = False,
+        unit: str = "frames",
         batch_size: int = 16,
         eval_batch_size: int = 64,
         num_workers: int = 0,
@@ -213,6 +214,7 @@ class TrajectoryDataModule(L.LightningDataModule):
             val_share=val_share,
             min_peds=min_peds,
             use_extras=use_extras,
+            unit=unit,
         )
         self.batch_size = batch_size
         self.eval_batch_size = eval_batch_size

@@ -46,6 +46,19 @@ class SceneSet:
         lo, hi = self.ptr[s], self.ptr[s + 1]
         return self.positions[lo:hi], self.ped_ids[lo:hi]
 
+    def select(self, keep: np.ndarray) -> SceneSet:
+        """The windows where ``keep [S]`` (bool) holds, in their order."""
+        window_of_row = np.repeat(np.arange(len(self)), np.diff(self.ptr))
+        rows = np.flatnonzero(keep[window_of_row])
+        sizes = np.diff(self.ptr)[keep]
+        return SceneSet(
+            positions=self.positions[rows],
+            ped_ids=self.ped_ids[rows],
+            ptr=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+            start_frames=self.start_frames[keep],
+            sources=self.sources[keep],
+        )
+
     @staticmethod
     def concat(sets: list[SceneSet]) -> SceneSet:
         sets = [s for s in sets if len(s)] or sets[:1]

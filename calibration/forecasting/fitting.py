@@ -80,12 +80,12 @@ def cell_key(cfg: DictConfig) -> str:
 
 
 def data_options(cfg: DictConfig) -> dict:
-    """``build_split`` arguments; the temporal cut only where the split has one."""
-    cut = {k: cfg.split[k] for k in ("cut", "val_share") if k in cfg.split}
+    """``build_split`` arguments (:func:`calibration.data.splits.split_args`)."""
+    from calibration.data.splits import split_args
+
     return dict(
         dataset=cfg.data.name,
-        split=cfg.split.name,
-        **cut,
+        **split_args(cfg.split),
         use_extras=cfg.split.use_extras,
         min_peds=cfg.windows.min_peds,
     )

@@ -29,6 +29,7 @@ OPTION = {
     "cut": "split.cut",
     "val_share": "split.val_share",
     "use_extras": "split.use_extras",
+    "unit": "split.unit",
     "min_peds": "windows.min_peds",
 }
 
@@ -52,11 +53,12 @@ class Source:
 
 
 def split_options(cfg: DictConfig) -> dict:
-    """``build_split`` options of the config's split (leave_one_out without one); the temporal
-    cut only where the split has one, as ``train.data_options``."""
+    """``build_split`` options of the config's split (leave_one_out without one), as
+    ``train.data_options`` (:func:`calibration.data.splits.split_args`)."""
+    from calibration.data.splits import split_args
+
     split = cfg.split if "split" in cfg else OmegaConf.load(CONFIG_DIR / "split/leave_one_out.yaml")
-    cut = {k: split[k] for k in ("cut", "val_share") if k in split}
-    return dict(split=split.name, **cut, use_extras=split.use_extras)
+    return dict(**split_args(split), use_extras=split.use_extras)
 
 
 def side_folder(differs: dict) -> str:
@@ -85,6 +87,7 @@ def _from_checkpoint(cfg: DictConfig) -> Source:
     if cfg.windows.min_peds is not None:
         data["min_peds"] = cfg.windows.min_peds
     differs = {OPTION[k]: v for k, v in data.items() if own.get(k) != v}  # split= implies its cut
+    differs |= {"split.unit": "frames"} if "unit" in own and "unit" not in data else {}
     samples = cfg.samples or PAPER_SAMPLES
     reading = scoring_reading(cfg, samples)  # a cell is scored in position space
     seed = hp.meta["seed"] if cfg.seed is None else cfg.seed

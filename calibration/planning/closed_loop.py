@@ -31,6 +31,12 @@ def predictor_spec(predictor: str, ckpt: str | None, params: dict, split) -> tup
         from calibration.forecasting.forecaster import load_forecaster
 
         data = load_forecaster(ckpt).hparams.meta["data"]  # refuses a non-predictor checkpoint
+        if data.get("unit", "frames") != "frames":
+            raise ValueError(
+                f"{ckpt} was trained under split.unit={data['unit']}, whose test part is not "
+                "the frames after the cut the planner's scenarios start from; plan a "
+                "split.unit=frames checkpoint."
+            )
         cut = scenario_cut(data["split"], data.get("cut"))
         return PredictorSpec(kind="checkpoint", checkpoint=str(ckpt)), cut
     if predictor != "constant_velocity":
