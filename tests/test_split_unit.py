@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from omegaconf import open_dict
 from synthetic import scene_tracks
 
+from calibration.analysis.shift import split_readings
 from calibration.core.config import compose_config
+from calibration.data.datasets import scenes_of
 from calibration.data.splits import (
     MIN_TRAIN_WINDOWS,
     MIN_VAL_WINDOWS,
@@ -24,6 +28,7 @@ from calibration.data.windows import SEQ_LEN, SceneSet, build_windows
 from calibration.forecasting.fitting import cell_key
 from calibration.planning.config import PlannerConfig
 
+ROOT = Path(__file__).resolve().parent.parent
 FIELDS = ("positions", "ped_ids", "ptr", "start_frames", "sources")
 
 
@@ -136,3 +141,18 @@ def test_todays_eth_cut_is_the_one_the_docs_describe(real_data):
     parts = build_split(real_data, "eth", "in_distribution", unit="frames")
     counts = {p: (len(s), len(np.unique(s.ped_ids))) for p, s in parts.items()}
     assert counts["train"] == (23, 9) and counts["val"] == (4, 4)
+
+
+def test_the_committed_readings_table_is_the_data(real_data):
+    """``docs/tables/split_readings.csv`` (``python benchmarks/split_readings.py --out <it>``)
+    is what the readings give on the real files, and its counts add up."""
+    committed = pd.read_csv(ROOT / "docs" / "tables" / "split_readings.csv")
+    fresh = split_readings(real_data, ("eth", "hotel")).astype({"pedestrians": float})
+    fresh = fresh.astype({"tracks": float})
+    pd.testing.assert_frame_equal(committed, fresh, check_dtype=False, check_exact=False, atol=1e-4)
+    for (dataset, _), g in committed.groupby(["dataset", "unit"]):
+        whole = sum(
+            len(build_windows(read_tracks(real_data / "all_data" / f"{s}.txt"), s))
+            for s in scenes_of(dataset)
+        )
+        assert g["windows"].sum() == whole

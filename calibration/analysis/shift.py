@@ -4,6 +4,8 @@ model's calibration on the test part depends on walking faster than anyone in tr
 - :func:`part_speeds`: per dataset and part (train / val / test of the in-distribution cut),
   the windows, pedestrian tracks and their observed speed (mean step over the 8 observed
   frames, metres per frame): mean, median, 95th percentile, share below 0.1 m (standing).
+- :func:`split_readings`: per dataset and in-distribution reading (``split.unit``), each
+  part's windows, distinct pedestrians, tracks and share standing, and the windows dropped.
 - :func:`speed_calibration`: per counted run with predictions, ΔESV₂ and mean |ΔESV| of its
   test pedestrians observed at most as fast as the training part's 95th percentile
   (``seen``) and faster (``faster``).
@@ -23,6 +25,8 @@ from calibration.analysis.tables import ARCH_LABEL
 
 SLOW_M = 0.1  # a mean step below this: standing or shuffling
 SPEED_COLUMNS = ["dataset", "part", "windows", "tracks", "mean_m", "median_m", "p95_m", "slow"]
+READING_COLUMNS = ["dataset", "unit", "part", "windows", "pedestrians", "tracks", "standing"]
+READING_COLUMNS += ["refused"]
 CALIBRATION_COLUMNS = ["dataset", "architecture", "loss", "seed", "group", "tracks"]
 CALIBRATION_COLUMNS += ["dESV2", "mean_abs_dESV"]
 
@@ -56,6 +60,48 @@ def part_speeds(data_dir: str | Path, datasets: tuple[str, ...], split: dict) ->
                 }
             )
     return pd.DataFrame(rows, columns=SPEED_COLUMNS)
+
+
+def split_readings(data_dir: str | Path, datasets: tuple[str, ...]) -> pd.DataFrame:
+    """``READING_COLUMNS`` per dataset, unit and part (train / val / test, then ``dropped``:
+    the windows of the whole files in no part); ``standing``: the share of the part's tracks
+    observed slower than ``SLOW_M``; ``refused``: whether training refuses the reading
+    (:func:`calibration.data.splits.reading_problem`)."""
+    from calibration import OBS_LEN
+    from calibration.data.datasets import scene_file, scenes_of
+    from calibration.data.splits import UNITS, in_distribution_parts, reading_problem
+    from calibration.data.tracks import read_tracks
+    from calibration.data.windows import build_windows
+
+    rows = []
+    for dataset in datasets:
+        whole = sum(
+            len(build_windows(read_tracks(scene_file(data_dir, s)), s)) for s in scenes_of(dataset)
+        )
+        for unit in UNITS:
+            parts = in_distribution_parts(data_dir, dataset, unit)
+            refused = reading_problem(parts, dataset, unit) is not None
+            for part, scenes in parts.items():
+                speed = observed_speed(scenes.positions[:, :OBS_LEN])
+                rows.append(
+                    {
+                        "dataset": dataset,
+                        "unit": unit,
+                        "part": part,
+                        "windows": len(scenes),
+                        "pedestrians": len(np.unique(scenes.ped_ids)),
+                        "tracks": len(speed),
+                        "standing": float((speed < SLOW_M).mean()) if len(speed) else np.nan,
+                        "refused": refused,
+                    }
+                )
+            dropped = whole - sum(len(p) for p in parts.values())
+            rows.append(
+                {"dataset": dataset, "unit": unit, "part": "dropped", "windows": dropped}
+                | {"refused": refused}
+            )
+    counts = {"pedestrians": "Int64", "tracks": "Int64"}
+    return pd.DataFrame(rows, columns=READING_COLUMNS).astype(counts)
 
 
 def speed_calibration(runs: pd.DataFrame, speeds: pd.DataFrame) -> pd.DataFrame:
