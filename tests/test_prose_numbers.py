@@ -190,8 +190,63 @@ def freeze_tr(dataset: str, reading: str, predictor: str = "constant_velocity") 
     return row[row["predictor"] == predictor]["timeout"].item()
 
 
+def split_reading(dataset: str, column: str, *cells: str) -> tuple[float, ...]:
+    """``column`` of ``docs/tables/split_readings.csv`` at each ``unit/part`` of ``cells``
+    (written by ``python benchmarks/split_readings.py --out <it>``); shares in per cent."""
+    t = pd.read_csv(ROOT / "docs" / "tables" / "split_readings.csv").set_index(
+        ["dataset", "unit", "part"]
+    )
+    scale = 100 if column == "standing" else 1
+    return tuple(t.loc[(dataset, *c.split("/")), column] * scale for c in cells)
+
+
 QUOTES = [
     *HEADLINE,
+    # the split's readings (docs/tables/split_readings.csv)
+    Quote(
+        "docs/fidelity.md",
+        "training holds {} windows of {} pedestrians (today {} of {}), {} % of its tracks "
+        "standing (today {} %); validation {} windows of {}; test {} windows of {} pedestrians, "
+        "{} % standing (today {} of {}, {} %); it drops {} windows.",
+        lambda: (
+            *split_reading("eth", "windows", "windows/train"),
+            *split_reading("eth", "pedestrians", "windows/train"),
+            *split_reading("eth", "windows", "frames/train"),
+            *split_reading("eth", "pedestrians", "frames/train"),
+            *split_reading("eth", "standing", "windows/train", "frames/train"),
+            *split_reading("eth", "windows", "windows/val"),
+            *split_reading("eth", "pedestrians", "windows/val"),
+            *split_reading("eth", "windows", "windows/test"),
+            *split_reading("eth", "pedestrians", "windows/test"),
+            *split_reading("eth", "standing", "windows/test"),
+            *split_reading("eth", "windows", "frames/test"),
+            *split_reading("eth", "pedestrians", "frames/test"),
+            *split_reading("eth", "standing", "frames/test"),
+            *split_reading("eth", "windows", "windows/dropped"),
+        ),
+    ),
+    Quote(
+        "docs/fidelity.md",
+        "The pedestrians reading leaves ETH {} validation window and is refused",
+        lambda: split_reading("eth", "windows", "pedestrians/val"),
+    ),
+    Quote(
+        "docs/fidelity.md",
+        "training {} / {} / {} windows (frames / windows / pedestrians), test {} / {} / {}, test "
+        "tracks standing {} / {} / {} %, windows dropped {} / {} / {}.",
+        lambda: tuple(
+            x
+            for column, part in (
+                ("windows", "train"),
+                ("windows", "test"),
+                ("standing", "test"),
+                ("windows", "dropped"),
+            )
+            for x in split_reading(
+                "hotel", column, *(f"{u}/{part}" for u in ("frames", "windows", "pedestrians"))
+            )
+        ),
+    ),
     # the freeze readings (docs/tables/freeze_study.csv)
     Quote(
         "README.md",
