@@ -156,3 +156,19 @@ def test_the_committed_readings_table_is_the_data(real_data):
             for s in scenes_of(dataset)
         )
         assert g["windows"].sum() == whole
+
+
+def test_planning_refuses_a_checkpoint_of_another_reading(monkeypatch):
+    from types import SimpleNamespace
+
+    from calibration.forecasting import forecaster
+    from calibration.planning.closed_loop import predictor_spec
+
+    meta = {"data": {"split": "in_distribution", "cut": 0.7, "unit": "windows"}}
+    loaded = SimpleNamespace(hparams=SimpleNamespace(meta=meta))
+    monkeypatch.setattr(forecaster, "load_forecaster", lambda ckpt: loaded)
+    with pytest.raises(ValueError, match="trained under split.unit=windows") as err:
+        predictor_spec("checkpoint", "best.ckpt", {}, None)
+    assert "\n" not in str(err.value)
+    del meta["data"]["unit"]  # today's checkpoints plan after their cut
+    assert predictor_spec("checkpoint", "best.ckpt", {}, None)[1] == 0.7
