@@ -12,7 +12,7 @@ from omegaconf import open_dict
 from synthetic import scene_tracks
 
 from calibration.analysis.shift import split_readings
-from calibration.core.config import compose_config
+from calibration.core.config import compose_config, training_errors
 from calibration.data.datasets import scenes_of
 from calibration.data.splits import (
     MIN_TRAIN_WINDOWS,
@@ -172,3 +172,12 @@ def test_planning_refuses_a_checkpoint_of_another_reading(monkeypatch):
     assert "\n" not in str(err.value)
     del meta["data"]["unit"]  # today's checkpoints plan after their cut
     assert predictor_spec("checkpoint", "best.ckpt", {}, None)[1] == 0.7
+
+
+def test_a_cell_checks_its_unit_before_training():
+    cell = ["model=social_stgcnn", "loss=nll", "data=eth"]
+    (bad,) = training_errors(compose_config("study", [*cell, "split.unit=people"]))
+    assert "split.unit" in bad and "frames | windows | pedestrians" in bad
+    planned = compose_config("study", [*cell, "split.unit=windows", "study.plan=true"])
+    assert [e for e in training_errors(planned) if "study.plan=false" in e]
+    assert not training_errors(compose_config("study", [*cell, "split.unit=windows"]))

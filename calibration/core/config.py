@@ -112,6 +112,15 @@ def training_errors(cfg: DictConfig) -> list[str]:
             one_of(errors, f"loss.{key}", cfg.loss[key], choices)
     positive_int(errors, "windows.min_peds", cfg.windows.min_peds)
     positive(errors, "divergence.max_ade_ratio", cfg.divergence.max_ade_ratio)
+    from calibration.data.splits import UNITS
+
+    unit = cfg.split.get("unit", "frames")
+    one_of(errors, "split.unit", unit, UNITS)
+    if unit != "frames" and "study" in cfg and cfg.study.plan:
+        errors.append(
+            f"split.unit={unit}: its test part is not the frames the planner's scenarios "
+            "follow; pass study.plan=false (or split.unit=frames)."
+        )
     return errors
 
 
