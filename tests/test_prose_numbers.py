@@ -101,18 +101,47 @@ def level_grid() -> tuple[float, ...]:
     return (*(x for row in rows for x in row), p.min(), p.max())
 
 
-def vlstm_cdf_hotel_seeds() -> tuple[float, ...]:
-    """Mean |ΔESV| of VLSTM CDF HOTEL seeds 0, 1, 2 (best checkpoint), then their range."""
+def best_epoch_rows(arch: str, loss: str, dataset: str) -> pd.DataFrame:
+    """A cell's per-seed rows of ``readings.csv`` at the best checkpoint (the study's rule)."""
     t = table("readings")
-    rows = t[
+    return t[
         (t["reading"] == "epoch")
         & (t["variant"] == "best")
-        & (t["architecture"] == "vlstm")
-        & (t["loss"] == "cdf")
-        & (t["dataset"] == "hotel")
-    ].set_index("seed")["mean_abs_desv"]
+        & (t["architecture"] == arch)
+        & (t["loss"] == loss)
+        & (t["dataset"] == dataset)
+    ]
+
+
+def vlstm_cdf_hotel_seeds() -> tuple[float, ...]:
+    """Mean |ΔESV| of VLSTM CDF HOTEL seeds 0, 1, 2 (best checkpoint), then their range."""
+    rows = best_epoch_rows("vlstm", "cdf", "hotel").set_index("seed")["mean_abs_desv"]
     seeds = [rows[s] for s in (0, 1, 2)]
     return (*seeds, max(seeds) - min(seeds))
+
+
+ORACLE = ROOT / "docs" / "tables" / "oracle_parity.csv"
+
+
+def oracle_row(arch: str, dataset: str) -> Quote:
+    """A row of docs/fidelity.md's oracle parity table: the original code's seeds, mean ± sd of
+    mean |ΔESV| and ADE (``docs/tables/oracle_parity.csv``, written by
+    ``benchmarks/oracle_parity.py``) beside ours (``readings.csv``, NLL, rows ``epoch`` ``best``),
+    then the original's chosen epochs (fewest, most) and how many are epoch 0."""
+
+    def values() -> tuple[float, ...]:
+        original = pd.read_csv(ORACLE).query("model == @arch and dataset == @dataset")
+        out = []
+        for rows in (original, best_epoch_rows(arch, "nll", dataset)):
+            out.append(len(rows))
+            for metric in ("mean_abs_desv", "ade"):
+                out += [rows[metric].mean(), rows[metric].std()]
+        epochs = original["epoch"]
+        return (*out, epochs.min(), epochs.max(), (epochs == 0).sum())
+
+    side = "{} | {} ± {} | {} ± {}"
+    row = f"| {dict(ARCH_NAMES)[arch]} | {dataset.upper()} | {side} | {side} | {{}}–{{}} ({{}}) |"
+    return Quote("docs/fidelity.md", row, values)
 
 
 def loop_units() -> tuple[float, ...]:
@@ -410,6 +439,8 @@ QUOTES = [
             for part in ("train", "test")
         ),
     ),
+    # oracle parity (docs/tables/oracle_parity.csv)
+    *(oracle_row(a, d) for a in ("social_stgcnn", "dstigcn") for d in ("eth", "hotel")),
 ]
 
 
