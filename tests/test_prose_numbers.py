@@ -127,7 +127,8 @@ def oracle_row(arch: str, dataset: str) -> Quote:
     """A row of docs/fidelity.md's oracle parity table: the original code's seeds, mean ± sd of
     mean |ΔESV| and ADE (``docs/tables/oracle_parity.csv``, written by
     ``benchmarks/oracle_parity.py``) beside ours (``readings.csv``, NLL, rows ``epoch`` ``best``),
-    then the original's chosen epochs (fewest, most) and how many are epoch 0."""
+    then the paper's mean |ΔESV| (``gaps.csv``) and the original's chosen epochs (fewest, most;
+    how many are epoch 0)."""
 
     def values() -> tuple[float, ...]:
         original = pd.read_csv(ORACLE).query("model == @arch and dataset == @dataset")
@@ -136,11 +137,14 @@ def oracle_row(arch: str, dataset: str) -> Quote:
             out.append(len(rows))
             for metric in ("mean_abs_desv", "ade"):
                 out += [rows[metric].mean(), rows[metric].std()]
+        gaps = table("gaps").query("setting == 'in_distribution' and loss == 'nll'")
+        paper = gaps.query("dataset == @dataset and architecture == @arch")["paper_mean_abs_desv"]
         epochs = original["epoch"]
-        return (*out, epochs.min(), epochs.max(), (epochs == 0).sum())
+        return (*out, paper.item(), epochs.min(), epochs.max(), (epochs == 0).sum())
 
     side = "{} | {} ± {} | {} ± {}"
-    row = f"| {dict(ARCH_NAMES)[arch]} | {dataset.upper()} | {side} | {side} | {{}}–{{}} ({{}}) |"
+    name = dict(ARCH_NAMES)[arch]
+    row = f"| {name} | {dataset.upper()} | {side} | {side} | {{}} | {{}}–{{}} ({{}}) |"
     return Quote("docs/fidelity.md", row, values)
 
 
