@@ -13,7 +13,7 @@ from types import SimpleNamespace
 import mlflow
 import pytest
 
-from calibration.experiments.cells import add_cell_usage, peak_rss_mib
+from calibration.experiments.cells import add_cell_usage, own_peak_mib, peak_rss_mib
 from calibration.experiments.record import provenance
 
 HERE = Path(__file__).resolve().parent
@@ -28,12 +28,14 @@ def status_mib(field: str) -> float:
 
 @pytest.mark.skipif(not STATUS.is_file(), reason="needs Linux's /proc/self/status")
 def test_the_peak_is_the_kernels_high_water_mark_and_grows_with_what_is_touched():
-    assert abs(peak_rss_mib() - status_mib("VmHWM")) < 0.05 * status_mib("VmHWM")
+    assert own_peak_mib() == status_mib("VmHWM")
+    assert peak_rss_mib() >= own_peak_mib()  # or a finished child's, if larger
     code = (
         "import numpy as np; from test_memory_provenance import status_mib; "
         "from calibration.experiments.cells import peak_rss_mib; "
         "now = status_mib('VmRSS'); a = np.ones(64 * 2**20); print(now, peak_rss_mib())"
-    )  # 512 MiB of float64, every page written, on top of what the process holds now
+    )  # 512 MiB of float64, every page written, on top of what the process holds now; not the
+    # parent's memory before the exec (ru_maxrss of the child would count it: pytest's ~1 GiB)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), *sys.path])}
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env

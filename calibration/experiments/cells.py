@@ -280,16 +280,29 @@ def add_cell_usage(client, run_id: str, started: float) -> None:
 
 
 def peak_rss_mib() -> float:
-    """This job's peak resident memory so far [MiB]: ``ru_maxrss`` of this process or of its
-    largest finished child process (planning workers), whichever is larger; the process's peak
-    since it started, so a process that ran several cells states the largest."""
+    """This job's peak resident memory so far [MiB]: this process's, or its largest finished
+    child process's (planning workers), whichever is larger; the process's peak since it
+    started, so a process that ran several cells states the largest."""
     import resource
 
-    peak = max(
-        resource.getrusage(who).ru_maxrss
-        for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
-    )
-    return peak / (1024**2 if sys.platform == "darwin" else 1024)  # bytes on macOS, else KiB
+    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return max(own_peak_mib(), children / (1024**2 if sys.platform == "darwin" else 1024))
+
+
+def own_peak_mib() -> float:
+    """This process's peak resident memory [MiB]: ``VmHWM`` of ``/proc/self/status`` where
+    there is one. ``ru_maxrss`` (the fallback: bytes on macOS, else KiB) also counts the
+    resident memory of the process it was forked from before its ``exec``, e.g. the launcher's
+    of a study job."""
+    import resource
+
+    status = Path("/proc/self/status")
+    if status.is_file():
+        for line in status.read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / (1024**2 if sys.platform == "darwin" else 1024)
 
 
 def side_readings(cfg: DictConfig, uri: str, run_id: str) -> None:
