@@ -149,6 +149,24 @@ def oracle_row(arch: str, dataset: str) -> Quote:
     return Quote("docs/fidelity.md", row, values)
 
 
+def oracle_eth() -> tuple[float, ...]:
+    """The README's oracle sentence: the original Social-STGCNN's ETH mean |ΔESV| (mean, sd),
+    its seeds at epoch 0, then the original DSTIGCN's ETH mean |ΔESV| and the paper's."""
+    t = pd.read_csv(ORACLE).query("dataset == 'eth'")
+    stgcnn, dstigcn = (t[t["model"] == m] for m in ("social_stgcnn", "dstigcn"))
+    gaps = table("gaps").query("setting == 'in_distribution' and loss == 'nll'")
+    paper = gaps.query("dataset == 'eth' and architecture == 'dstigcn'")["paper_mean_abs_desv"]
+    return (
+        stgcnn["mean_abs_desv"].mean(),
+        stgcnn["mean_abs_desv"].std(),
+        (stgcnn["epoch"] == 0).sum(),
+        len(stgcnn),
+        dstigcn["mean_abs_desv"].mean(),
+        dstigcn["mean_abs_desv"].std(),
+        paper.item(),
+    )
+
+
 def loop_units() -> tuple[float, ...]:
     """The fewest and most units of the loop coverage's rows."""
     rows = table("noise_tests").query("comparison.str.contains('loop coverage')")
@@ -635,6 +653,12 @@ QUOTES = [
         ),
     ),
     # oracle parity (docs/tables/oracle_parity.csv)
+    Quote(
+        "README.md",
+        "(mean |ΔESV| {} ± {}, its best epoch 0 in {} of {} seeds); the original DSTIGCN on ETH is "
+        "as far from the paper as ours ({} ± {} against the paper's {})",
+        oracle_eth,
+    ),
     *(oracle_row(a, d) for a in ("social_stgcnn", "dstigcn") for d in ("eth", "hotel")),
 ]
 
