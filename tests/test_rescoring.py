@@ -15,6 +15,7 @@ from scipy.stats import binomtest
 from calibration.analysis.rescoring import (
     baseline_errors,
     flag_cells,
+    scoring_rows,
     scoring_summary,
     trained_runs,
 )
@@ -119,3 +120,27 @@ def test_the_summary_counts_cells_above_the_paper_with_the_one_sided_sign_test()
     assert summary.loc["eth+hotel", "sign_test_p"] == pytest.approx(
         binomtest(4, 9, 0.5, alternative="greater").pvalue
     )
+
+
+def test_the_rescored_tables_do_not_depend_on_the_order_the_store_lists_runs_in(tmp_path):
+    """A store lists runs by start time (a SLURM study starts its cells in another order than
+    the local pool): the tables read the same rows in the same order either way."""
+    rows = [run_row(tmp_path, seed, 2.0 + seed / 10, seed) for seed in range(3)]
+    rows += [run_row(tmp_path, 3, 2.0, 1) | {"arch": "slstm", "run_id": "s"}]
+    for row in rows:  # unit covariances, scorable
+        with np.load(row["predictions"]) as z:
+            arrays = dict(z)
+        np.savez(
+            row["predictions"],
+            **arrays | {"disp_cov": np.broadcast_to(np.eye(2, dtype=np.float32), (2, 12, 2, 2))},
+        )
+    runs = pd.DataFrame(rows)
+    listed = runs.iloc[[3, 1, 0, 2]].reset_index(drop=True)
+    paper = {
+        ("in_distribution", "eth", arch, "nll", "mean_abs_dESV"): 0.1 for arch in ("vlstm", "slstm")
+    }
+    for table in (trained_runs, lambda r: scoring_rows(r, paper)):
+        a, b = table(runs), table(listed)
+        assert len(a) >= 4
+        pd.testing.assert_frame_equal(a.reset_index(drop=True), b.reset_index(drop=True))
+    assert trained_runs(listed)["architecture"].tolist() == ["slstm", "vlstm", "vlstm", "vlstm"]

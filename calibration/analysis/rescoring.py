@@ -54,13 +54,21 @@ ORIGINAL_SPACE = {
 }
 
 
+#: The order of a table's runs: by cell, seed and cell key, never the store's (a store
+#: lists runs by start time, which differs between launchers).
+RUN_ORDER = ("split", "dataset", "arch", "loss", "seed", "cell_key")
+
+
 def test_runs(runs: pd.DataFrame) -> pd.DataFrame:
     """The counted training runs (not the post-hoc rows) with their predictions file (none
-    when no run has the tags)."""
-    runs = runs.reindex(columns=list(dict.fromkeys([*runs.columns, "side_of", "predictions"])))
+    when no run has the tags), in ``RUN_ORDER``."""
+    extra = ["side_of", "predictions", *RUN_ORDER]
+    runs = runs.reindex(columns=list(dict.fromkeys([*runs.columns, *extra])))
     own = runs.loc[~runs["side_of"].map(lambda v: isinstance(v, str)).astype(bool)]
     on_disk = own["predictions"].map(lambda v: isinstance(v, str) and Path(v).is_file())
-    return own.loc[on_disk.astype(bool)]
+    own = own.loc[on_disk.astype(bool)]
+    order = own[list(RUN_ORDER)].astype(str).assign(seed=pd.to_numeric(own["seed"]))
+    return own.iloc[order.reset_index(drop=True).sort_values(list(RUN_ORDER), kind="stable").index]
 
 
 def _load(path: str) -> dict[str, np.ndarray]:

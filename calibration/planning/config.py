@@ -195,11 +195,6 @@ class SimConfig:
                 f"planning.sim.freeze_distance={self.freeze_distance} must be > 0 (m) and "
                 f"planning.sim.freeze_turn={self.freeze_turn} >= 0 (rad)."
             )
-        if not (self.freeze_distance > 0 and self.freeze_turn >= 0):
-            raise ValueError(
-                f"planning.sim.freeze_distance={self.freeze_distance} must be > 0 (m) and "
-                f"planning.sim.freeze_turn={self.freeze_turn} >= 0 (rad)."
-            )
         if not self.freeze_window_s > 0:
             raise ValueError(
                 f"planning.sim.freeze_window_s={self.freeze_window_s} must be > 0 seconds "
