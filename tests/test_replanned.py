@@ -1,6 +1,7 @@
 """The re-plan's staged records (``results/replanned/fidelity/``, docs/fidelity.md): each is
-whole, replaces a record of ``results/fidelity/`` without retraining it, and every planning in
-it is under the default freeze rule."""
+whole and replaces a record of ``results/fidelity/`` without retraining it; its training run is
+planned under the default freeze rule, and its side runs under that rule or their former one
+(a cell's side runs are planned again in a later stage)."""
 
 from __future__ import annotations
 
@@ -40,6 +41,8 @@ def test_a_staged_record_replans_its_committed_cell_without_training_it(folder):
             if run["tags"].get(f"{prefix}_dir")
         }
 
-    ours = plannings(staged)
-    assert set(plannings(committed)) <= set(ours)  # every planning planned again
-    assert set(ours.values()) <= {rule}
+    ours, theirs = plannings(staged), plannings(committed)
+    assert set(theirs) <= set(ours)  # no planning lost
+    training = staged["runs"][0]["run_name"]
+    assert {f for (run, _), f in ours.items() if run == training} == {rule}  # the cell moved
+    assert all(f in (rule, theirs.get(key)) for key, f in ours.items())
