@@ -56,7 +56,9 @@ def _store(client, exp) -> dict[str, str]:
     scene = _run(client, exp, "cdf", _metrics(0.28, 0.083, 0.02), key=pooled, start=2)
     position = DefaultCells(PROFILE, ("space=position",)).key(cell | {"loss": "nll"})
     pos = _run(client, exp, "nll", _metrics(0.34, 0.09, -0.15), key=position, start=3)
-    return {"nll": nll, "cdf": cdf, "last": last, "scene": scene, "pos": pos}
+    windows = DefaultCells(PROFILE, ("split.unit=windows",)).key(cell | {"loss": "nll"})
+    win = _run(client, exp, "nll", _metrics(0.30, 0.12, -0.1), key=windows, start=4)
+    return {"nll": nll, "cdf": cdf, "last": last, "scene": scene, "pos": pos, "win": win}
 
 
 def test_readings_pair_each_cell_with_its_variants(tracking_uri):
@@ -79,7 +81,10 @@ def test_readings_pair_each_cell_with_its_variants(tracking_uri):
         ("space", "displacement"),
         ("pooling", "batch"),
         ("pooling", "scene"),
-    }  # no dropout side run, and the quick profile has no budgets
+        ("split", "frames"),
+        ("split", "windows"),
+    }  # no dropout side run, no original loop for VLSTM, and the quick profile has no budgets
+    assert pairs["split", "windows"].run_id == ids["win"]
     assert pairs["epoch", "last"].run_id == ids["last"] and pairs["epoch", "last"].ade == 0.20
     assert pairs["space", "position"].run_id == ids["pos"]
     assert pairs["pooling", "scene"].mean_abs_desv == 0.083

@@ -5,11 +5,13 @@ A *reading* is a choice the paper leaves open. Its variant of a cell is either
 - a side evaluation of the cell's run (tag ``side_of``; ``differs`` says what changed): the
   last epoch instead of the best by validation, dropout active at scoring; or
 - another training of the cell: the cell's default configuration with ``overrides`` (e.g. the
-  CDF loss pooled per scene, or the NLL baselines fitted as cumulated position Gaussians
-  instead of the originals' per-step displacement ones), or the profile without its epoch
-  budgets (the budget checks of ``reproduce.budget_checks``).
+  CDF loss pooled per scene, the NLL baselines fitted as cumulated position Gaussians instead
+  of the originals' per-step displacement ones, the original code bases' training loop, the
+  70 % cut counted in windows), or the profile without its epoch budgets (the budget checks of
+  ``reproduce.budget_checks``).
 
-Every variant is scored like the cell itself: in position space, on the same test windows.
+Every variant is scored like the cell itself, in position space and on the same test windows,
+except the split's: a cut that counts windows has test windows of its own.
 :func:`reading_rows` pairs them (one row per cell and variant, the paper's number beside);
 :func:`reading_summary` says per reading and variant how close the cells come to the paper;
 :func:`gaps` lists the cells outside the tolerance the claims are read with.
@@ -89,6 +91,23 @@ READINGS = (
         losses=("cdf",),
         splits=(IN_DIST,),
         overrides=("loss.pooling=scene",),
+    ),
+    Reading(
+        "loop",
+        "the training loop",
+        "ours",
+        "original",
+        losses=("nll",),
+        splits=(IN_DIST,),
+        overrides=("train.loop=original",),
+    ),
+    Reading(
+        "split",
+        "what the in-distribution cut's 70 % counts",
+        "frames",
+        "windows",
+        splits=(IN_DIST,),
+        overrides=("split.unit=windows",),
     ),
     Reading(
         "budget",

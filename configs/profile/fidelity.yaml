@@ -2,8 +2,9 @@
 # Fidelity under seed noise (docs/fidelity.md): the paper's Table II and III cells on ETH and
 # HOTEL at the paper's full epochs over six seeds, every scenario planned under both protocols;
 # then the CDF loss's pooling per scene and the level-grid CDF loss on the same cells (issue
-# 18's order when compute runs short), then the shift rows and the space reading. Each
-# finished cell leaves its results record in results/fidelity/ (calibration/experiments/record.py).
+# 18's order when compute runs short), then the shift rows, the space reading, the ensemble,
+# and the training loop's and the split's readings. Each finished cell leaves its results
+# record in results/fidelity/ (calibration/experiments/record.py).
 profile:
   name: fidelity
   max_epochs: null
@@ -59,3 +60,9 @@ reproduce:
       # moment-matched into one Gaussian per pedestrian and step, scored and planned under both
       # protocols, in a side run of the lowest seed that trained (the other seeds' jobs are done)
       - [experiment=fidelity, "study.ensemble=[0,1,2,3,4,5]", "model=dstigcn,social_stgcnn,slstm,vlstm", loss=nll, "data=eth,hotel"]
+    - # the training loop as a reading (docs/paper_choices.md): the original code bases' loop
+      # for the two architectures whose loop is read, with their NLL; not planned
+      - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn", loss=nll, "data=eth,hotel", train.loop=original]
+    - # the split as a reading: the 70 % cut counted in windows (docs/metrics.md, the splits);
+      # its test part is not the planner's frames: not planned
+      - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn,slstm,vlstm", "loss=cdf,nll", "data=eth,hotel", split.unit=windows]
