@@ -21,6 +21,7 @@ from calibration.core.config import compose_config
 from calibration.experiments.cells import run_cell
 from calibration.experiments.record import (
     RECORD,
+    export_cell,
     import_records,
     load_records,
     overrides_of,
@@ -103,6 +104,11 @@ def test_export_import_gives_the_same_report(
     cfg = study_cfg(tmp_path, other, data_dir, "loss=nll", *PLANNED)
     cfg.paths.checkpoints_dir = str(tmp_path / "other_ckpt")
     assert run_cell(cfg) == copy.info.run_id
+    # exported again from the other store (as a re-plan does): the checkpoint keeps its bytes,
+    # though the store's copy names another run
+    again = json.loads((export_cell(other, copy.info.run_id, folder) / RECORD).read_text())
+    assert again["runs"][0]["run_id"] == copy.info.run_id
+    assert again["files"]["best.ckpt"] == record["files"]["best.ckpt"]
 
 
 def _broken(folder: Path, how: str) -> Path:

@@ -8,9 +8,10 @@
   and status;
 - ``files-<digest>/``: ``history.json.gz`` (every metric's history: step, timestamp, value)
   and the cell's files as they lie under its checkpoint folder (``best.ckpt`` without the
-  optimiser state, ``eval/predictions.npz``, ``plan/episodes.csv``, the recalibration fits,
-  ...); no rollout figures, no ``last.ckpt`` and no predictions of side evaluations other than
-  recalibrations (too large to commit; ``calibration.plan`` redraws the figures).
+  optimiser state and the store's run id, its bytes kept when the cell is exported again;
+  ``eval/predictions.npz``, ``plan/episodes.csv``, the recalibration fits, ...); no rollout
+  figures, no ``last.ckpt`` and no predictions of side evaluations other than recalibrations
+  (too large to commit; ``calibration.plan`` redraws the figures).
   ``<digest>`` hashes the files, so a record whose files do not change keeps its folder.
 
 Writes are atomic under a per-cell lock: the files go into a new ``files-<digest>`` folder
@@ -177,18 +178,34 @@ def _run_files(run, root: Path, primary: bool) -> dict[str, str]:
     return files
 
 
-def _copy(source: Path, target: Path) -> None:
-    """Copy ``source`` to ``target``; a checkpoint loses its optimiser and scheduler state."""
+def _checkpoint_bytes(path: Path) -> bytes:
+    """A checkpoint as the record keeps it: without its optimiser and scheduler state, and
+    without the store's run it names (``tracking``: import names the run it makes)."""
+    import io
+
+    import torch
+
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    for key in ("optimizer_states", "lr_schedulers", "tracking"):
+        ckpt.pop(key, None)
+    out = io.BytesIO()
+    torch.save(ckpt, out)
+    return out.getvalue()
+
+
+def _copy(source: Path, target: Path, kept: Path | None = None) -> None:
+    """Copy ``source`` to ``target``; a checkpoint as :func:`_checkpoint_bytes` keeps it, or,
+    when ``kept`` (the record's file before) holds the same, ``kept`` byte for byte, so that a
+    cell exported again (e.g. planned again) keeps its checkpoint's bytes."""
     target.parent.mkdir(parents=True, exist_ok=True)
     if source.suffix != ".ckpt":
         shutil.copyfile(source, target)
         return
-    import torch
-
-    ckpt = torch.load(source, map_location="cpu", weights_only=False)
-    for key in ("optimizer_states", "lr_schedulers"):
-        ckpt.pop(key, None)
-    torch.save(ckpt, target)
+    data = _checkpoint_bytes(source)
+    if kept is not None and kept.is_file() and _checkpoint_bytes(kept) == data:
+        shutil.copyfile(kept, target)
+    else:
+        target.write_bytes(data)
 
 
 def _atomic_json(path: Path, data, compress: bool = False) -> None:
@@ -244,9 +261,14 @@ def export_cell(tracking_uri: str, run_id: str, out: Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     with _cell_lock(folder):
         staging = Path(tempfile.mkdtemp(dir=out, prefix=f".{folder.name}."))
+        before = (
+            folder / json.loads((folder / RECORD).read_text())["files_dir"]
+            if (folder / RECORD).is_file()
+            else None
+        )
         try:
             for rel in sorted({rel for files in artifacts.values() for rel in files}):
-                _copy(root / rel, staging / rel)
+                _copy(root / rel, staging / rel, before / rel if before else None)
             history = {r.info.run_id: _history(client, r) for r, _ in runs}
             _atomic_json(staging / HISTORY, history, compress=True)
             files = {
