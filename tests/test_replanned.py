@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from calibration.analysis.runs import PLAN_PREFIXES
-from calibration.experiments.record import load_records
+from calibration.experiments.record import checkpoint_bytes, load_records
 from calibration.planning.config import SimConfig, freeze_label
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -30,7 +30,9 @@ def test_a_staged_record_replans_its_committed_cell_without_training_it(folder):
     staged = json.loads((STAGED / folder / "record.json").read_text())
     committed = json.loads((RECORD / folder / "record.json").read_text())
     assert staged["cell_key"] == committed["cell_key"]
-    assert staged["files"]["best.ckpt"] == committed["files"]["best.ckpt"]  # same weights
+    ours = STAGED / folder / staged["files_dir"] / "best.ckpt"
+    theirs = RECORD / folder / committed["files_dir"] / "best.ckpt"
+    assert checkpoint_bytes(ours) == checkpoint_bytes(theirs)  # the same weights
     rule = freeze_label(SimConfig())
 
     def plannings(record: dict) -> dict[tuple[str, str], str | None]:
@@ -41,8 +43,8 @@ def test_a_staged_record_replans_its_committed_cell_without_training_it(folder):
             if run["tags"].get(f"{prefix}_dir")
         }
 
-    ours, theirs = plannings(staged), plannings(committed)
-    assert set(theirs) <= set(ours)  # no planning lost
+    now, before = plannings(staged), plannings(committed)
+    assert set(before) <= set(now)  # no planning lost
     training = staged["runs"][0]["run_name"]
-    assert {f for (run, _), f in ours.items() if run == training} == {rule}  # the cell moved
-    assert all(f in (rule, theirs.get(key)) for key, f in ours.items())
+    assert {f for (run, _), f in now.items() if run == training} == {rule}  # the cell moved
+    assert all(f in (rule, before.get(key)) for key, f in now.items())

@@ -178,7 +178,7 @@ def _run_files(run, root: Path, primary: bool) -> dict[str, str]:
     return files
 
 
-def _checkpoint_bytes(path: Path) -> bytes:
+def checkpoint_bytes(path: Path) -> bytes:
     """A checkpoint as the record keeps it: without its optimiser and scheduler state, and
     without the store's run it names (``tracking``: import names the run it makes)."""
     import io
@@ -194,15 +194,15 @@ def _checkpoint_bytes(path: Path) -> bytes:
 
 
 def _copy(source: Path, target: Path, kept: Path | None = None) -> None:
-    """Copy ``source`` to ``target``; a checkpoint as :func:`_checkpoint_bytes` keeps it, or,
+    """Copy ``source`` to ``target``; a checkpoint as :func:`checkpoint_bytes` keeps it, or,
     when ``kept`` (the record's file before) holds the same, ``kept`` byte for byte, so that a
     cell exported again (e.g. planned again) keeps its checkpoint's bytes."""
     target.parent.mkdir(parents=True, exist_ok=True)
     if source.suffix != ".ckpt":
         shutil.copyfile(source, target)
         return
-    data = _checkpoint_bytes(source)
-    if kept is not None and kept.is_file() and _checkpoint_bytes(kept) == data:
+    data = checkpoint_bytes(source)
+    if kept is not None and kept.is_file() and checkpoint_bytes(kept) == data:
         shutil.copyfile(kept, target)
     else:
         target.write_bytes(data)
