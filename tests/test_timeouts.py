@@ -47,7 +47,10 @@ def test_inferred_causes_are_the_simulators(protocol):
 
 @pytest.mark.skipif(not RECORD.is_dir(), reason="no committed fidelity record")
 def test_every_committed_cells_causes_add_up_to_its_timeout_rate():
-    tables = sorted(RECORD.glob("*/files-*/**/episodes.csv"))
+    staged = RECORD.parent / "replanned" / RECORD.name  # the re-plan's (docs/fidelity.md)
+    tables = sorted(
+        [*RECORD.glob("*/files-*/**/episodes.csv"), *staged.glob("*/files-*/**/episodes.csv")]
+    )
     assert len(tables) > 100
     for path in tables:
         episodes = pd.read_csv(path, keep_default_na=False)
