@@ -6,9 +6,9 @@ A *reading* is a choice the paper leaves open. Its variant of a cell is either
   last epoch instead of the best by validation, dropout active at scoring; or
 - another training of the cell: the cell's default configuration with ``overrides`` (e.g. the
   CDF loss pooled per scene, the NLL baselines fitted as cumulated position Gaussians instead
-  of the originals' per-step displacement ones, the original code bases' training loop, the
-  70 % cut counted in windows), or the profile without its epoch budgets (the budget checks of
-  ``reproduce.budget_checks``).
+  of the originals' per-step displacement ones, the original code bases' training loop, a
+  smaller weight of SLSTM + MHD's Mahalanobis term, the 70 % cut counted in windows), or the
+  profile without its epoch budgets (the budget checks of ``reproduce.budget_checks``).
 
 Every variant is scored like the cell itself, in position space and on the same test windows,
 except the split's: a cut that counts windows has test windows of its own.
@@ -100,6 +100,15 @@ READINGS = (
         losses=("nll",),
         splits=(IN_DIST,),
         overrides=("train.loop=original",),
+    ),
+    Reading(
+        "mhd_weight",
+        "the weight of SLSTM + MHD's Mahalanobis term",
+        "10",
+        "1",
+        losses=("mhd",),
+        splits=(IN_DIST,),
+        overrides=("loss.weight=1.0",),
     ),
     Reading(
         "split",
