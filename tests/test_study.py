@@ -3,6 +3,7 @@ a two-job sweep end to end on tiny settings; planning a trained checkpoint; the 
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -70,6 +71,33 @@ def test_cell_runs_once_then_is_skipped_and_planned_on_demand(
         assert len(episodes) == 4 and (episodes["protocol"] == protocol).all()
         assert set(episodes["outcome"]) <= {"success", "collision", "timeout"}
     assert len(client.search_runs([run.info.experiment_id])) == 1
+
+
+def test_an_online_row_with_memory_is_planned_once_under_its_own_name(
+    tmp_path, tracking_uri, data_dir
+):
+    """``study.online=[aci_horizon-dataset]``: a side run ``online=aci_horizon-dataset``
+    planned with memory across episodes under both protocols, and then the cell is done."""
+    cfg = study_cfg(
+        tmp_path,
+        tracking_uri,
+        data_dir,
+        "loss=nll",
+        "study.plan=true",
+        "study.online=[aci_horizon-dataset]",
+    )
+    run_id = run_cell(cfg)
+    assert cell_state(cfg) == "done"
+    client = mlflow.MlflowClient(tracking_uri)
+    exp = client.get_run(run_id).info.experiment_id
+    (side,) = client.search_runs([exp], f"tags.side_of = '{run_id}'")
+    assert side.data.tags["differs"] == "online=aci_horizon-dataset"
+    for prefix in ("plan", "plan_strict"):
+        sim = json.loads((Path(side.data.tags[f"{prefix}_dir"]) / "planning.json").read_text())
+        assert (sim["sim"]["calibration"], sim["sim"]["aci_memory"]) == ("aci_horizon", "dataset")
+    bad = study_cfg(tmp_path, tracking_uri, data_dir, "loss=nll", "study.online=[aci-week]")
+    with pytest.raises(ValueError, match="study.online entry 'aci-week'"):
+        run_cell(bad)
 
 
 def test_interrupted_training_resumes_in_the_same_run(tmp_path, tracking_uri, data_dir):

@@ -49,14 +49,21 @@ LOSS_SUFFIX = {
     "nll+conformal": " + conformal",
     "nll+aci": " + ACI",
     "cdf+aci": "* + ACI",
+    "nll+aci_horizon-dataset": " + per-horizon ACI (memory)",
+    "cdf+aci_horizon-dataset": "* + per-horizon ACI (memory)",
+    "nll+quantile-dataset": " + quantile tracker (memory)",
+    "cdf+quantile-dataset": "* + quantile tracker (memory)",
     "nll+ensemble": " ensemble",
 }
 #: Beyond the paper: NLL recalibrated after training (no training) and the level-grid CDF loss.
 RECALIBRATION_LOSSES = ("nll", "nll+scale", "nll+isotonic", "nll+conformal", "cdf", "cdf_level")
-#: The rows planned with the adaptive conformal level in the loop (no training, no scoring).
-ONLINE_LOSSES = ("nll+aci", "cdf+aci")
-#: Calibration in training, after it and in the planner's loop, side by side (both protocols).
-ONLINE_METHODS = ("nll", "nll+scale", "nll+conformal", "nll+aci", "cdf", "cdf+aci")
+#: Calibration in training, after it and in the planner's loop (no training, no scoring:
+#: ACI restarting each episode, per-horizon ACI and the quantile tracker with memory across
+#: episodes, ``study.online``), side by side (both protocols).
+ONLINE_METHODS = (
+    *("nll", "nll+scale", "nll+conformal", "nll+aci", "nll+aci_horizon-dataset"),
+    *("nll+quantile-dataset", "cdf", "cdf+aci", "cdf+aci_horizon-dataset", "cdf+quantile-dataset"),
+)
 #: Table III's rows (either protocol): NLL, NLL + scaling (beyond the paper), CDF.
 TABLE3_METHODS = tuple((a, loss) for a in ARCHS for loss in ("nll", "nll+scale", "cdf"))
 #: The NLL seeds of a cell as one moment-matched ensemble, beside one seed's rows.

@@ -114,6 +114,14 @@ def training_errors(cfg: DictConfig) -> list[str]:
     positive(errors, "divergence.max_ade_ratio", cfg.divergence.max_ade_ratio)
     from calibration.data.splits import UNITS
 
+    if "study" in cfg:
+        from calibration.planning.config import online_row
+
+        for entry in cfg.study.online:
+            try:
+                online_row(entry)
+            except ValueError as err:
+                errors.append(str(err))
     unit = cfg.split.get("unit", "frames")
     one_of(errors, "split.unit", unit, UNITS)
     if unit != "frames" and "study" in cfg and cfg.study.plan:

@@ -27,7 +27,7 @@ from calibration.core.config import compose_config, refuse, training_errors
 from calibration.core.console import say
 from calibration.core.tracking import prepare_experiment, prepare_tracking_uri
 from calibration.forecasting.fitting import cell_key
-from calibration.planning.config import metric_prefix
+from calibration.planning.config import metric_prefix, online_row
 
 
 class PrepareTrackingStore(Callback):
@@ -448,7 +448,8 @@ def posthoc_rows(cfg: DictConfig, ckpt: str) -> bool:
             with open_dict(plan_cfg):
                 plan_cfg.recalibration = method
         else:
-            OmegaConf.update(plan_cfg, "planning.sim.calibration", method)
+            for key, value in online_row(method).items():
+                OmegaConf.update(plan_cfg, f"planning.sim.{key}", value)
         say(f"{kind} {method} of {ckpt}")
         scored = side is not None and "test/mean_abs_desv" in client.get_run(side).data.metrics
         if kind == "recalibration" and not scored:

@@ -34,6 +34,20 @@ ONLINE_CALIBRATIONS = ("none", "aci", "aci_horizon", "quantile")
 ACI_MEMORY = ("episode", "dataset")
 
 
+def online_row(entry: str) -> dict[str, str]:
+    """``planning.sim`` of a ``study.online`` entry, ``<method>`` or ``<method>-dataset``
+    (with memory across episodes), e.g. ``aci_horizon-dataset`` → ``{"calibration":
+    "aci_horizon", "aci_memory": "dataset"}``; the entry is the row's ``differs``
+    (:func:`calibration.planning.closed_loop.online_differs`)."""
+    method, dataset, rest = str(entry).partition("-dataset")
+    if rest or method not in ONLINE_CALIBRATIONS[1:]:
+        raise ValueError(
+            f"study.online entry {entry!r}: choose <method> or <method>-dataset (memory across "
+            f"episodes), <method> one of {ONLINE_CALIBRATIONS[1:]}."
+        )
+    return {"calibration": method, "aci_memory": "dataset" if dataset else "episode"}
+
+
 #: The freeze rule of runs planned before ``planning.sim.freeze`` existed (5 steps of 0.4 s).
 LEGACY_FREEZE = "motion/2s"
 

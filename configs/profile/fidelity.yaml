@@ -3,8 +3,9 @@
 # HOTEL at the paper's full epochs over six seeds, every scenario planned under both protocols;
 # then the CDF loss's pooling per scene and the level-grid CDF loss on the same cells (issue
 # 18's order when compute runs short), then the shift rows, the space reading, the ensemble,
-# and the readings of the training loop, the MHD weight and the split. Each finished cell
-# leaves its results record in results/fidelity/ (calibration/experiments/record.py).
+# the online rows with memory, and the readings of the training loop, the MHD weight and the
+# split. Each finished cell leaves its results record in results/fidelity/
+# (calibration/experiments/record.py).
 profile:
   name: fidelity
   max_epochs: null
@@ -60,6 +61,10 @@ reproduce:
       # moment-matched into one Gaussian per pedestrian and step, scored and planned under both
       # protocols, in a side run of the lowest seed that trained (the other seeds' jobs are done)
       - [experiment=fidelity, "study.ensemble=[0,1,2,3,4,5]", "model=dstigcn,social_stgcnn,slstm,vlstm", loss=nll, "data=eth,hotel"]
+    - # online calibration that carries over the episodes (no training; docs/conformal.md):
+      # per-horizon ACI and the quantile tracker with memory across episodes, planned under
+      # both protocols, beside the shift stage's ACI that restarts each episode
+      - [experiment=fidelity, "study.online=[aci_horizon-dataset,quantile-dataset]", "model=dstigcn,social_stgcnn,slstm,vlstm", "loss=cdf,nll", "data=eth,hotel"]
     - # the training loop as a reading (docs/paper_choices.md): the original code bases' loop
       # for the two architectures whose loop is read, with their NLL; not planned
       - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn", loss=nll, "data=eth,hotel", train.loop=original]
