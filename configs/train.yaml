@@ -17,6 +17,9 @@ windows:
 train:
   loop: ours             # ours | original: the original code bases' training loop, for
                          # social_stgcnn and dstigcn with loss=nll (calibration/forecasting/loops.py)
+  validation: best       # best | none: the split's validation part chooses the epoch (best.ckpt =
+                         # the best by `monitor`), or its windows train and best.ckpt is the last
+                         # epoch (calibration/forecasting/fitting.py validation_mode)
 monitor: val/loss        # checkpoint selection metric (lower is better)
 verbose: false           # true: library notices and the model summary on the console too
 # divergence.max_ade_ratio (set by the profile: paper 5, quick 50): a training whose best

@@ -11,7 +11,7 @@ from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from calibration.core.tracking import Interrupted
 
@@ -83,8 +83,6 @@ def training_errors(cfg: DictConfig) -> list[str]:
     prefix = f"model.train.{regime}"
     positive_int(errors, "profile.max_epochs", cfg.profile.max_epochs, allow_none=True)
     if cfg.profile.get("epoch_scale"):
-        from omegaconf import OmegaConf
-
         from calibration.core.budget import check_rules
 
         errors += check_rules(OmegaConf.to_container(cfg.profile.epoch_scale))
@@ -120,6 +118,16 @@ def training_errors(cfg: DictConfig) -> list[str]:
         errors.append(
             f"split.unit={unit}: its test part is not the frames the planner's scenarios "
             "follow; pass study.plan=false (or split.unit=frames)."
+        )
+    from calibration.data.splits import VALIDATIONS
+
+    held_out = OmegaConf.select(cfg, "train.validation", default="best")
+    one_of(errors, "train.validation", held_out, VALIDATIONS)
+    recalibrated = "study" in cfg and cfg.loss.name in cfg.study.recalibrate_losses
+    if held_out == "none" and recalibrated and cfg.study.recalibrations:
+        errors.append(
+            f"study.recalibrations={list(cfg.study.recalibrations)} fit on the validation "
+            "windows, which train.validation=none trains on; pass study.recalibrations=[]."
         )
     return errors
 

@@ -201,7 +201,8 @@ def scene_loader(
 
 
 class TrajectoryDataModule(L.LightningDataModule):
-    """Train / val / test scene windows of one dataset under one split (see ``build_split``)."""
+    """Train / val / test scene windows of one dataset under one split (see ``build_split``;
+    under ``validation=none`` the val part is empty)."""
 
     def __init__(
         self,
@@ -213,6 +214,7 @@ class TrajectoryDataModule(L.LightningDataModule):
         min_peds: int = 2,
         use_extras: bool = False,
         unit: str = "frames",
+        validation: str = "best",
         batch_size: int = 16,
         eval_batch_size: int = 64,
         num_workers: int = 0,
@@ -230,6 +232,7 @@ class TrajectoryDataModule(L.LightningDataModule):
             min_peds=min_peds,
             use_extras=use_extras,
             unit=unit,
+            validation=validation,
         )
         self.batch_size = batch_size
         self.eval_batch_size = eval_batch_size
@@ -242,8 +245,9 @@ class TrajectoryDataModule(L.LightningDataModule):
     def setup(self, stage: str | None = None) -> None:
         if not self.parts:
             self.parts = build_split(**self.options)
+            validation = self.options["validation"]
             for part, scenes in self.parts.items():
-                if len(scenes) == 0:
+                if len(scenes) == 0 and (part, validation) != ("val", "none"):
                     raise ValueError(
                         f"the {part} part of {self.options['dataset']} "
                         f"({self.options['split']}) holds no window with "

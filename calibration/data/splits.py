@@ -18,6 +18,12 @@ rest:
 
 A ``windows`` / ``pedestrians`` reading is refused when it leaves fewer than
 ``MIN_TRAIN_WINDOWS`` training or ``MIN_VAL_WINDOWS`` validation windows.
+
+``validation`` (the config's ``train.validation``) says what the validation part is for:
+``best`` (default) keeps it apart, to choose the epoch; ``none`` gives its windows to training
+(:func:`without_validation`), so the cut, the test part and the windows stay those of
+``best``, and only their role changes (``val_share=0`` would instead rebuild the windows
+that cross the former train / validation cut, and make another split).
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ from calibration.data.windows import SEQ_LEN, SceneSet, build_windows
 
 UNITS = ("frames", "windows", "pedestrians")
 PARTS = ("train", "val", "test")
+VALIDATIONS = ("best", "none")
 MIN_TRAIN_WINDOWS = 10
 #: ⌈1 / p_col⌉ at the planner's p_col = 0.2 (``planning.config.PlannerConfig``): split
 #: conformal's fewest calibration windows (``forecasting.posthoc.conformal_rank``)
@@ -135,16 +142,37 @@ def in_distribution_parts(
     return {part: SceneSet.concat(sets) for part, sets in parts.items()}
 
 
-def reading_problem(parts: dict[str, SceneSet], dataset: str, unit: str) -> str | None:
-    """Why the ``unit`` reading's ``parts`` of ``dataset`` cannot be trained (None: they can)."""
+def reading_problem(
+    parts: dict[str, SceneSet], dataset: str, unit: str, validation: str = "best"
+) -> str | None:
+    """Why the ``unit`` reading's ``parts`` of ``dataset`` cannot be trained (None: they can).
+    Under ``validation=none`` the validation windows train: only the training floor applies,
+    to both parts together."""
     train, val = len(parts["train"]), len(parts["val"])
-    if unit == "frames" or (train >= MIN_TRAIN_WINDOWS and val >= MIN_VAL_WINDOWS):
+    if validation == "none":
+        train, floors = train + val, f"{train + val} training windows (train.validation=none)"
+    else:
+        floors = f"{train} training and {val} validation windows"
+    if unit == "frames" or (
+        train >= MIN_TRAIN_WINDOWS and (validation == "none" or val >= MIN_VAL_WINDOWS)
+    ):
         return None
     return (
-        f"split.unit={unit} leaves {dataset} {train} training and {val} validation windows; "
-        f"a reading needs at least {MIN_TRAIN_WINDOWS} and {MIN_VAL_WINDOWS} (⌈1/p_col⌉): "
+        f"split.unit={unit} leaves {dataset} {floors}; a reading needs at least "
+        f"{MIN_TRAIN_WINDOWS} and {MIN_VAL_WINDOWS} (⌈1/p_col⌉): "
         "use split.unit=frames or another dataset."
     )
+
+
+def without_validation(parts: dict[str, SceneSet]) -> dict[str, SceneSet]:
+    """``train.validation=none``: the validation windows appended to the training ones, the
+    validation part left empty, test as it was."""
+    val = parts["val"]
+    return {
+        "train": SceneSet.concat([parts["train"], val]),
+        "val": val.select(np.zeros(len(val), dtype=bool)),
+        "test": parts["test"],
+    }
 
 
 def split_args(split) -> dict:
@@ -167,8 +195,10 @@ def build_split(
     min_peds: int = 2,
     use_extras: bool = False,
     unit: str = "frames",
+    validation: str = "best",
 ) -> dict[str, SceneSet]:
-    """Train / val / test scene windows of ``dataset`` under ``split``.
+    """Train / val / test scene windows of ``dataset`` under ``split``; ``validation=none``
+    moves the validation windows to training (:func:`without_validation`).
 
     - ``in_distribution``: every scene file of the dataset is cut in time, by ``unit`` (see
       the module docstring); ``use_extras`` is ignored (the extras belong to no dataset).
@@ -183,17 +213,26 @@ def build_split(
             f"data folder {data_dir} does not exist; run `make data`, or set CALIBRATION_DATA "
             "(or paths.data_dir=...) to a folder holding all_data/, train/ and val/."
         )
-    held_out = scenes_of(dataset)
     if unit not in UNITS:
         raise ValueError(f"unknown split.unit {unit!r}; choose one of {list(UNITS)}.")
     if unit != "frames" and split != "in_distribution":
         raise ValueError(f"split.unit={unit} applies to split=in_distribution only; drop it.")
+    if validation not in VALIDATIONS:
+        raise ValueError(
+            f"unknown train.validation {validation!r}; choose one of {list(VALIDATIONS)}."
+        )
+    parts = _parts(data_dir, dataset, split, cut, val_share, min_peds, use_extras, unit)
+    refuse = reading_problem(parts, dataset, unit, validation)
+    if refuse:
+        raise ValueError(refuse)
+    return without_validation(parts) if validation == "none" else parts
+
+
+def _parts(data_dir, dataset, split, cut, val_share, min_peds, use_extras, unit):
+    """:func:`build_split`'s parts as cut, before any refusal or ``validation``."""
+    held_out = scenes_of(dataset)
     if split == "in_distribution":
-        parts = in_distribution_parts(data_dir, dataset, unit, cut, val_share, min_peds)
-        refuse = reading_problem(parts, dataset, unit)
-        if refuse:
-            raise ValueError(refuse)
-        return parts
+        return in_distribution_parts(data_dir, dataset, unit, cut, val_share, min_peds)
     if split == "leave_one_out":
         universe = FIVE_SPLITS if dataset in ("zara1", "zara2") else PAPER_DATASETS
         others = [s for d in universe for s in scenes_of(d) if s not in held_out]

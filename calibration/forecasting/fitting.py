@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
@@ -54,6 +55,20 @@ def training_loop(cfg: DictConfig) -> str:
     return OmegaConf.select(cfg, "train.loop", default="ours")
 
 
+def validation_mode(cfg: DictConfig) -> str:
+    """The config's ``train.validation`` (``best`` where a config predates it): ``best`` holds
+    out the split's validation part and keeps the best epoch by ``monitor`` as ``best.ckpt``;
+    ``none`` gives those windows to training (a data option: :func:`data_options`), runs no
+    validation loop and writes the last epoch as ``best.ckpt``.
+
+    A training option rather than ``split.val_share=0``: that would be another cut (under
+    ``split.unit=frames`` it rebuilds the windows across the former train / validation cut),
+    whereas ``none`` trains on exactly the default split's train ∪ val windows and scores the
+    same test windows; it enters :func:`data_options` (so the checkpoint's ``meta.data`` and
+    :func:`cell_key`) only when not ``best``, so today's cells keep their keys."""
+    return OmegaConf.select(cfg, "train.validation", default="best")
+
+
 def module_options(cfg: DictConfig) -> dict:
     """Plain-container arguments of ``Forecaster`` from a composed train config. A loop other
     than ``ours`` is among them (so in :func:`cell_key`), with the network options it implies
@@ -95,14 +110,17 @@ def cell_key(cfg: DictConfig) -> str:
 
 
 def data_options(cfg: DictConfig) -> dict:
-    """``build_split`` arguments (:func:`calibration.data.splits.split_args`)."""
+    """``build_split`` arguments (:func:`calibration.data.splits.split_args`), with
+    ``validation`` when not ``best`` (:func:`validation_mode`)."""
     from calibration.data.splits import split_args
 
+    held_out = validation_mode(cfg)
     return dict(
         dataset=cfg.data.name,
         **split_args(cfg.split),
         use_extras=cfg.split.use_extras,
         min_peds=cfg.windows.min_peds,
+        **({"validation": held_out} if held_out != "best" else {}),
     )
 
 
@@ -282,8 +300,10 @@ def train(
         uniform=module.loop == "original",
     )
     datamodule.setup()  # fail on bad data before a run is opened
+    validated = validation_mode(cfg) == "best"  # none: no validation loop, the last epoch is best
     divergence = DivergenceCheck(
-        constant_velocity_ade(datamodule.parts["val"]),
+        # without validation only a non-finite training loss fails the run (no val ADE)
+        constant_velocity_ade(datamodule.parts["val"]) if validated else math.nan,
         cfg.divergence.max_ade_ratio,
         cfg.monitor,
         fail=module.loop == "ours",  # the originals train on: the run is flagged instead
@@ -318,11 +338,13 @@ def train(
         logger.experiment.set_tag(logger.run_id, "ckpt_dir", str(ckpt_dir))
         if was is None:
             logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
+        # train.validation=none: "best" is the latest epoch (ModelCheckpoint offers "epoch")
+        monitor, mode = (cfg.monitor, "min") if validated else ("epoch", "max")
         checkpoint = ModelCheckpoint(
             dirpath=ckpt_dir,
             filename="best",
-            monitor=cfg.monitor,
-            mode="min",
+            monitor=monitor,
+            mode=mode,
             save_top_k=1,
             enable_version_counter=False,
         )
@@ -334,7 +356,7 @@ def train(
         trainer = L.Trainer(
             max_epochs=cell_epochs(cfg, optim["epochs"])[0],
             limit_train_batches=cfg.profile.limit_train_batches,
-            limit_val_batches=cfg.profile.limit_val_batches,
+            limit_val_batches=cfg.profile.limit_val_batches if validated else 0,
             gradient_clip_val=optim.get("gradient_clip"),
             accumulate_grad_batches=optim.get("accumulate", 1),
             accelerator=cfg.trainer.accelerator,

@@ -378,6 +378,20 @@ def check_options(cfg: DictConfig) -> tuple[str, str]:
     return cfg.recalibration, fit_split(cfg)
 
 
+def fit_errors(cfg: DictConfig, data: dict) -> list[str]:
+    """A recalibration to fit on the validation windows of a checkpoint whose ``build_split``
+    options ``data`` say it trained on them (``train.validation=none``): refused, one line."""
+    if not cfg.get("recalibration") or data.get("validation", "best") == "best":
+        return []
+    method, split = check_options(cfg)
+    if split != "val":
+        return []
+    return [
+        f"recalibration={method} fits on the validation windows, which this checkpoint trained "
+        "on (train.validation=none); pass fit_split=train or a train.validation=best checkpoint."
+    ]
+
+
 def prepare(cfg: DictConfig, predict, splits: dict, out_dir: Path, ckpt: str | None):
     """``(recalibrator, its file)`` of ``cfg.recalibration`` for checkpoint ``ckpt`` (None:
     ``cfg.weights``, saved in ``out_dir``): loaded, or fitted on ``splits[fit split]`` and
@@ -418,6 +432,7 @@ def planning_spec(cfg: DictConfig, spec):
     from dataclasses import replace
 
     from calibration import PRED_LEN
+    from calibration.core.config import refuse
     from calibration.data.splits import build_split
     from calibration.forecasting.forecaster import load_forecaster
 
@@ -425,6 +440,7 @@ def planning_spec(cfg: DictConfig, spec):
     if spec.kind != "checkpoint":
         raise ValueError("recalibration= plans a trained predictor: pass ckpt=<checkpoint>.")
     module = load_forecaster(spec.checkpoint)
+    refuse(fit_errors(cfg, module.hparams.meta["data"]))
     splits = build_split(str(cfg.paths.data_dir), **module.hparams.meta["data"])
     recalibrator, _ = prepare(cfg, module, splits, Path(spec.checkpoint).parent, spec.checkpoint)
     scales = recalibrator.step_scales(PRED_LEN, torch.float64).tolist()

@@ -83,7 +83,8 @@ def _from_checkpoint(cfg: DictConfig) -> Source:
     if "data" in cfg:
         data["dataset"] = cfg.data.name
     if "split" in cfg:
-        data = {k: data[k] for k in ("dataset", "min_peds")} | split_options(cfg)
+        kept = ("dataset", "min_peds", "validation")  # what the checkpoint trained on stays
+        data = {k: data[k] for k in kept if k in data} | split_options(cfg)
     if cfg.windows.min_peds is not None:
         data["min_peds"] = cfg.windows.min_peds
     differs = {OPTION[k]: v for k, v in data.items() if own.get(k) != v}  # split= implies its cut
@@ -200,6 +201,7 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     """Score; write ``metrics.json`` / ``predictions.npz``; log them (see module)."""
     from calibration.core.tracking import log_to_run
     from calibration.data.splits import build_split
+    from calibration.forecasting.posthoc import fit_errors
     from calibration.forecasting.scoring import save_predictions, score
 
     refuse(evaluation_errors(cfg))
@@ -211,6 +213,7 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
             "(or weights=<file.pth> model=<arch> data=<dataset>)."
         )
     source = _from_checkpoint(cfg) if cfg.ckpt else _from_weights(cfg)
+    refuse(fit_errors(cfg, source.data))  # before any run or split
     splits = build_split(str(cfg.paths.data_dir), **source.data)
     scenes = splits["test"]
     if len(scenes) == 0:
