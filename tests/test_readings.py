@@ -58,7 +58,17 @@ def _store(client, exp) -> dict[str, str]:
     pos = _run(client, exp, "nll", _metrics(0.34, 0.09, -0.15), key=position, start=3)
     windows = DefaultCells(PROFILE, ("split.unit=windows",)).key(cell | {"loss": "nll"})
     win = _run(client, exp, "nll", _metrics(0.30, 0.12, -0.1), key=windows, start=4)
-    return {"nll": nll, "cdf": cdf, "last": last, "scene": scene, "pos": pos, "win": win}
+    unvalidated = DefaultCells(PROFILE, ("train.validation=none",)).key(cell | {"loss": "cdf"})
+    noval = _run(client, exp, "cdf", _metrics(0.30, 0.09, 0.03), key=unvalidated, start=5)
+    return {
+        "nll": nll,
+        "cdf": cdf,
+        "last": last,
+        "scene": scene,
+        "pos": pos,
+        "win": win,
+        "noval": noval,
+    }
 
 
 def test_readings_pair_each_cell_with_its_variants(tracking_uri):
@@ -83,8 +93,12 @@ def test_readings_pair_each_cell_with_its_variants(tracking_uri):
         ("pooling", "scene"),
         ("split", "frames"),
         ("split", "windows"),
+        ("validation", "best"),
+        ("validation", "none"),
     }  # no dropout side run, no original loop for VLSTM, and the quick profile has no budgets
     assert pairs["split", "windows"].run_id == ids["win"]
+    assert pairs["validation", "none"].run_id == ids["noval"]
+    assert pairs["validation", "best"].run_id == ids["cdf"]  # the CDF cell only: NLL has none
     assert pairs["epoch", "last"].run_id == ids["last"] and pairs["epoch", "last"].ade == 0.20
     assert pairs["space", "position"].run_id == ids["pos"]
     assert pairs["pooling", "scene"].mean_abs_desv == 0.083
@@ -97,6 +111,8 @@ def test_readings_pair_each_cell_with_its_variants(tracking_uri):
     assert summary.loc[("space", "position"), near].tolist() == [1, 1]
     assert summary.loc[("space", "position"), "desv2_sign_as_paper"] == 1
     assert summary.loc[("space", "displacement"), near].tolist() == [0, 0]
+    # CDF HOTEL without validation: |ΔESV| 0.09 within 0.03 of 0.072, ADE 0.30 not within 15 %
+    assert summary.loc[("validation", "none"), near].tolist() == [0, 1]
     gap = summary.loc[("space", "displacement"), "desv_gap_to_paper"]
     assert abs(gap - (0.247 - 0.106)) < 1e-9
 

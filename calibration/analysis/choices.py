@@ -7,8 +7,9 @@ A *reading* is a choice the paper leaves open. Its variant of a cell is either
 - another training of the cell: the cell's default configuration with ``overrides`` (e.g. the
   CDF loss pooled per scene, the NLL baselines fitted as cumulated position Gaussians instead
   of the originals' per-step displacement ones, the original code bases' training loop, a
-  smaller weight of SLSTM + MHD's Mahalanobis term, the 70 % cut counted in windows), or the
-  profile without its epoch budgets (the budget checks of ``reproduce.budget_checks``).
+  smaller weight of SLSTM + MHD's Mahalanobis term, the 70 % cut counted in windows, no
+  validation part: its windows train and the last epoch is scored), or the profile without its
+  epoch budgets (the budget checks of ``reproduce.budget_checks``).
 
 Every variant is scored like the cell itself, in position space and on the same test windows,
 except the split's: a cut that counts windows has test windows of its own.
@@ -117,6 +118,14 @@ READINGS = (
         "windows",
         splits=(IN_DIST,),
         overrides=("split.unit=windows",),
+    ),
+    Reading(
+        "validation",
+        "whether a validation part chooses the epoch",
+        "best",
+        "none",
+        splits=(IN_DIST,),
+        overrides=("train.validation=none",),
     ),
     Reading(
         "budget",
