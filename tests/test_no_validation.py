@@ -63,6 +63,10 @@ def test_none_is_its_own_cell_and_best_keeps_todays_key():
     none = compose_config("study", [*CELL, "train.validation=none"])
     assert module_options(none)["meta"]["data"]["validation"] == "none"
     assert cell_key(none) != cell_key(base)
+    from calibration.experiments.record import _expected_key, overrides_of
+
+    assert "train.validation=none" in overrides_of(none)
+    assert _expected_key(tuple(overrides_of(none))) == cell_key(none)
 
 
 def test_an_unknown_value_is_one_line_listing_the_choices(data_dir):
