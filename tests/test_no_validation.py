@@ -125,6 +125,12 @@ def test_none_runs_no_validation_and_keeps_the_last_epoch(tmp_path, tracking_uri
         "(train.validation=none); pass fit_split=train or a train.validation=best checkpoint."
     )
     assert len(mlflow.MlflowClient(tracking_uri).search_runs([run.info.experiment_id])) == runs
+    from calibration.forecasting.posthoc import planning_spec
+    from calibration.planning.predictors import PredictorSpec
+
+    spec = PredictorSpec(kind="checkpoint", checkpoint=trained["ckpt_best"])
+    with pytest.raises(ValueError, match=r"^recalibration=scale fits .*validation=none\)"):
+        planning_spec(recal, spec)  # plan recalibration=scale: refused alike
     with open_dict(recal):
         recal.fit_split = "train"
     assert "test/ade" in evaluate(recal)

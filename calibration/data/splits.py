@@ -228,7 +228,16 @@ def build_split(
     return without_validation(parts) if validation == "none" else parts
 
 
-def _parts(data_dir, dataset, split, cut, val_share, min_peds, use_extras, unit):
+def _parts(
+    data_dir: Path,
+    dataset: str,
+    split: str,
+    cut: float,
+    val_share: float,
+    min_peds: int,
+    use_extras: bool,
+    unit: str,
+) -> dict[str, SceneSet]:
     """:func:`build_split`'s parts as cut, before any refusal or ``validation``."""
     held_out = scenes_of(dataset)
     if split == "in_distribution":
