@@ -3,8 +3,8 @@
 # HOTEL at the paper's full epochs over six seeds, every scenario planned under both protocols;
 # then the CDF loss's pooling per scene and the level-grid CDF loss on the same cells (issue
 # 18's order when compute runs short), then the shift rows, the space reading, the ensemble,
-# the online rows with memory, and the readings of the training loop, the MHD weight and the
-# split. Each finished cell leaves its results record in results/fidelity/
+# the online rows with memory, and the readings of the training loop, the MHD weight,
+# validation and the split. Each finished cell leaves its results record in results/fidelity/
 # (calibration/experiments/record.py).
 profile:
   name: fidelity
@@ -71,6 +71,10 @@ reproduce:
     - # the MHD weight as a reading: SLSTM + MHD's Mahalanobis term at 1 (default 10, whose
       # regions cover everything at the first step on ETH); not planned
       - [experiment=fidelity, study.plan=false, model=slstm, loss=mhd, "data=eth,hotel", loss.weight=1.0]
+    - # validation as a reading: none (the validation windows train, the last epoch is kept;
+      # docs/paper_choices.md) against best-by-validation; no recalibration (it fits on the
+      # validation windows), not planned
+      - [experiment=fidelity, study.plan=false, "study.recalibrations=[]", "model=dstigcn,social_stgcnn,slstm,vlstm", "loss=cdf,nll", "data=eth,hotel", train.validation=none]
     - # the split as a reading: the 70 % cut counted in windows (docs/metrics.md, the splits);
       # its test part is not the planner's frames: not planned
       - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn,slstm,vlstm", "loss=cdf,nll", "data=eth,hotel", split.unit=windows]
