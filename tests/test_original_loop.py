@@ -211,10 +211,7 @@ def test_unknown_or_unread_loops_are_one_line_errors(tmp_path):
     with pytest.raises(ValueError) as err:
         train(cfg)
     assert str(err.value) == "train.loop=fast must be one of ours | original."
-    assert loop_errors("original", "vlstm", "nll") == [
-        "train.loop=original reads the loops of social_stgcnn and dstigcn only, not "
-        "model=vlstm; use train.loop=ours."
-    ]
+    assert loop_errors("original", "vlstm", "nll") == []  # the LSTMs: test_original_lstm_loop
     assert len(loop_errors("original", "dstigcn", "cdf")) == 1
     with pytest.raises(ValueError, match=r"unknown train.loop 'x'; choose one of \['ours'"):
         Forecaster(**module_options(compose_config("train", ["model=social_stgcnn"])), loop="x")

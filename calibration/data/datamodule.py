@@ -168,14 +168,23 @@ class SizeBucketSampler(Sampler[list[int]]):
 
 class UniformSampler(SizeBucketSampler):
     """Batches of scenes as the original loops draw them (``train.loop=original``): a uniform
-    permutation seeded by (seed, epoch), cut into consecutive batches, the last one short;
-    without shuffling, the scenes in their order (the split's file and time order)."""
+    permutation seeded by (seed, epoch), cut into consecutive batches, the last one short (or,
+    with ``drop_last``, never drawn); without shuffling, the scenes in their order (the split's
+    file and time order)."""
+
+    def __init__(self, *args, drop_last: bool = False, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.drop_last = drop_last
+
+    def __len__(self) -> int:
+        return len(self.sizes) // self.batch_size if self.drop_last else super().__len__()
 
     def __iter__(self):
         n = len(self.sizes)
         order = np.random.default_rng((self.seed, self.epoch)).permutation(n)
         order = order if self.shuffle else np.arange(n)
-        yield from (order[i : i + self.batch_size].tolist() for i in range(0, n, self.batch_size))
+        size = self.batch_size
+        yield from (order[i * size : (i + 1) * size].tolist() for i in range(len(self)))
 
 
 def scene_loader(
@@ -186,11 +195,16 @@ def scene_loader(
     num_workers: int = 0,
     pool: int | None = 20,
     uniform: bool = False,
+    drop_last: bool = False,
 ) -> DataLoader:
     """Batches of whole scenes, bucketed by size (see :class:`SizeBucketSampler`) or, with
-    ``uniform``, in a uniform order (:class:`UniformSampler`), reshuffled every epoch."""
-    kind = UniformSampler if uniform else SizeBucketSampler
-    sampler = kind(np.diff(scenes.ptr), batch_size, shuffle, seed, pool)
+    ``uniform``, in a uniform order (:class:`UniformSampler`, without the short batch under
+    ``drop_last``), reshuffled every epoch."""
+    sizes = np.diff(scenes.ptr)
+    if uniform:
+        sampler = UniformSampler(sizes, batch_size, shuffle, seed, pool, drop_last=drop_last)
+    else:
+        sampler = SizeBucketSampler(sizes, batch_size, shuffle, seed, pool)
     return DataLoader(  # batch_size=None: the sampler's items are whole batches
         SceneBatches(scenes),
         sampler=sampler,
@@ -219,6 +233,7 @@ class TrajectoryDataModule(L.LightningDataModule):
         seed: int = 0,
         bucket_pool: int | None = 20,
         uniform: bool = False,
+        drop_last: bool = False,
     ) -> None:
         super().__init__()
         self.options = dict(
@@ -237,6 +252,7 @@ class TrajectoryDataModule(L.LightningDataModule):
         self.seed = seed
         self.bucket_pool = bucket_pool
         self.uniform = uniform  # training batches in a uniform order (train.loop=original)
+        self.drop_last = drop_last  # uniform: the short training batch never drawn
         self.parts: dict[str, SceneSet] = {}
 
     def setup(self, stage: str | None = None) -> None:
@@ -254,6 +270,13 @@ class TrajectoryDataModule(L.LightningDataModule):
     def _loader(self, part: str, shuffle: bool) -> DataLoader:
         self.setup()
         size = self.batch_size if shuffle else self.eval_batch_size
+        drop_last = self.drop_last and shuffle
+        if drop_last and len(self.parts[part]) < size:
+            raise ValueError(
+                f"the {part} part holds {len(self.parts[part])} windows, not one full batch of "
+                f"{size}, and the original loop (train.loop=original) drops the short batch; "
+                "lower model.train.<regime>.batch_size."
+            )
         return scene_loader(
             self.parts[part],
             size,
@@ -262,6 +285,7 @@ class TrajectoryDataModule(L.LightningDataModule):
             self.num_workers,
             self.bucket_pool,
             uniform=self.uniform,
+            drop_last=drop_last,
         )
 
     def train_dataloader(self) -> DataLoader:

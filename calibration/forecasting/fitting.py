@@ -57,9 +57,9 @@ def training_loop(cfg: DictConfig) -> str:
 def module_options(cfg: DictConfig) -> dict:
     """Plain-container arguments of ``Forecaster`` from a composed train config. A loop other
     than ``ours`` is among them (so in :func:`cell_key`), with the network options it implies
-    (:data:`~calibration.forecasting.loops.ORIGINAL_NET`); ``ours`` leaves both as they were,
+    (:data:`~calibration.forecasting.loops.ORIGINAL`); ``ours`` leaves both as they were,
     so today's cell keys stand."""
-    from calibration.forecasting.loops import ORIGINAL_NET
+    from calibration.forecasting.loops import original_loop
 
     loss = {  # regime and space are the config's, not the loss's (space: cfg.space)
         k: v
@@ -69,7 +69,7 @@ def module_options(cfg: DictConfig) -> dict:
     net = OmegaConf.to_container(cfg.model.net, resolve=True)
     loop = training_loop(cfg)
     if loop != "ours":
-        net |= ORIGINAL_NET.get(cfg.model.name, {})
+        net |= original_loop(cfg.model.name).net
     options = dict(
         model={"name": cfg.model.name, **net},
         loss=loss,
@@ -143,6 +143,20 @@ def epoch_timer():
             )
 
     return EpochTimer()
+
+
+def epoch_end_checkpoint(dirpath: Path, filename: str):
+    """A checkpoint of every epoch's end as ``<filename>.ckpt`` (the best of a loop that keeps
+    the last epoch), whose state key names its file: Lightning refuses two checkpoint
+    callbacks with one key, and ``last.ckpt``'s is the plain one."""
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    class EpochEnd(ModelCheckpoint):
+        @property
+        def state_key(self) -> str:
+            return self._generate_state_key(filename=self.filename)
+
+    return EpochEnd(dirpath=dirpath, filename=filename, save_top_k=1, enable_version_counter=False)
 
 
 def resume_point(cfg: DictConfig, options: dict) -> dict:
@@ -280,12 +294,15 @@ def train(
         num_workers=cfg.trainer.num_workers,
         seed=cfg.seed,
         uniform=module.loop == "original",
+        drop_last=bool(module.original and module.original.drop_last),
     )
     datamodule.setup()  # fail on bad data before a run is opened
+    # the checkpoint kept: the best by cfg.monitor, or the last epoch (a loop without validation)
+    monitor = None if module.original and module.original.keeps == "last" else cfg.monitor
     divergence = DivergenceCheck(
         constant_velocity_ade(datamodule.parts["val"]),
         cfg.divergence.max_ade_ratio,
-        cfg.monitor,
+        monitor,
         fail=module.loop == "ours",  # the originals train on: the run is flagged instead
     )
 
@@ -318,13 +335,17 @@ def train(
         logger.experiment.set_tag(logger.run_id, "ckpt_dir", str(ckpt_dir))
         if was is None:
             logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
-        checkpoint = ModelCheckpoint(
-            dirpath=ckpt_dir,
-            filename="best",
-            monitor=cfg.monitor,
-            mode="min",
-            save_top_k=1,
-            enable_version_counter=False,
+        checkpoint = (
+            ModelCheckpoint(
+                dirpath=ckpt_dir,
+                filename="best",
+                monitor=monitor,
+                mode="min",
+                save_top_k=1,
+                enable_version_counter=False,
+            )
+            if monitor
+            else epoch_end_checkpoint(ckpt_dir, "best")
         )
         # every epoch's end (Lightning's save_last only copies a top-k save, so it would stay
         # at the best epoch): what a resume continues from and the last-epoch reading scores

@@ -20,7 +20,12 @@ from torchmetrics import MeanMetric
 from calibration import PRED_LEN
 from calibration.core.gaussian import Gaussian2D
 from calibration.data.datamodule import SceneBatch
-from calibration.forecasting.loops import check_loop, epoch_positions, kept, original_loss
+from calibration.forecasting.loops import (
+    check_loop,
+    epoch_positions,
+    original_loop,
+    original_loss,
+)
 from calibration.losses import NLLLoss, build_loss
 from calibration.losses.nll import scene_nll
 from calibration.metrics import ADE, FDE, DeltaESV
@@ -76,6 +81,7 @@ class Forecaster(L.LightningModule):
         check_space(space)
         self.loop = check_loop(loop)
         self.bounded = loop == "ours"  # σ and ρ clamped (ours) or not (the originals)
+        self.original = original_loop(model["name"]) if loop == "original" else None
         options = dict(model)
         self.net = build_model(options.pop("name"), **options)
         options = dict(loss)
@@ -102,14 +108,18 @@ class Forecaster(L.LightningModule):
         disp = Gaussian2D.from_raw(raw[:, :, -PRED_LEN:], bounded=self.bounded)
         return disp, disp.cumulate(batch.obs[:, :, -1], dim=2), raw[:, :, :-PRED_LEN]
 
-    def observed_loss(self, batch: SceneBatch, raw: Tensor) -> Tensor:
-        """Loss on the one-step predictions ``raw [B, N, S, 5]`` of observed displacements 2..S+1.
-        One-step predictions start from true positions, so position and displacement space
-        coincide up to a shift, which none of the losses sees; they are scored as displacements.
-        """
-        gauss = Gaussian2D.from_raw(raw)
+    def observed_terms(self, batch: SceneBatch, raw: Tensor) -> tuple[Gaussian2D, Tensor, Tensor]:
+        """Gaussians, targets ``[B, N, S, 2]`` and mask ``[B, N, S]`` of the one-step predictions
+        ``raw [B, N, S, 5]`` of observed displacements 2..S+1. One-step predictions start from
+        true positions, so position and displacement space coincide up to a shift, which none
+        of the losses sees; they are scored as displacements."""
         target = batch.obs.diff(dim=2)[:, :, 1:]
         mask = batch.mask[..., None].expand(*batch.mask.shape, raw.shape[2])
+        return Gaussian2D.from_raw(raw, bounded=self.bounded), target, mask
+
+    def observed_loss(self, batch: SceneBatch, raw: Tensor) -> Tensor:
+        """Loss on the one-step predictions ``raw [B, N, S, 5]`` (:meth:`observed_terms`)."""
+        gauss, target, mask = self.observed_terms(batch, raw)
         return self.criterion(gauss.mean, gauss.cov, target, mask)
 
     def in_space(
@@ -124,7 +134,7 @@ class Forecaster(L.LightningModule):
         gauss, target = self.in_space(batch, disp, pos)
         step_mask = batch.step_mask
         if self.loop == "original":
-            return self._original_step(batch, stage, batch_idx, gauss, target, pos)
+            return self._original_step(batch, stage, batch_idx, gauss, target, pos, observed)
         if stage != "train" and not usable(gauss, step_mask):
             raise Diverged(
                 f"diverged: non-finite predictions in validation at epoch "
@@ -150,6 +160,22 @@ class Forecaster(L.LightningModule):
         self.val_ade.update(pos.mean, batch.fut, batch.mask)
         self.val_fde.update(pos.mean, batch.fut, batch.mask)
 
+    def scene_losses(
+        self, batch: SceneBatch, gauss: Gaussian2D, target: Tensor, observed: Tensor
+    ) -> Tensor:
+        """Each scene's mean NLL (:func:`~calibration.losses.nll.scene_nll`) over its horizon
+        entries (``gauss``, ``target [B, N, 12, 2]``) and its observed transitions'
+        (``observed [B, N, S, 5]``, the LSTMs' one-step predictions, S = 0 for the others),
+        every entry alike → ``[B]``."""
+        terms = (gauss.mean, gauss.cov, target, batch.step_mask)
+        if observed.shape[2]:
+            seen, seen_target, seen_mask = self.observed_terms(batch, observed)
+            terms = tuple(
+                torch.cat(pair, dim=2)
+                for pair in zip((seen.mean, seen.cov, seen_target, seen_mask), terms, strict=True)
+            )
+        return scene_nll(*terms)
+
     def _original_step(
         self,
         batch: SceneBatch,
@@ -158,11 +184,13 @@ class Forecaster(L.LightningModule):
         gauss: Gaussian2D,
         target: Tensor,
         pos: Gaussian2D,
+        observed: Tensor,
     ) -> Tensor:
-        """``train.loop=original``: the kept scenes' mean NLLs, as :func:`original_loss` sums
-        them for a step and ``val/loss`` averages them (:mod:`calibration.forecasting.loops`);
-        unusable predictions flag the run instead of failing it."""
-        per_scene = scene_nll(gauss.mean, gauss.cov, target, batch.step_mask)
+        """``train.loop=original``: the kept scenes' mean NLLs (:meth:`scene_losses`), as
+        :func:`original_loss` sums them for a step and ``val/loss`` averages them
+        (:mod:`calibration.forecasting.loops`); unusable predictions flag the run instead of
+        failing it."""
+        per_scene = self.scene_losses(batch, gauss, target, observed)
         optim = self.hparams.optim
         per_forward = optim["batch_size"]
         group = per_forward * optim.get("accumulate", 1)
@@ -171,7 +199,7 @@ class Forecaster(L.LightningModule):
             position, last = epoch_positions(batch_idx, per_forward, len(per_scene), last_batch)
         else:
             position, last = batch.scene_index, len(self.trainer.val_dataloaders.dataset) - 1
-        keep = kept(position.to(per_scene.device), group, last)
+        keep = self.original.added(position.to(per_scene.device), group, last)
         if stage == "train":
             loss = original_loss(per_scene, keep, per_forward)
             self.log_loss(stage, loss * per_forward / keep.sum().clamp_min(1), int(keep.sum()))
@@ -405,7 +433,8 @@ class DivergenceCheck(L.Callback):
     checkpoint the cell scores) above ``max_ratio`` × ``reference_ade`` (the constant-velocity
     predictor's on the same split). Raises :class:`Diverged` with the reason; with
     ``fail=False`` (``train.loop=original``) it keeps the first reason as :attr:`flag` and
-    training goes on, as the originals' loops do.
+    training goes on, as the originals' loops do. ``monitor=None``: the last epoch is the
+    checkpoint kept (the LSTMs' original loop), so it is the one judged.
 
     The best epoch, not the last, is judged: a run whose last epochs wander off while its best
     checkpoint is sound is what checkpoint selection is for, and dropping it would keep only
@@ -413,19 +442,20 @@ class DivergenceCheck(L.Callback):
     """
 
     HINT = "lower the learning rate (model.train.<regime>.lr) or clip gradients"
+    NONE = {"score": math.inf, "ade": None, "epoch": None}  # no epoch judged yet
 
     def __init__(
         self,
         reference_ade: float,
         max_ratio: float,
-        monitor: str = "val/loss",
+        monitor: str | None = "val/loss",
         fail: bool = True,
     ) -> None:
         self.reference_ade = reference_ade
         self.max_ratio = max_ratio
         self.monitor = monitor
         self.fail = fail
-        self.best = {"score": math.inf, "ade": None, "epoch": None}  # kept in the checkpoint
+        self.best = dict(self.NONE)  # kept in the checkpoint
         self.flag: str | None = None  # fail=False: the first reason, the run trains on
 
     def diverged(self, reason: str) -> None:
@@ -450,23 +480,29 @@ class DivergenceCheck(L.Callback):
                 f"diverged: non-finite {', '.join(bad)} at epoch {trainer.current_epoch}; "
                 f"{self.HINT}."
             )
+        epoch = trainer.current_epoch
+        if self.monitor is None:  # the last epoch is kept: judged if finite
+            self.best = dict(self.NONE) if bad else {"ade": metrics.get("val/ade"), "epoch": epoch}
+            return
         score = metrics.get(self.monitor)
         if score is not None and score < self.best["score"]:  # as ModelCheckpoint(mode="min")
-            epoch = trainer.current_epoch
             self.best = {"score": score, "ade": metrics.get("val/ade"), "epoch": epoch}
 
     def on_train_end(self, trainer, pl_module) -> None:
         """The ADE test judges the trained model (early epochs may lag any yardstick). A
-        flagged run without one finite epoch by ``monitor`` has nothing to score: it fails."""
+        flagged run without one finite epoch by ``monitor`` (without ``monitor``: whose last
+        epoch is not finite) has nothing to score: it fails."""
         if self.flag and self.best["epoch"] is None:
-            raise Diverged(f"{self.flag} (and no epoch had a finite {self.monitor})")
+            kept = f"no epoch had a finite {self.monitor}" if self.monitor else "the last epoch"
+            raise Diverged(f"{self.flag} (and {kept}{'' if self.monitor else ' is not finite'})")
         ade, epoch = self.best["ade"], self.best["epoch"]
         if ade is None:  # no validation by the monitor: the last one
             ade, epoch = self._val_metrics(trainer).get("val/ade"), trainer.current_epoch - 1
         if ade is not None and ade > self.max_ratio * self.reference_ade:
             self.diverged(
                 f"diverged: val ADE {ade:.3g} m > {self.max_ratio:g} × the constant-velocity "
-                f"predictor's {self.reference_ade:.3g} m at the best epoch by {self.monitor} "
+                f"predictor's {self.reference_ade:.3g} m at the "
+                f"{f'best epoch by {self.monitor}' if self.monitor else 'last epoch'} "
                 f"({epoch + 1} of {trainer.current_epoch}); {self.HINT}."
             )
 

@@ -1,35 +1,70 @@
 """The training loop as a reading (``train.loop``): ours, or the original code bases'.
 
 ``ours`` (the default) pools the (pedestrian, step) terms of a batch of scenes, batches scenes
-of similar sizes, pools validation alike, bounds σ and ρ (:meth:`Gaussian2D.from_raw`) and
-fails a diverged run. ``original`` reads the loops of Social-STGCNN (abduallahmohamed/
-Social-STGCNN at 333d3a5) and DSTIGCN (Chenwangxing/DSTIGCN_Master at 32a6dd9), each line with
-its source in docs/paper_choices.md (*The original training loops*):
+of similar sizes, pools validation alike, bounds σ and ρ (:meth:`Gaussian2D.from_raw`), keeps
+the best epoch by ``val/loss`` and fails a diverged run. ``original`` reads the loops of
+Social-STGCNN (abduallahmohamed/Social-STGCNN at 333d3a5), DSTIGCN (Chenwangxing/DSTIGCN_Master
+at 32a6dd9) and the two LSTMs (Golchoubian/PolarCollisionGrid-UncertaintyAware at a800966),
+each line with its source in docs/paper_choices.md (*The original training loops*):
 
 - each scene's mean NLL over its pedestrian-steps (:func:`~calibration.losses.nll.scene_nll`),
-  summed over a group of 128 scenes (``batch_size × accumulate``) and divided by 128; the
-  last scene of every group and the epoch's last scene are never added (:func:`kept`);
+  summed over the scenes of an optimiser step and divided by their number
+  (:func:`original_loss`): 128 scenes (``batch_size × accumulate``) for the GCNs, whose
+  accumulation never adds the last scene of every group nor the epoch's last (:func:`kept`);
+  10 for the LSTMs, which add every scene, their observed transitions included
+  (``score_observed``), and never draw the epoch's short batch (``drop_last``);
 - scenes shuffled uniformly each epoch, cut in consecutive batches (no size buckets);
-- validation: the mean over scenes of their mean loss, under the same skips, in file order
-  (so the last window is dropped);
+- validation (the GCNs'): the mean over scenes of their mean loss, under the same skips, in
+  file order (so the last window is dropped); the LSTMs' loop never validates: the last epoch
+  is kept (``val/loss`` is still logged, the training's form over every scene);
 - σ = exp and ρ = tanh unclamped, the NLL floored at density 1e-20;
 - divergence flags the run (tag ``diverged``) instead of failing it: training goes on and the
-  best finite checkpoint by ``val/loss`` is kept;
+  best finite checkpoint by ``val/loss`` (the LSTMs: the last, if finite) is kept;
 - DSTIGCN: its original's integer sampling offsets and dropout at validation and test
-  (:data:`ORIGINAL_NET`); Adam 0.01, weight decay 1e-4 and clipping at 10 are its
-  ``model.train.nll`` settings under either loop.
+  (:data:`ORIGINAL`); Adam 0.01, weight decay 1e-4 and clipping at 10 are its
+  ``model.train.nll`` settings under either loop, as RMSprop 1e-3 without clipping or decay
+  are the LSTMs'.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor
 
 LOOPS = ("ours", "original")
-#: The architectures ``original`` reads, with the network options their original loop implies.
-ORIGINAL_NET: dict[str, dict] = {
-    "social_stgcnn": {},
-    "dstigcn": {"integer_offsets": True, "always_dropout": True},
+
+
+@dataclass(frozen=True)
+class OriginalLoop:
+    """What one original loop does where ours differs (``train.loop=original``).
+
+    ``net``: the network options it implies; ``skips``: its step branch never adds the last
+    scene of each group nor the epoch's last (:func:`kept`); ``drop_last``: the epoch's short
+    training batch is never drawn; ``keeps``: the checkpoint kept, ``best`` by ``val/loss`` or
+    the ``last`` epoch (a loop without validation).
+    """
+
+    net: dict = field(default_factory=dict)
+    skips: bool = True
+    drop_last: bool = False
+    keeps: str = "best"
+
+    def added(self, position: Tensor, group: int, last: int) -> Tensor:
+        """Which scenes at ``position [B]`` the loss adds (:func:`kept`, or all) → bool ``[B]``."""
+        if self.skips:
+            return kept(position, group, last)
+        return torch.ones_like(position, dtype=torch.bool)
+
+
+_LSTM = OriginalLoop({"score_observed": True}, skips=False, drop_last=True, keeps="last")
+#: The architectures ``original`` reads, with their loops.
+ORIGINAL: dict[str, OriginalLoop] = {
+    "social_stgcnn": OriginalLoop(),
+    "dstigcn": OriginalLoop({"integer_offsets": True, "always_dropout": True}),
+    "vlstm": _LSTM,
+    "slstm": _LSTM,
 }
 
 
@@ -46,14 +81,21 @@ def loop_errors(loop: str, arch: str, loss: str) -> list[str]:
     if loop == "ours":
         return []
     errors = []
-    if arch not in ORIGINAL_NET:
+    if arch not in ORIGINAL:
         errors.append(
-            f"train.loop=original reads the loops of {' and '.join(ORIGINAL_NET)} only, not "
+            f"train.loop=original reads the loops of {' | '.join(ORIGINAL)} only, not "
             f"model={arch}; use train.loop=ours."
         )
     if loss != "nll":
         errors.append(f"train.loop=original trains the NLL (the originals' loss), not loss={loss}.")
     return errors
+
+
+def original_loop(arch: str) -> OriginalLoop:
+    """The original loop of ``arch``, or a one-line error."""
+    if arch not in ORIGINAL:
+        raise ValueError(loop_errors("original", arch, "nll")[0])
+    return ORIGINAL[arch]
 
 
 def kept(position: Tensor, group: int, last: int) -> Tensor:
@@ -75,6 +117,7 @@ def epoch_positions(
 def original_loss(per_scene: Tensor, keep: Tensor, per_forward: int) -> Tensor:
     """The loss of one forward of ``per_forward`` scenes: the kept scenes' mean NLLs
     ``per_scene [B]`` summed and divided by ``per_forward``. Lightning divides it by the
-    accumulation, so an optimiser step's loss is the sum over its 128 scenes / 128, the
-    original's (a group short of 128, the epoch's last, is still divided by 128)."""
+    accumulation, so an optimiser step's loss is the sum over its scenes / their number (the
+    GCNs' 128: a group short of 128, the epoch's last, is still divided by 128; the LSTMs'
+    10, each step a full batch)."""
     return torch.where(keep, per_scene, 0.0).sum() / per_forward
