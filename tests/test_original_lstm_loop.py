@@ -1,6 +1,6 @@
 """``train.loop=original`` for the LSTMs (Golchoubian's loop): a step's loss and gradient
 against a transcription of its per-sequence likelihood and accumulation, its loader's full
-batches, the last epoch kept, and a short fit of each LSTM."""
+batches, its epoch measure (the mean over scenes of their ADE), and a short fit of each."""
 
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ from calibration.core.config import compose_config
 from calibration.data.datamodule import UniformSampler, scene_loader
 from calibration.data.splits import build_split
 from calibration.forecasting.fitting import cell_key, module_options, train
-from calibration.forecasting.forecaster import Diverged, DivergenceCheck, Forecaster
-from calibration.forecasting.loops import ORIGINAL, loop_errors, original_loss
+from calibration.forecasting.forecaster import Forecaster
+from calibration.forecasting.loops import ORIGINAL, loop_errors, original_loss, scene_ade
 
 PER_STEP = 10  # the original's batch_size: sequences per optimiser step
 
@@ -95,27 +95,26 @@ def test_the_loader_never_draws_the_short_batch():
     assert list(sampler) == by_hand and len(sampler) == 2
 
 
-def test_the_last_epoch_is_the_one_judged():
-    """Without a monitor (the loop that never validates) the last epoch is judged, whatever
-    an earlier epoch scored; a flagged run whose last epoch is not finite fails."""
-
-    class Trainer:
-        current_epoch, global_step = 0, 0
-        callback_metrics = {"val/loss": 1.0, "val/ade": 0.5}
-
-    check = DivergenceCheck(1.0, 5.0, monitor=None, fail=False)
-    for epoch, ade in enumerate([0.5, 9.0]):
-        Trainer.current_epoch, Trainer.callback_metrics = epoch, {"val/loss": 9.0, "val/ade": ade}
-        check.on_validation_end(Trainer(), None)
-    Trainer.current_epoch = 2
-    check.on_train_end(Trainer(), None)
-    assert check.flag.startswith("diverged: val ADE 9 m > 5 × ") and "last epoch (2 of 2)" in (
-        check.flag
-    )
-    Trainer.current_epoch, Trainer.callback_metrics = 2, {"val/loss": math.nan, "val/ade": 1.0}
-    check.on_validation_end(Trainer(), None)
-    with pytest.raises(Diverged, match=r"\(and the last epoch is not finite\)"):
-        check.on_train_end(Trainer(), None)
+def test_the_epoch_measure_is_the_mean_over_scenes_of_their_ade():
+    """The original picks its epoch by ADE over validation sequences run one at a time: per
+    frame the mean error over the pedestrians present, the mean over frames, summed over the
+    sequences ÷ their number (Golchoubian helper.py:284-334, test.py:363, 397, 453-459)."""
+    gen = torch.Generator().manual_seed(1)
+    mean, target = torch.randn(2, 4, 6, 12, 2, generator=gen, dtype=torch.float64)
+    sizes = [2, 6, 3, 5]
+    mask = torch.zeros(4, 6, 12, dtype=torch.bool)
+    for s, size in enumerate(sizes):
+        mask[s, :size] = True
+    mean[~mask] = math.nan  # padding must not reach any value
+    total = 0.0
+    for s, size in enumerate(sizes):
+        frames = [
+            sum(math.dist(mean[s, p, t].tolist(), target[s, p, t].tolist()) for p in range(size))
+            / size
+            for t in range(12)
+        ]
+        total += sum(frames) / len(frames)
+    assert float(scene_ade(mean, target, mask).mean()) == pytest.approx(total / 4, rel=1e-12)
 
 
 def test_the_lstm_readings_key_and_refusals():
@@ -137,8 +136,8 @@ def test_the_lstm_readings_key_and_refusals():
 
 @pytest.mark.parametrize("arch", ["vlstm", "slstm"])
 def test_an_lstm_trains_under_its_original_loop(arch, tmp_path, tracking_uri, data_dir):
-    """Two epochs on the synthetic ETH: full batches of 10 only (138 windows → 13), the last
-    epoch kept as the best checkpoint, ``val/loss`` logged."""
+    """Three epochs on the synthetic ETH: full batches of 10 only (138 windows → 13), the
+    epoch kept the one of least ``val/scene_ade``."""
     paths = train(
         compose_config(
             "train",
@@ -147,7 +146,7 @@ def test_an_lstm_trains_under_its_original_loop(arch, tmp_path, tracking_uri, da
                 "loss=nll",
                 "data=eth",
                 "train.loop=original",
-                "profile.max_epochs=2",
+                "profile.max_epochs=3",
                 "profile.limit_train_batches=4",
                 f"paths.runs_dir={tmp_path}/runs",
                 f"paths.tracking_uri={tracking_uri}",
@@ -158,10 +157,10 @@ def test_an_lstm_trains_under_its_original_loop(arch, tmp_path, tracking_uri, da
     client = mlflow.MlflowClient(tracking_uri)
     run = client.get_run(paths["run_id"])
     assert run.info.status == "FINISHED" and run.data.tags["loop"] == "original"
-    assert run.data.tags["best_epoch"] == "1" and "diverged" not in run.data.tags
+    assert "diverged" not in run.data.tags
     assert run.data.metrics["time/full_epoch_batches"] == 138 // PER_STEP
-    assert len(client.get_metric_history(paths["run_id"], "val/loss")) == 2
-    best, last = (torch.load(paths[k], weights_only=True) for k in ("ckpt_best", "ckpt_last"))
-    assert best["epoch"] == last["epoch"] == 1
-    for name, value in best["state_dict"].items():
-        assert torch.equal(value, last["state_dict"][name])
+    history = client.get_metric_history(paths["run_id"], "val/scene_ade")
+    history = [h.value for h in sorted(history, key=lambda h: h.step)]
+    assert len(history) == 3 and run.data.tags["best_epoch"] == str(int(np.argmin(history)))
+    callbacks = torch.load(paths["ckpt_best"], weights_only=True)["callbacks"]
+    assert any("'monitor': 'val/scene_ade'" in key for key in callbacks)

@@ -145,20 +145,6 @@ def epoch_timer():
     return EpochTimer()
 
 
-def epoch_end_checkpoint(dirpath: Path, filename: str):
-    """A checkpoint of every epoch's end as ``<filename>.ckpt`` (the best of a loop that keeps
-    the last epoch), whose state key names its file: Lightning refuses two checkpoint
-    callbacks with one key, and ``last.ckpt``'s is the plain one."""
-    from lightning.pytorch.callbacks import ModelCheckpoint
-
-    class EpochEnd(ModelCheckpoint):
-        @property
-        def state_key(self) -> str:
-            return self._generate_state_key(filename=self.filename)
-
-    return EpochEnd(dirpath=dirpath, filename=filename, save_top_k=1, enable_version_counter=False)
-
-
 def resume_point(cfg: DictConfig, options: dict) -> dict:
     """The ``{"run_id", "tracking_uri"}`` of ``ckpt_path`` after checking that the checkpoint
     was trained with this config (training longer is allowed); empty without ``ckpt_path``."""
@@ -297,8 +283,8 @@ def train(
         drop_last=bool(module.original and module.original.drop_last),
     )
     datamodule.setup()  # fail on bad data before a run is opened
-    # the checkpoint kept: the best by cfg.monitor, or the last epoch (a loop without validation)
-    monitor = None if module.original and module.original.keeps == "last" else cfg.monitor
+    # the checkpoint kept: the best by cfg.monitor, or by the original loop's own measure
+    monitor = (module.original and module.original.monitor) or cfg.monitor
     divergence = DivergenceCheck(
         constant_velocity_ade(datamodule.parts["val"]),
         cfg.divergence.max_ade_ratio,
@@ -335,17 +321,13 @@ def train(
         logger.experiment.set_tag(logger.run_id, "ckpt_dir", str(ckpt_dir))
         if was is None:
             logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
-        checkpoint = (
-            ModelCheckpoint(
-                dirpath=ckpt_dir,
-                filename="best",
-                monitor=monitor,
-                mode="min",
-                save_top_k=1,
-                enable_version_counter=False,
-            )
-            if monitor
-            else epoch_end_checkpoint(ckpt_dir, "best")
+        checkpoint = ModelCheckpoint(
+            dirpath=ckpt_dir,
+            filename="best",
+            monitor=monitor,
+            mode="min",
+            save_top_k=1,
+            enable_version_counter=False,
         )
         # every epoch's end (Lightning's save_last only copies a top-k save, so it would stay
         # at the best epoch): what a resume continues from and the last-epoch reading scores

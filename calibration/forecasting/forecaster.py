@@ -25,6 +25,7 @@ from calibration.forecasting.loops import (
     epoch_positions,
     original_loop,
     original_loss,
+    scene_ade,
 )
 from calibration.losses import NLLLoss, build_loss
 from calibration.losses.nll import scene_nll
@@ -92,6 +93,7 @@ class Forecaster(L.LightningModule):
         self.val_ade = ADE()
         self.val_fde = FDE()
         self.val_scene_loss = MeanMetric(nan_strategy="disable")  # val/loss of loop=original
+        self.val_scene_ade = MeanMetric(nan_strategy="disable")  # its val/scene_ade
         self.val_unusable = False  # loop=original: a validation batch with unusable Gaussians
         self.train_loss_sum: Tensor | None = None  # train/loss of the running epoch
         self.train_loss_scenes = 0
@@ -206,6 +208,7 @@ class Forecaster(L.LightningModule):
             return loss
         # the kept values, not weights: with nan_strategy="disable" torchmetrics drops weights
         self.val_scene_loss.update(per_scene[keep])
+        self.val_scene_ade.update(scene_ade(pos.mean, batch.fut, batch.step_mask))
         if usable(pos, batch.step_mask, nonsingular=True):
             self.update_val_metrics(batch, pos)
         else:
@@ -241,7 +244,9 @@ class Forecaster(L.LightningModule):
     def on_validation_epoch_end(self) -> None:
         if self.loop == "original":
             self.log("val/loss", self.val_scene_loss.compute(), prog_bar=True)
+            self.log("val/scene_ade", self.val_scene_ade.compute())
             self.val_scene_loss.reset()
+            self.val_scene_ade.reset()
         metrics = (self.val_esv, self.val_ade, self.val_fde, self.val_nll)
         if self.val_unusable:  # loop=original: NaN, so the check flags it and it is no best
             values = dict.fromkeys(ESV_KEYS + ("ade", "fde", "nll"), math.nan)
@@ -433,8 +438,7 @@ class DivergenceCheck(L.Callback):
     checkpoint the cell scores) above ``max_ratio`` × ``reference_ade`` (the constant-velocity
     predictor's on the same split). Raises :class:`Diverged` with the reason; with
     ``fail=False`` (``train.loop=original``) it keeps the first reason as :attr:`flag` and
-    training goes on, as the originals' loops do. ``monitor=None``: the last epoch is the
-    checkpoint kept (the LSTMs' original loop), so it is the one judged.
+    training goes on, as the originals' loops do.
 
     The best epoch, not the last, is judged: a run whose last epochs wander off while its best
     checkpoint is sound is what checkpoint selection is for, and dropping it would keep only
@@ -442,20 +446,19 @@ class DivergenceCheck(L.Callback):
     """
 
     HINT = "lower the learning rate (model.train.<regime>.lr) or clip gradients"
-    NONE = {"score": math.inf, "ade": None, "epoch": None}  # no epoch judged yet
 
     def __init__(
         self,
         reference_ade: float,
         max_ratio: float,
-        monitor: str | None = "val/loss",
+        monitor: str = "val/loss",
         fail: bool = True,
     ) -> None:
         self.reference_ade = reference_ade
         self.max_ratio = max_ratio
         self.monitor = monitor
         self.fail = fail
-        self.best = dict(self.NONE)  # kept in the checkpoint
+        self.best = {"score": math.inf, "ade": None, "epoch": None}  # kept in the checkpoint
         self.flag: str | None = None  # fail=False: the first reason, the run trains on
 
     def diverged(self, reason: str) -> None:
@@ -480,29 +483,23 @@ class DivergenceCheck(L.Callback):
                 f"diverged: non-finite {', '.join(bad)} at epoch {trainer.current_epoch}; "
                 f"{self.HINT}."
             )
-        epoch = trainer.current_epoch
-        if self.monitor is None:  # the last epoch is kept: judged if finite
-            self.best = dict(self.NONE) if bad else {"ade": metrics.get("val/ade"), "epoch": epoch}
-            return
         score = metrics.get(self.monitor)
         if score is not None and score < self.best["score"]:  # as ModelCheckpoint(mode="min")
+            epoch = trainer.current_epoch
             self.best = {"score": score, "ade": metrics.get("val/ade"), "epoch": epoch}
 
     def on_train_end(self, trainer, pl_module) -> None:
         """The ADE test judges the trained model (early epochs may lag any yardstick). A
-        flagged run without one finite epoch by ``monitor`` (without ``monitor``: whose last
-        epoch is not finite) has nothing to score: it fails."""
+        flagged run without one finite epoch by ``monitor`` has nothing to score: it fails."""
         if self.flag and self.best["epoch"] is None:
-            kept = f"no epoch had a finite {self.monitor}" if self.monitor else "the last epoch"
-            raise Diverged(f"{self.flag} (and {kept}{'' if self.monitor else ' is not finite'})")
+            raise Diverged(f"{self.flag} (and no epoch had a finite {self.monitor})")
         ade, epoch = self.best["ade"], self.best["epoch"]
         if ade is None:  # no validation by the monitor: the last one
             ade, epoch = self._val_metrics(trainer).get("val/ade"), trainer.current_epoch - 1
         if ade is not None and ade > self.max_ratio * self.reference_ade:
             self.diverged(
                 f"diverged: val ADE {ade:.3g} m > {self.max_ratio:g} × the constant-velocity "
-                f"predictor's {self.reference_ade:.3g} m at the "
-                f"{f'best epoch by {self.monitor}' if self.monitor else 'last epoch'} "
+                f"predictor's {self.reference_ade:.3g} m at the best epoch by {self.monitor} "
                 f"({epoch + 1} of {trainer.current_epoch}); {self.HINT}."
             )
 

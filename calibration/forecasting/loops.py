@@ -14,12 +14,12 @@ each line with its source in docs/paper_choices.md (*The original training loops
   10 for the LSTMs, which add every scene, their observed transitions included
   (``score_observed``), and never draw the epoch's short batch (``drop_last``);
 - scenes shuffled uniformly each epoch, cut in consecutive batches (no size buckets);
-- validation (the GCNs'): the mean over scenes of their mean loss, under the same skips, in
-  file order (so the last window is dropped); the LSTMs' loop never validates: the last epoch
-  is kept (``val/loss`` is still logged, the training's form over every scene);
+- validation: the mean over scenes of their mean loss, under the same skips, in file order
+  (so the GCNs' last window is dropped), selects the epoch kept; the LSTMs' epoch is picked
+  after training by the mean over scenes of each scene's ADE (``val/scene_ade``);
 - σ = exp and ρ = tanh unclamped, the NLL floored at density 1e-20;
 - divergence flags the run (tag ``diverged``) instead of failing it: training goes on and the
-  best finite checkpoint by ``val/loss`` (the LSTMs: the last, if finite) is kept;
+  best finite checkpoint is kept;
 - DSTIGCN: its original's integer sampling offsets and dropout at validation and test
   (:data:`ORIGINAL`); Adam 0.01, weight decay 1e-4 and clipping at 10 are its
   ``model.train.nll`` settings under either loop, as RMSprop 1e-3 without clipping or decay
@@ -42,14 +42,14 @@ class OriginalLoop:
 
     ``net``: the network options it implies; ``skips``: its step branch never adds the last
     scene of each group nor the epoch's last (:func:`kept`); ``drop_last``: the epoch's short
-    training batch is never drawn; ``keeps``: the checkpoint kept, ``best`` by ``val/loss`` or
-    the ``last`` epoch (a loop without validation).
+    training batch is never drawn; ``monitor``: the validation metric its epoch is chosen by
+    (None: the config's ``monitor``, ``val/loss``).
     """
 
     net: dict = field(default_factory=dict)
     skips: bool = True
     drop_last: bool = False
-    keeps: str = "best"
+    monitor: str | None = None
 
     def added(self, position: Tensor, group: int, last: int) -> Tensor:
         """Which scenes at ``position [B]`` the loss adds (:func:`kept`, or all) → bool ``[B]``."""
@@ -58,7 +58,7 @@ class OriginalLoop:
         return torch.ones_like(position, dtype=torch.bool)
 
 
-_LSTM = OriginalLoop({"score_observed": True}, skips=False, drop_last=True, keeps="last")
+_LSTM = OriginalLoop({"score_observed": True}, skips=False, drop_last=True, monitor="val/scene_ade")
 #: The architectures ``original`` reads, with their loops.
 ORIGINAL: dict[str, OriginalLoop] = {
     "social_stgcnn": OriginalLoop(),
@@ -112,6 +112,13 @@ def epoch_positions(
     ``batch_size``), and the epoch's last position (−1 unless this is the last batch)."""
     start = batch_idx * batch_size
     return torch.arange(start, start + n), start + n - 1 if last_batch else -1
+
+
+def scene_ade(mean: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """Each scene's mean displacement error over its valid (pedestrian, step) entries:
+    ``mean``, ``target [B, N, T, 2]`` positions, ``mask [B, N, T]`` → ``[B]``."""
+    error = (mean - target).norm(dim=-1).where(mask, 0.0)
+    return error.sum((1, 2)) / mask.sum((1, 2))
 
 
 def original_loss(per_scene: Tensor, keep: Tensor, per_forward: int) -> Tensor:
