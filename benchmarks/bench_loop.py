@@ -1,7 +1,8 @@
 """A whole training under each ``train.loop`` (ours, original) beside the original code's time.
 
-``python benchmarks/bench_loop.py [--cell social_stgcnn:nll:hotel] [--epochs 250] [--repeats 1]``;
-reads CALIBRATION_DATA (or data/eth_ucy). Each repeat trains the cell under ``ours`` then
+``python benchmarks/bench_loop.py [--cell social_stgcnn:nll:hotel ...] [--epochs 250]``
+``[--repeats 1]`` (``--cell vlstm:nll:hotel slstm:nll:hotel --epochs 10``: the LSTMs' loop); reads
+CALIBRATION_DATA (or data/eth_ucy). Each repeat trains each cell under ``ours`` then
 ``original`` (one after the other, so both see the same load of a shared machine) with
 ``calibration.forecasting.fitting.train`` at the fidelity profile, 1 thread, into a scratch
 MLflow store (deleted afterwards): Lightning's fit with validation, logging and checkpoints,
@@ -63,7 +64,9 @@ def trained_seconds(cell: str, loop: str, epochs: int) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--cell", default="social_stgcnn:nll:hotel", help="arch:nll:dataset")
+    parser.add_argument(
+        "--cell", nargs="+", default=["social_stgcnn:nll:hotel"], help="arch:nll:dataset ..."
+    )
     parser.add_argument("--epochs", type=int, default=250)
     parser.add_argument("--repeats", type=int, default=1)
     args = parser.parse_args()
@@ -71,14 +74,20 @@ def main() -> None:
     torch.set_num_threads(1)
     for name in ("lightning.pytorch", "lightning.fabric"):
         logging.getLogger(name).setLevel(logging.WARNING)
-    trained_seconds(args.cell, "ours", 1)  # imports, data and the store's schema, once
+    for cell in args.cell:
+        report(cell, args.epochs, args.repeats)
+
+
+def report(cell: str, epochs: int, repeats: int) -> None:
+    """Time ``cell`` under both loops and print its table."""
+    trained_seconds(cell, "ours", 1)  # imports, data and the store's schema, once
     times: dict[str, list[tuple[float, float]]] = {"ours": [], "original": []}
-    for _ in range(args.repeats):
+    for _ in range(repeats):
         for loop, seen in times.items():
-            seen.append(trained_seconds(args.cell, loop, args.epochs))
-    reference = ORIGINAL_CODE_S.get((args.cell, args.epochs))
+            seen.append(trained_seconds(cell, loop, epochs))
+    reference = ORIGINAL_CODE_S.get((cell, epochs))
     print(
-        f"{args.cell}, {args.epochs} epochs, 1 thread, least of {args.repeats}; original code "
+        f"{cell}, {epochs} epochs, 1 thread, least of {repeats}; original code "
         + (
             f"{reference[0]:.0f} s wall beside ours' {reference[1]:.0f} s (issue 29; keep "
             f"≥ {AHEAD:g}× ahead)"

@@ -16,7 +16,7 @@ windows:
   min_peds: 2            # a window needs this many pedestrians present in all 20 frames
 train:
   loop: ours             # ours | original: the original code bases' training loop, for
-                         # social_stgcnn and dstigcn with loss=nll (calibration/forecasting/loops.py)
+                         # every architecture with loss=nll (calibration/forecasting/loops.py)
 monitor: val/loss        # checkpoint selection metric (lower is better)
 verbose: false           # true: library notices and the model summary on the console too
 # divergence.max_ade_ratio (set by the profile: paper 5, quick 50): a training whose best
