@@ -16,7 +16,7 @@ windows:
   min_peds: 2            # a window needs this many pedestrians present in all 20 frames
 train:
   loop: ours             # ours | original: the original code bases' training loop, for
-                         # social_stgcnn and dstigcn with loss=nll (calibration/forecasting/loops.py)
+                         # every architecture with loss=nll (calibration/forecasting/loops.py)
   validation: best       # best | none: the split's validation part chooses the epoch (best.ckpt =
                          # the best by `monitor`), or its windows train and best.ckpt is the last
                          # epoch (calibration/forecasting/fitting.py validation_mode)

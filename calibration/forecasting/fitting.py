@@ -72,9 +72,9 @@ def validation_mode(cfg: DictConfig) -> str:
 def module_options(cfg: DictConfig) -> dict:
     """Plain-container arguments of ``Forecaster`` from a composed train config. A loop other
     than ``ours`` is among them (so in :func:`cell_key`), with the network options it implies
-    (:data:`~calibration.forecasting.loops.ORIGINAL_NET`); ``ours`` leaves both as they were,
+    (:data:`~calibration.forecasting.loops.ORIGINAL`); ``ours`` leaves both as they were,
     so today's cell keys stand."""
-    from calibration.forecasting.loops import ORIGINAL_NET
+    from calibration.forecasting.loops import original_loop
 
     loss = {  # regime and space are the config's, not the loss's (space: cfg.space)
         k: v
@@ -84,7 +84,7 @@ def module_options(cfg: DictConfig) -> dict:
     net = OmegaConf.to_container(cfg.model.net, resolve=True)
     loop = training_loop(cfg)
     if loop != "ours":
-        net |= ORIGINAL_NET.get(cfg.model.name, {})
+        net |= original_loop(cfg.model.name).net
     options = dict(
         model={"name": cfg.model.name, **net},
         loss=loss,
@@ -298,14 +298,17 @@ def train(
         num_workers=cfg.trainer.num_workers,
         seed=cfg.seed,
         uniform=module.loop == "original",
+        drop_last=bool(module.original and module.original.drop_last),
     )
     datamodule.setup()  # fail on bad data before a run is opened
     validated = validation_mode(cfg) == "best"  # none: no validation loop, the last epoch is best
+    # the checkpoint kept: the best by cfg.monitor, or by the original loop's own measure
+    monitor = (module.original and module.original.monitor) or cfg.monitor
     divergence = DivergenceCheck(
         # without validation only a non-finite training loss fails the run (no val ADE)
         constant_velocity_ade(datamodule.parts["val"]) if validated else math.nan,
         cfg.divergence.max_ade_ratio,
-        cfg.monitor,
+        monitor,
         fail=module.loop == "ours",  # the originals train on: the run is flagged instead
     )
 
@@ -339,11 +342,11 @@ def train(
         if was is None:
             logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
         # train.validation=none: "best" is the latest epoch (ModelCheckpoint offers "epoch")
-        monitor, mode = (cfg.monitor, "min") if validated else ("epoch", "max")
+        best_by, mode = (monitor, "min") if validated else ("epoch", "max")
         checkpoint = ModelCheckpoint(
             dirpath=ckpt_dir,
             filename="best",
-            monitor=monitor,
+            monitor=best_by,
             mode=mode,
             save_top_k=1,
             enable_version_counter=False,

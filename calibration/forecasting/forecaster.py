@@ -20,7 +20,13 @@ from torchmetrics import MeanMetric
 from calibration import PRED_LEN
 from calibration.core.gaussian import Gaussian2D
 from calibration.data.datamodule import SceneBatch
-from calibration.forecasting.loops import check_loop, epoch_positions, kept, original_loss
+from calibration.forecasting.loops import (
+    check_loop,
+    epoch_positions,
+    original_loop,
+    original_loss,
+    scene_ade,
+)
 from calibration.losses import NLLLoss, build_loss
 from calibration.losses.nll import scene_nll
 from calibration.metrics import ADE, FDE, DeltaESV
@@ -76,6 +82,7 @@ class Forecaster(L.LightningModule):
         check_space(space)
         self.loop = check_loop(loop)
         self.bounded = loop == "ours"  # σ and ρ clamped (ours) or not (the originals)
+        self.original = original_loop(model["name"]) if loop == "original" else None
         options = dict(model)
         self.net = build_model(options.pop("name"), **options)
         options = dict(loss)
@@ -86,6 +93,7 @@ class Forecaster(L.LightningModule):
         self.val_ade = ADE()
         self.val_fde = FDE()
         self.val_scene_loss = MeanMetric(nan_strategy="disable")  # val/loss of loop=original
+        self.val_scene_ade = MeanMetric(nan_strategy="disable")  # its val/scene_ade
         self.val_unusable = False  # loop=original: a validation batch with unusable Gaussians
         self.train_loss_sum: Tensor | None = None  # train/loss of the running epoch
         self.train_loss_scenes = 0
@@ -102,14 +110,18 @@ class Forecaster(L.LightningModule):
         disp = Gaussian2D.from_raw(raw[:, :, -PRED_LEN:], bounded=self.bounded)
         return disp, disp.cumulate(batch.obs[:, :, -1], dim=2), raw[:, :, :-PRED_LEN]
 
-    def observed_loss(self, batch: SceneBatch, raw: Tensor) -> Tensor:
-        """Loss on the one-step predictions ``raw [B, N, S, 5]`` of observed displacements 2..S+1.
-        One-step predictions start from true positions, so position and displacement space
-        coincide up to a shift, which none of the losses sees; they are scored as displacements.
-        """
-        gauss = Gaussian2D.from_raw(raw)
+    def observed_terms(self, batch: SceneBatch, raw: Tensor) -> tuple[Gaussian2D, Tensor, Tensor]:
+        """Gaussians, targets ``[B, N, S, 2]`` and mask ``[B, N, S]`` of the one-step predictions
+        ``raw [B, N, S, 5]`` of observed displacements 2..S+1. One-step predictions start from
+        true positions, so position and displacement space coincide up to a shift, which none
+        of the losses sees; they are scored as displacements."""
         target = batch.obs.diff(dim=2)[:, :, 1:]
         mask = batch.mask[..., None].expand(*batch.mask.shape, raw.shape[2])
+        return Gaussian2D.from_raw(raw, bounded=self.bounded), target, mask
+
+    def observed_loss(self, batch: SceneBatch, raw: Tensor) -> Tensor:
+        """Loss on the one-step predictions ``raw [B, N, S, 5]`` (:meth:`observed_terms`)."""
+        gauss, target, mask = self.observed_terms(batch, raw)
         return self.criterion(gauss.mean, gauss.cov, target, mask)
 
     def in_space(
@@ -124,7 +136,7 @@ class Forecaster(L.LightningModule):
         gauss, target = self.in_space(batch, disp, pos)
         step_mask = batch.step_mask
         if self.loop == "original":
-            return self._original_step(batch, stage, batch_idx, gauss, target, pos)
+            return self._original_step(batch, stage, batch_idx, gauss, target, pos, observed)
         if stage != "train" and not usable(gauss, step_mask):
             raise Diverged(
                 f"diverged: non-finite predictions in validation at epoch "
@@ -150,6 +162,22 @@ class Forecaster(L.LightningModule):
         self.val_ade.update(pos.mean, batch.fut, batch.mask)
         self.val_fde.update(pos.mean, batch.fut, batch.mask)
 
+    def scene_losses(
+        self, batch: SceneBatch, gauss: Gaussian2D, target: Tensor, observed: Tensor
+    ) -> Tensor:
+        """Each scene's mean NLL (:func:`~calibration.losses.nll.scene_nll`) over its horizon
+        entries (``gauss``, ``target [B, N, 12, 2]``) and its observed transitions'
+        (``observed [B, N, S, 5]``, the LSTMs' one-step predictions, S = 0 for the others),
+        every entry alike → ``[B]``."""
+        terms = (gauss.mean, gauss.cov, target, batch.step_mask)
+        if observed.shape[2]:
+            seen, seen_target, seen_mask = self.observed_terms(batch, observed)
+            terms = tuple(
+                torch.cat(pair, dim=2)
+                for pair in zip((seen.mean, seen.cov, seen_target, seen_mask), terms, strict=True)
+            )
+        return scene_nll(*terms)
+
     def _original_step(
         self,
         batch: SceneBatch,
@@ -158,11 +186,13 @@ class Forecaster(L.LightningModule):
         gauss: Gaussian2D,
         target: Tensor,
         pos: Gaussian2D,
+        observed: Tensor,
     ) -> Tensor:
-        """``train.loop=original``: the kept scenes' mean NLLs, as :func:`original_loss` sums
-        them for a step and ``val/loss`` averages them (:mod:`calibration.forecasting.loops`);
-        unusable predictions flag the run instead of failing it."""
-        per_scene = scene_nll(gauss.mean, gauss.cov, target, batch.step_mask)
+        """``train.loop=original``: the kept scenes' mean NLLs (:meth:`scene_losses`), as
+        :func:`original_loss` sums them for a step and ``val/loss`` averages them
+        (:mod:`calibration.forecasting.loops`); unusable predictions flag the run instead of
+        failing it."""
+        per_scene = self.scene_losses(batch, gauss, target, observed)
         optim = self.hparams.optim
         per_forward = optim["batch_size"]
         group = per_forward * optim.get("accumulate", 1)
@@ -171,13 +201,14 @@ class Forecaster(L.LightningModule):
             position, last = epoch_positions(batch_idx, per_forward, len(per_scene), last_batch)
         else:
             position, last = batch.scene_index, len(self.trainer.val_dataloaders.dataset) - 1
-        keep = kept(position.to(per_scene.device), group, last)
+        keep = self.original.added(position.to(per_scene.device), group, last)
         if stage == "train":
             loss = original_loss(per_scene, keep, per_forward)
             self.log_loss(stage, loss * per_forward / keep.sum().clamp_min(1), int(keep.sum()))
             return loss
         # the kept values, not weights: with nan_strategy="disable" torchmetrics drops weights
         self.val_scene_loss.update(per_scene[keep])
+        self.val_scene_ade.update(scene_ade(pos.mean, batch.fut, batch.step_mask))
         if usable(pos, batch.step_mask, nonsingular=True):
             self.update_val_metrics(batch, pos)
         else:
@@ -213,7 +244,9 @@ class Forecaster(L.LightningModule):
     def on_validation_epoch_end(self) -> None:
         if self.loop == "original":
             self.log("val/loss", self.val_scene_loss.compute(), prog_bar=True)
+            self.log("val/scene_ade", self.val_scene_ade.compute())
             self.val_scene_loss.reset()
+            self.val_scene_ade.reset()
         metrics = (self.val_esv, self.val_ade, self.val_fde, self.val_nll)
         if self.val_unusable:  # loop=original: NaN, so the check flags it and it is no best
             values = dict.fromkeys(ESV_KEYS + ("ade", "fde", "nll"), math.nan)

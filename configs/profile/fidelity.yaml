@@ -66,8 +66,8 @@ reproduce:
       # both protocols, beside the shift stage's ACI that restarts each episode
       - [experiment=fidelity, "study.online=[aci_horizon-dataset,quantile-dataset]", "model=dstigcn,social_stgcnn,slstm,vlstm", "loss=cdf,nll", "data=eth,hotel"]
     - # the training loop as a reading (docs/paper_choices.md): the original code bases' loop
-      # for the two architectures whose loop is read, with their NLL; not planned
-      - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn", loss=nll, "data=eth,hotel", train.loop=original]
+      # of each architecture, with its NLL; not planned
+      - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=nll, "data=eth,hotel", train.loop=original]
     - # the MHD weight as a reading: SLSTM + MHD's Mahalanobis term at 1 (default 10, whose
       # regions cover everything at the first step on ETH); not planned
       - [experiment=fidelity, study.plan=false, model=slstm, loss=mhd, "data=eth,hotel", loss.weight=1.0]
