@@ -121,3 +121,19 @@ def test_the_stage_projection_counts_what_each_open_cell_still_does_once(trackin
         "not projected (no measured cost in stage_cost.csv): 2 on eth",
     ]
     assert reproduce.projected_stages(stages, "0,1", [], ["profile=fidelity"], costs, 2) == []
+
+
+def test_a_sweep_that_names_its_seeds_runs_only_those_stage_by_stage():
+    """ZARA's seeds 0-2 in one stage, the rest in a later one: each stage seed by seed."""
+    first = [["model=vlstm", "data=eth"], ["model=slstm", "data=zara", "seed=0,1"]]
+    later = [["model=slstm", "data=zara", "seed=2"]]
+    cells = reproduce.staged_cells([first, later], "0,1,2")
+    assert cells == [
+        ["model=vlstm", "data=eth", "seed=0"],
+        ["model=slstm", "data=zara", "seed=0"],
+        ["model=vlstm", "data=eth", "seed=1"],
+        ["model=slstm", "data=zara", "seed=1"],
+        ["model=vlstm", "data=eth", "seed=2"],
+        ["model=slstm", "data=zara", "seed=2"],
+    ]
+    assert reproduce.staged_cells([later], "0,1") == []  # a seed outside the study's: none

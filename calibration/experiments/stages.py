@@ -253,14 +253,17 @@ def run_pool(sweeps: list[list[str]], common: list[str], jobs: int) -> None:
 
 def staged_cells(stages: list[list[list[str]]], seeds: str) -> list[list[str]]:
     """One-cell overrides of a profile's ``reproduce.stages``: stage after stage, within a
-    stage seed by seed, each seed's cells in the order of the stage's sweeps."""
-    return [
-        [*cell, f"seed={seed}"]
-        for stage in stages
-        for seed in seeds.split(",")
-        for sweep in stage
-        for cell in cells_of(sweep)
-    ]
+    stage seed by seed, each seed's cells in the order of the stage's sweeps. A sweep that
+    names its own seeds (``seed=0,1,2``) runs those of ``seeds`` only."""
+    out = []
+    for stage in stages:
+        for seed in seeds.split(","):
+            for sweep in stage:
+                for cell in cells_of(sweep):
+                    own = [o for o in cell if o.startswith("seed=")]
+                    if own in ([], [f"seed={seed}"]):
+                        out.append([*(o for o in cell if o not in own), f"seed={seed}"])
+    return out
 
 
 def unsettled(cells: list[list[str]], common: list[str]) -> list[list[str]]:

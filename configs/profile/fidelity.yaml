@@ -3,9 +3,9 @@
 # HOTEL at the paper's full epochs over six seeds, every scenario planned under both protocols;
 # then the CDF loss's pooling per scene and the level-grid CDF loss on the same cells (issue
 # 18's order when compute runs short), then the shift rows, the space reading, the ensemble,
-# the online rows with memory, and the readings of the training loop, the MHD weight,
-# validation and the split. Each finished cell leaves its results record in results/fidelity/
-# (calibration/experiments/record.py).
+# the online rows with memory, ZARA's seeds 0-2, the readings of the training loop, the MHD
+# weight, validation and the split, and ZARA's seeds 3-5. Each finished cell leaves its
+# results record in results/fidelity/ (calibration/experiments/record.py).
 profile:
   name: fidelity
   max_epochs: null
@@ -65,6 +65,10 @@ reproduce:
       # per-horizon ACI and the quantile tracker with memory across episodes, planned under
       # both protocols, beside the shift stage's ACI that restarts each episode
       - [experiment=fidelity, "study.online=[aci_horizon-dataset,quantile-dataset]", "model=dstigcn,social_stgcnn,slstm,vlstm", "loss=cdf,nll", "data=eth,hotel"]
+    - # ZARA (issue 32), seeds 0-2 first: the paper cells with their NLL + scaling, conformal
+      # and ACI rows, and SLSTM + MHD, planned under both protocols (docs/fidelity.md: cost)
+      - [experiment=fidelity, "study.recalibrations=[scale,conformal]", "study.online=[aci]", "model=dstigcn,social_stgcnn,slstm,vlstm", "loss=cdf,nll", data=zara, "seed=0,1,2"]
+      - [experiment=fidelity, model=slstm, loss=mhd, data=zara, "seed=0,1,2"]
     - # the training loop as a reading (docs/paper_choices.md): the original code bases' loop
       # of each architecture, with its NLL; not planned
       - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn,slstm,vlstm", loss=nll, "data=eth,hotel", train.loop=original]
@@ -78,3 +82,6 @@ reproduce:
     - # the split as a reading: the 70 % cut counted in windows (docs/metrics.md, the splits);
       # its test part is not the planner's frames: not planned
       - [experiment=fidelity, study.plan=false, "model=dstigcn,social_stgcnn,slstm,vlstm", "loss=cdf,nll", "data=eth,hotel", split.unit=windows]
+    - # ZARA's seeds 3-5, last
+      - [experiment=fidelity, "study.recalibrations=[scale,conformal]", "study.online=[aci]", "model=dstigcn,social_stgcnn,slstm,vlstm", "loss=cdf,nll", data=zara, "seed=3,4,5"]
+      - [experiment=fidelity, model=slstm, loss=mhd, data=zara, "seed=3,4,5"]
