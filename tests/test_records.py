@@ -111,6 +111,41 @@ def test_export_import_gives_the_same_report(
     assert again["files"]["best.ckpt"] == record["files"]["best.ckpt"]
 
 
+def test_an_import_cut_off_midway_is_imported_again_whole(
+    tmp_path, studied, _migrated_store, monkeypatch
+):
+    """An import killed after a record's training run and checkpoint, before its side runs:
+    the next import discards that copy and imports the record again, so no cell reads as
+    present with its runs or files missing (the study would train it again)."""
+    from calibration.experiments import record as rec
+
+    _, folder = studied
+    other, ckpts = fresh_store(tmp_path, _migrated_store, "cut"), tmp_path / "cut_ckpt"
+    restore, calls = rec._restore, []
+
+    def dies(source, target, run_id, client):
+        calls.append(target)
+        if len(calls) == 3:  # the first record's training run is in, its files half
+            raise KeyboardInterrupt
+        restore(source, target, run_id, client)
+
+    monkeypatch.setattr(rec, "_restore", dies)
+    with pytest.raises(KeyboardInterrupt):
+        import_records(other, "calibration", folder, ckpts)
+    monkeypatch.setattr(rec, "_restore", restore)
+    result = import_records(other, "calibration", folder, ckpts)
+    assert (result.imported, result.present) == (2, 0)
+    client = mlflow.MlflowClient(other)
+    runs = client.search_runs(["1"], "")
+    records = [json.loads(p.read_text()) for p in sorted(folder.glob(f"*/{RECORD}"))]
+    assert len(runs) == sum(len(r["runs"]) for r in records)  # the cut-off copy is gone
+    assert all(r.info.status != "RUNNING" for r in runs)
+    for run in runs:
+        best = run.data.tags.get("ckpt_best")
+        assert best is None or Path(best).is_file()
+    assert import_records(other, "calibration", folder, ckpts).imported == 0
+
+
 def _broken(folder: Path, how: str) -> Path:
     """Break the vlstm-nll record of ``folder`` in one way; returns the file named."""
     cell = sorted(folder.glob("vlstm-nll-*"))[0]

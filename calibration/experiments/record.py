@@ -21,8 +21,10 @@ record or the new one, never half of one, and two studies writing at once lose n
 
 Import (:func:`import_records`) recreates the runs in any MLflow store with MLflow's client
 (``create_run`` with the original start time, ``log_batch`` with each metric's history and
-timestamps, ``set_terminated`` with the end time), restores the files under
-``paths.checkpoints_dir/<new run id>/`` and points the path tags there. A record is refused
+timestamps, ``set_terminated`` with the end time, the training run's last), restores the files
+under ``paths.checkpoints_dir/<new run id>/`` and points the path tags there. An import cut
+off midway leaves the training run's copy RUNNING; the next import deletes that copy, its side
+runs and files, and imports the record again. A record is refused
 with one line naming its file when it is truncated, corrupted, has unknown keys or names a
 commit this history lacks; a record whose cell key is not the key its overrides compose to
 today is *stale*: listed, never imported. The other records still load.
@@ -486,18 +488,32 @@ def load_records(folder: Path) -> Loaded:
 # --------------------------------------------------------------------------- import
 
 
-def _present(client, experiment_id: str) -> set[str]:
-    """Run ids in the store and the original ids of the runs imported into it."""
-    found, token = set(), None
+def _present(client, experiment_id: str) -> tuple[set[str], dict[str, str]]:
+    """Run ids in the store and the original ids of the runs imported into it; and, per
+    original id of a record whose import was cut off (its training run's copy still RUNNING:
+    :func:`import_record` ends it last), that copy's id."""
+    found, partial, token = set(), {}, None
     while True:
         page = client.search_runs([experiment_id], "", max_results=5000, page_token=token)
         for run in page:
             found.add(run.info.run_id)
-            if "record_of" in run.data.tags:
-                found.add(run.data.tags["record_of"])
+            original = run.data.tags.get("record_of")
+            if original is None:
+                continue
+            found.add(original)
+            if run.info.status == "RUNNING" and "side_of" not in run.data.tags:
+                partial[original] = run.info.run_id
         token = page.token
         if not token:
-            return found
+            return found, partial
+
+
+def _discard(client, experiment_id: str, run_id: str, ckpt_root: Path) -> None:
+    """Delete a cut-off import: the training run's copy ``run_id``, its side runs and files."""
+    for side in client.search_runs([experiment_id], f"tags.side_of = '{run_id}'"):
+        client.delete_run(side.info.run_id)
+    client.delete_run(run_id)
+    shutil.rmtree(ckpt_root / run_id, ignore_errors=True)
 
 
 def _rewrite_paths(tags: dict, new_root: Path, files: set[str]) -> dict:
@@ -555,7 +571,12 @@ def import_record(client, experiment_id: str, folder: Path, record: dict, ckpt_r
             target = new_root / rel
             _restore(files_dir / rel, target, run_id if rel.endswith(".ckpt") else None, client)
             client.log_artifact(run_id, str(target), artifact_dir or None)
-        client.set_terminated(run_id, entry["status"], end_time=entry["end_time"])
+        if entry is not primary:
+            client.set_terminated(run_id, entry["status"], end_time=entry["end_time"])
+    # the training run ends last: until then the record reads as cut off (:func:`_present`)
+    client.set_terminated(
+        new_ids[primary["run_id"]], primary["status"], end_time=primary["end_time"]
+    )
     return new_ids[primary["run_id"]]
 
 
@@ -594,13 +615,17 @@ def import_records(
         return Imported(0, 0, loaded)
     exp_id = prepare_experiment(tracking_uri, experiment)
     client = MlflowClient(tracking_uri=tracking_uri)
-    present = _present(client, exp_id)
+    present, partial = _present(client, exp_id)
+    ckpt_root = Path(checkpoints_dir).resolve()
     imported = skipped = 0
     for cell, record in loaded.records:
-        if record["runs"][0]["run_id"] in present:
+        original = record["runs"][0]["run_id"]
+        if original in partial:  # cut off last time: imported again, whole
+            _discard(client, exp_id, partial[original], ckpt_root)
+        elif original in present:
             skipped += 1
             continue
-        import_record(client, exp_id, cell, record, Path(checkpoints_dir).resolve())
+        import_record(client, exp_id, cell, record, ckpt_root)
         imported += 1
     return Imported(imported, skipped, loaded)
 
