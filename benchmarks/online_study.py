@@ -4,7 +4,8 @@ Per dataset and method: the planner's loop coverage of its (1 − p_col) regions
 0.80), SR / CR / TR, and the per-step collision rate (collided episodes' share of executed
 control steps). Needs CALIBRATION_DATA.
 
-    python benchmarks/online_study.py eth hotel
+    python benchmarks/online_study.py eth hotel --protocol paper strict \\
+        --out docs/tables/online_cv.csv      # the docs table: --markdown <that CSV>
 
 ``--split`` instead records every check of the planned regions (``planning.record_checks``)
 and splits the loop coverage by the pedestrian's observed history (all ``obs_len`` frames
@@ -56,9 +57,11 @@ SPLIT_METHODS = [
 OFFLINE = [("none", "."), ("split conformal", "recalibration-conformal")]
 
 
-def study(data_dir: str, datasets, protocol: str, workers: int) -> pd.DataFrame:
+def study(data_dir: str, datasets, protocols, workers: int) -> pd.DataFrame:
+    """Per protocol, dataset and :data:`METHODS` entry: constant velocity's loop coverage,
+    SR / CR / TR and collisions per executed control step, on every scenario."""
     planner, spec, rows = PlannerConfig(), PredictorSpec(kind="constant_velocity"), []
-    for dataset in datasets:
+    for protocol, dataset in ((p, d) for p in protocols for d in datasets):
         for label, options in METHODS:
             sim = SimConfig(protocol=protocol, **options)
             scenarios = configured_scenarios(dataset, data_dir, 0.7, planner, sim)
@@ -67,6 +70,7 @@ def study(data_dir: str, datasets, protocol: str, workers: int) -> pd.DataFrame:
             checks = e["region_checks"].sum()
             rows.append(
                 {
+                    "protocol": protocol,
                     "dataset": dataset,
                     "method": label,
                     "loop_coverage": float((e["region_coverage"] * e["region_checks"]).sum())
@@ -180,20 +184,35 @@ def split_markdown(table: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+def online_markdown(table: pd.DataFrame) -> str:
+    """The docs table of a :func:`study` table, one row per protocol, dataset and method."""
+    head = "| protocol | dataset | method | loop coverage | SR | CR | TR | collisions per step |"
+    lines = [head, "|---|---|---|---:|---:|---:|---:|---:|"]
+    for r in table.itertuples():
+        values = (r.loop_coverage, r.SR, r.CR, r.TR, r.collision_per_step)
+        lines.append(
+            f"| {r.protocol} | {r.dataset.upper()} | {r.method} | "
+            + " | ".join(f"{v:.3f}" for v in values)
+            + " |"
+        )
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("datasets", nargs="*", default=["eth", "hotel"])
-    parser.add_argument("--protocol", default="paper")
+    parser.add_argument("--protocol", nargs="+", default=["paper"], help="one or both")
     parser.add_argument("--workers", type=int, default=os.cpu_count())
     parser.add_argument("--split", action="store_true", help="loop coverage split (docstring)")
     parser.add_argument("--checkpoints", type=Path, help="a results record, e.g. results/fidelity")
     parser.add_argument("--archs", nargs="+", default=["social_stgcnn"])
     parser.add_argument("--max-scenarios", type=int, help="the first few scenarios per dataset")
     parser.add_argument("--out", type=Path, help="write the table as CSV")
-    parser.add_argument("--markdown", type=Path, help="print the docs table of this --split CSV")
+    parser.add_argument("--markdown", type=Path, help="print the docs table of this CSV")
     args = parser.parse_args()
     if args.markdown:
-        print(split_markdown(pd.read_csv(args.markdown)))
+        table = pd.read_csv(args.markdown)
+        print(split_markdown(table) if "split" in table else online_markdown(table))
         return
     data_dir = os.environ.get("CALIBRATION_DATA")
     if not data_dir:
@@ -202,7 +221,7 @@ def main() -> None:
         table = split_study(
             data_dir,
             args.datasets,
-            args.protocol,
+            args.protocol[0],
             args.workers,
             args.checkpoints,
             args.archs,
@@ -211,7 +230,7 @@ def main() -> None:
         print(split_markdown(table))
     else:
         table = study(data_dir, args.datasets, args.protocol, args.workers)
-        print(table.round(3).to_string(index=False))
+        print(online_markdown(table))
     if args.out:
         table.to_csv(args.out, index=False)
         print(f"wrote {args.out}")

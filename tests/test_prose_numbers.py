@@ -872,6 +872,64 @@ SPLIT_QUOTES = [
 ]
 
 
+ONLINE_CSV = ROOT / "docs" / "tables" / "online_cv.csv"
+
+
+def online_value(protocol: str, dataset: str, method: str, column: str) -> float:
+    """A number of ``docs/tables/online_cv.csv`` (``python benchmarks/online_study.py eth
+    hotel --protocol paper strict --out <it>``)."""
+    t = pd.read_csv(ONLINE_CSV)
+    row = t[(t["protocol"] == protocol) & (t["dataset"] == dataset) & (t["method"] == method)]
+    return row[column].item()
+
+
+def _coverage(protocol: str, dataset: str, method: str) -> float:
+    return online_value(protocol, dataset, method, "loop_coverage")
+
+
+SPLIT_QUOTES += [
+    Quote(
+        "docs/conformal.md",
+        "neither ACI (paper protocol\n  {}) nor the tracker ({}) gets near 0.80",
+        lambda: (
+            _coverage("paper", "eth", "aci (episode)"),
+            _coverage("paper", "eth", "quantile (episode)"),
+        ),
+    ),
+    Quote(
+        "docs/conformal.md",
+        "{} on ETH\n  and {} on HOTEL (paper), {} and {} (strict)",
+        lambda: tuple(_coverage(p, d, ACI) for p in ("paper", "strict") for d in ("eth", "hotel")),
+    ),
+    Quote(
+        "docs/conformal.md",
+        "The tracker with memory** reaches {} on ETH and {} on HOTEL (paper)",
+        lambda: tuple(_coverage("paper", d, "quantile (dataset)") for d in ("eth", "hotel")),
+    ),
+    Quote(
+        "docs/conformal.md",
+        "without online calibration HOTEL's SR falls from {}\n  to {} and its TR rises from {} "
+        "to {}",
+        lambda: (
+            *(online_value(p, "hotel", NONE, "SR") for p in ("paper", "strict")),
+            *(online_value(p, "hotel", NONE, "TR") for p in ("paper", "strict")),
+        ),
+    ),
+]
+
+
+def test_the_online_table_is_rendered_from_its_csv():
+    """The model-free table in docs/conformal.md is ``online_study.py --markdown`` of its CSV."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from online_study import online_markdown
+
+    rendered = online_markdown(pd.read_csv(ONLINE_CSV))
+    assert rendered in (ROOT / "docs" / "conformal.md").read_text(encoding="utf-8")
+    assert rendered.count("\n") == 1 + 24  # heading, rule, 6 methods x 2 datasets x 2 protocols
+
+
 @pytest.mark.parametrize("quote", SPLIT_QUOTES, ids=lambda q: q.text[:48])
 def test_a_quoted_loop_coverage_split_is_its_csv(quote):
     assert mismatch(quote, normalised(quote.file)) is None
