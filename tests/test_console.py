@@ -55,6 +55,7 @@ def test_reproduce_passes_verbose_to_every_sweep():
         "paper",
         "0,1,2",
         ["verbose=true", "trainer=gpu"],
+        None,
     )
 
 

@@ -137,3 +137,20 @@ def test_a_sweep_that_names_its_seeds_runs_only_those_stage_by_stage():
         ["model=slstm", "data=zara", "seed=2"],
     ]
     assert reproduce.staged_cells([later], "0,1") == []  # a seed outside the study's: none
+
+
+def test_stages_on_the_command_line_run_only_those_and_keep_their_numbers():
+    """``stages=2,3`` of the fidelity profile: the others emptied, numbers kept; a stage the
+    profile lacks, or not a number, is refused in one line naming the range."""
+    profile, seeds, rest, chosen = reproduce.parse(["profile=fidelity", "stages=2,3", "x=1"])
+    assert (profile, rest, chosen) == ("fidelity", ["x=1"], frozenset({2, 3}))
+    stages = reproduce.profile_file("fidelity")["reproduce"]["stages"]
+    kept = reproduce.chosen_stages(stages, chosen)
+    assert len(kept) == len(stages) and [n for n, s in enumerate(kept, 1) if s] == [2, 3]
+    assert reproduce.staged_cells(kept, "0") == reproduce.staged_cells(stages[1:3], "0")
+    assert reproduce.chosen_stages(stages, None) == stages
+    for bad in ("0", "2,x", f"{len(stages) + 1}", ""):
+        with pytest.raises(
+            ValueError, match=rf"stages='{bad}' must be stage numbers .* \(1\.\.{len(stages)}\)"
+        ):
+            reproduce.parse(["profile=fidelity", f"stages={bad}"])

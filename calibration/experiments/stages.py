@@ -30,24 +30,46 @@ def profile_file(name: str) -> dict:
     return OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / "profile" / f"{name}.yaml"))
 
 
-def parse(argv: list[str]) -> tuple[str, str, list[str]]:
-    """(profile, seeds, remaining overrides) of the command line; seeds default to the
-    profile's own (``reproduce.seeds`` of its file)."""
-    profile, seeds, rest = "quick", None, []
+def parse(argv: list[str]) -> tuple[str, str, list[str], frozenset[int] | None]:
+    """(profile, seeds, remaining overrides, stages) of the command line; seeds default to the
+    profile's own (``reproduce.seeds`` of its file); ``stages=9,10`` runs only those of the
+    profile's ``reproduce.stages`` (numbered from 1; None: all)."""
+    profile, seeds, stages, rest = "quick", None, None, []
     for arg in argv:
         key, _, value = arg.partition("=")
         if key == "profile":
             profile = value
         elif key == "seeds":
             seeds = value
+        elif key == "stages":
+            stages = value
         elif arg in ("-v", "--verbose"):
             rest.append("verbose=true")
         else:
             rest.append(arg)
-    seeds = seeds or str(profile_file(profile)["reproduce"]["seeds"])
+    plan = profile_file(profile)["reproduce"]
+    seeds = seeds or str(plan["seeds"])
     if not all(s.strip().isdigit() for s in seeds.split(",")):
         raise ValueError(f"seeds={seeds!r} must be integers separated by commas, e.g. seeds=0,1,2.")
-    return profile, seeds, rest
+    if stages is None:
+        return profile, seeds, rest, None
+    count = len(plan.get("stages") or [])
+    chosen = {int(s) for s in stages.split(",") if s.strip().isdigit()}
+    if (
+        not chosen
+        or len(chosen) != len(stages.split(","))
+        or not chosen <= set(range(1, count + 1))
+    ):
+        raise ValueError(
+            f"stages={stages!r} must be stage numbers of profile {profile!r} (1..{count}) "
+            "separated by commas, e.g. stages=1,2."
+        )
+    return profile, seeds, rest, frozenset(chosen)
+
+
+def chosen_stages(stages: list, chosen: frozenset[int] | None) -> list:
+    """``stages`` with those not ``chosen`` emptied (their numbers kept; None: all)."""
+    return [s if chosen is None or n in chosen else [] for n, s in enumerate(stages, 1)]
 
 
 def paper_cells() -> list[tuple[str, str, str, str]]:
@@ -354,17 +376,18 @@ class Laps:
 
 
 def reproduce(argv: list[str]) -> None:
-    """The whole study of ``argv`` (``[profile=…] [seeds=…] [-v] [<override> …]``), then the
-    report; exits with the report's code."""
+    """The whole study of ``argv`` (``[profile=…] [seeds=…] [stages=…] [-v] [<override> …]``),
+    then the report; exits with the report's code."""
     from calibration.core.config import compose_config
     from calibration.experiments.record import export_profile, load_into_store, results_dir
 
     try:
-        profile, seeds, rest = parse(argv)
+        profile, seeds, rest, chosen = parse(argv)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
     plan = profile_file(profile)["reproduce"]
+    stages = chosen_stages(plan.get("stages", []), chosen)
     cfg = compose_config("study", [f"profile={profile}"])
     for line in load_into_store(cfg):  # the committed results record first
         print(line, flush=True)
@@ -379,10 +402,10 @@ def reproduce(argv: list[str]) -> None:
     # then one-job sweeps on a pool of the launcher's jobs: each check and reading cell alone,
     # the later tables whole (their new cells are few), the profile's own cells seed by seed
     reading_cells = [cell for sweep in plan["readings"] for cell in cells_of(sweep)]
-    own_cells = unsettled(staged_cells(plan.get("stages", []), seeds), common)
+    own_cells = unsettled(staged_cells(stages, seeds), common)
     jobs = int(os.environ.get("CALIBRATION_JOBS", "2"))
     costs = measured_costs()
-    for line in projected_stages(plan.get("stages", []), seeds, own_cells, common, costs, jobs):
+    for line in projected_stages(stages, seeds, own_cells, common, costs, jobs):
         print(line, flush=True)
     pool = [
         [*sweep, *every_seed] for sweep in [*checks, *experiments[1:], *reading_cells]
