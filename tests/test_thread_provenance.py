@@ -53,7 +53,7 @@ def test_a_training_run_tags_the_thread_count_torch_runs_with_and_the_record_sta
 @pytest.mark.skipif(not FIDELITY.is_dir(), reason="no committed fidelity record")
 def test_every_committed_fidelity_record_states_the_threads_it_trained_with():
     folders = sorted(p.parent for p in FIDELITY.glob(f"*/{RECORD}"))
-    assert len(folders) == 252
+    assert len(folders) >= 252  # the first six stages' records, then the readings' as they land
     for folder in folders:
         record = json.loads((folder / RECORD).read_text())
         training = record["runs"][0]
