@@ -10,6 +10,7 @@ step. Then the goal: per row and protocol, the cells whose mean coverage lies wi
 0.80 ± 0.05, and the per-step collision rate beside ECP-MPC's published one.
 
     python benchmarks/online_goal.py [--record results/replanned/fidelity] [--out <csv>]
+    python benchmarks/online_goal.py --markdown docs/tables/online_learned.csv  # the docs table
 """
 
 from __future__ import annotations
@@ -123,12 +124,53 @@ def goal(table: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
+#: the rows of the docs table, in its column order, with their labels
+SHOWN = {
+    "none": "none",
+    "aci": "ACI (episode)",
+    "aci_horizon-dataset": "per-horizon ACI (dataset)",
+    "quantile-dataset": "quantile (dataset)",
+}
+
+
+def _entry(r: pd.Series) -> str:
+    spread = f" ± {r['coverage_std']:.3f}" if r["seeds"] > 1 else ""
+    return f"{r['coverage']:.3f}{spread} ({int(r['seeds'])}) / {r['SR']:.3f}"
+
+
+def learned_markdown(table: pd.DataFrame, protocol: str = "paper") -> str:
+    """The docs table of ``table`` (:func:`over_seeds`) under ``protocol``: per dataset,
+    architecture and loss, each shown row's loop coverage (mean ± std over its seeds) and SR,
+    then per shown row the cells on target (coverage within ±``TOLERANCE`` of 1 − p_col)."""
+    mine = table[(table["protocol"] == protocol) & table["row"].isin(SHOWN)]
+    cols = [r for r in SHOWN if r in set(mine["row"])]
+    head = " | ".join(f"{SHOWN[r]}: coverage (seeds) / SR" for r in cols)
+    lines = [f"| dataset | architecture | loss | {head} |", "|---|---|---|" + "---:|" * len(cols)]
+    for (dataset, arch, loss), g in mine.groupby(["dataset", "architecture", "loss"]):
+        g = g.set_index("row")
+        cells = [_entry(g.loc[r]) if r in g.index else "–" for r in cols]
+        lines.append(f"| {dataset.upper()} | {arch} | {loss} | {' | '.join(cells)} |")
+    lines.append("")
+    summary = goal(mine).set_index(["row", "loss"])
+    for row, loss in sorted(summary.index, key=lambda k: (list(SHOWN).index(k[0]), k[1])):
+        r = summary.loc[(row, loss)]
+        lines.append(
+            f"- {SHOWN[row]}, {loss.upper()}: {r['on_target']} of {r['cells']} cells within "
+            f"0.80 ± {TOLERANCE} (the farthest {r['worst_gap']:.3f} off)"
+        )
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--record", type=Path, default=Path("results/replanned/fidelity"))
     parser.add_argument("--rule", default=RULE, help="the freeze rule of the plannings read")
     parser.add_argument("--out", type=Path, help="write the per-cell table here (CSV)")
+    parser.add_argument("--markdown", type=Path, help="print the docs table of this CSV")
     args = parser.parse_args()
+    if args.markdown:
+        print(learned_markdown(pd.read_csv(args.markdown)))
+        return
     rows = planned_rows(args.record, args.rule)
     if rows.empty:
         print(f"no planning under {args.rule} in {args.record}")

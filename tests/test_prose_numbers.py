@@ -245,6 +245,34 @@ def pair_counts() -> tuple[float, ...]:
     return noisy, len(pairs), disagree, pairs["within_tolerance"].sum(), len(pairs)
 
 
+def above_paper() -> tuple[float, float, float]:
+    """Of the cells with the paper's mean |ΔESV| (``noise_cells.csv``): how many of our means
+    lie above it, of how many, and the one-sided sign test's p."""
+    from scipy.stats import binomtest
+
+    t = table("noise_cells")
+    t = t[(t["metric"] == "mean_abs_dESV") & t["paper"].notna()]
+    above = int((t["mean"] > t["paper"]).sum())
+    return above, len(t), binomtest(above, len(t), 0.5, alternative="greater").pvalue
+
+
+def reading_above(reading: str, variant: str) -> tuple[int, int]:
+    """A reading's cells above the paper's mean |ΔESV|, of its cells with the paper's number
+    (``readings_summary.csv``, every dataset together)."""
+    t = table("readings_summary")
+    row = t[(t["reading"] == reading) & (t["variant"] == variant) & (t["dataset"] == "all")]
+    assert len(row) == 1, (reading, variant)
+    return row["above_paper"].item(), row["with_paper"].item()
+
+
+def scoring_above() -> tuple[int, int, int]:
+    """The fewest and the most ETH + HOTEL cells above the paper's over the scoring readings
+    (``scoring_readings.csv``), and the cells."""
+    t = table("scoring_readings")
+    t = t[t["dataset"] == "eth+hotel"]
+    return t["above_paper"].min(), t["above_paper"].max(), t["cells"].max()
+
+
 def freeze_tr(dataset: str, reading: str, predictor: str = "constant_velocity") -> float:
     """TR under the ``paper`` protocol in ``docs/tables/freeze_study.csv`` (written by
     ``python benchmarks/freeze_study.py --checkpoints results/fidelity --out <it>``)."""
@@ -453,6 +481,24 @@ QUOTES = [
         "±0.03): *too noisy to tell*; {} disagree, none agrees; our mean is within the tolerance "
         "in {} of {}",
         pair_counts,
+    ),
+    Quote(
+        "README.md",
+        "Our mean |ΔESV| lies above the paper's in {} of {} cells (one-sided sign test p = {}).",
+        lambda: above_paper(),
+    ),
+    Quote(
+        "README.md",
+        "The original code bases' training loops leave {} of {} NLL cells above the paper's, as "
+        "ours do ({} of {}), and the 20 ΔESV scoring readings leave {}–{} of {}. Only the CDF "
+        "loss pooled per scene leaves fewer: {} of its {} cells, against {} of {} pooled per batch",
+        lambda: (
+            *reading_above("loop", "original"),
+            *reading_above("loop", "ours"),
+            *scoring_above(),
+            *reading_above("pooling", "scene"),
+            *reading_above("pooling", "batch"),
+        ),
     ),
     # C1 and C3 (noise_tests.csv)
     Quote(

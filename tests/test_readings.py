@@ -5,7 +5,13 @@ from __future__ import annotations
 
 import pandas as pd
 
-from calibration.analysis.choices import gaps, reading_rows, reading_summary, readings_markdown
+from calibration.analysis.choices import (
+    gaps,
+    reading_rows,
+    reading_summary,
+    readings_headline,
+    readings_markdown,
+)
 from calibration.analysis.runs import DefaultCells, load_runs
 from calibration.analysis.tables import compare, paper_values
 from calibration.core.config import compose_config
@@ -105,7 +111,9 @@ def test_readings_pair_each_cell_with_its_variants(tracking_uri):
     assert pairs["space", "displacement"].paper_ade == PAPER["nll"][0]
     assert pairs["pooling", "batch"].paper_mean_abs_desv == PAPER["cdf"][1]
 
-    summary = reading_summary(rows).set_index(["reading", "variant"])
+    summary = reading_summary(rows)
+    assert set(summary["dataset"]) == {"hotel", "all"}  # one dataset: its rows twice
+    summary = summary[summary["dataset"] == "all"].set_index(["reading", "variant"])
     # the variant: ADE 0.34 within 15 % of 0.36, |ΔESV| 0.09 within 0.03 of 0.106, ΔESV₂ < 0
     near = ["ade_near_paper", "desv_near_paper"]
     assert summary.loc[("space", "position"), near].tolist() == [1, 1]
@@ -157,3 +165,62 @@ def test_side_evaluations_listed_once(tracking_uri):
             (ids["cdf"], ("ckpt=c", "eval_dropout=true")),
         ]
     )
+
+
+def _reading_row(variant: str, dataset: str, arch: str, seed: int, desv: float) -> dict:
+    paper = {"eth": 0.10, "hotel": 0.20}[dataset]
+    return {
+        "reading": "loop",
+        "variant": variant,
+        "architecture": arch,
+        "loss": "nll",
+        "dataset": dataset,
+        "setting": "in_distribution",
+        "seed": seed,
+        "run_id": f"{variant}{dataset}{arch}{seed}",
+        "budget": "full",
+        "ade": 1.0,
+        "fde": 2.0,
+        "desv_1": desv,
+        "desv_2": -desv,
+        "desv_3": 0.0,
+        "mean_abs_desv": desv,
+        "paper_ade": 1.0,
+        "paper_fde": 2.0,
+        "paper_desv_1": 0.0,
+        "paper_desv_2": -paper,
+        "paper_desv_3": 0.0,
+        "paper_mean_abs_desv": paper,
+    }
+
+
+def test_the_summary_counts_cells_above_the_paper_over_their_seeds_per_dataset():
+    # ours: ETH cells at 0.3 / 0.3 / 0.05 (mean of seeds 0.0 and 0.1 for the last), HOTEL at
+    # 0.4 and 0.1; the variant: ETH 0.1 / 0.1 / 0.0, HOTEL 0.2 / 0.0 (paper: 0.1 and 0.2)
+    runs = [
+        ("eth", "vlstm", 0, 0.3, 0.1),
+        ("eth", "slstm", 0, 0.3, 0.1),
+        ("eth", "dstigcn", 0, 0.0, 0.0),
+        ("eth", "dstigcn", 1, 0.1, 0.0),
+        ("hotel", "vlstm", 0, 0.4, 0.2),
+        ("hotel", "slstm", 0, 0.1, 0.0),
+    ]
+    rows = pd.DataFrame(
+        [_reading_row("ours", d, a, s, v) for d, a, s, v, _ in runs]
+        + [_reading_row("original", d, a, s, v) for d, a, s, _, v in runs]
+    )
+    summary = reading_summary(rows).set_index(["variant", "dataset"])
+    ours, original = summary.loc["ours"], summary.loc["original"]
+    assert ours.loc["eth", ["cells", "runs", "above_paper"]].tolist() == [3, 4, 2]
+    assert ours.loc["hotel", "above_paper"] == 1 and ours.loc["all", "above_paper"] == 3
+    # the sign test over the 5 cells: P(X ≥ 3 | 5, ½) = 16/32
+    assert abs(ours.loc["all", "sign_test_p"] - 0.5) < 1e-12
+    assert abs(ours.loc["eth", "mean_abs_desv"] - (0.3 + 0.3 + 0.05) / 3) < 1e-12
+    assert abs(ours.loc["all", "paper_mean_abs_desv"] - (3 * 0.1 + 2 * 0.2) / 5) < 1e-12
+    # the variant: three ties with the paper (dropped), none above
+    assert original.loc["all", "above_paper"] == 0
+    assert original.loc["all", "sign_test_p"] == 1.0
+    assert original.loc["eth", "desv_near_paper"] == 2
+    line = readings_headline(reading_summary(rows))
+    assert "loop=original 0/5 (p = 1) against 3/5" in line
+    assert readings_headline(reading_summary(rows[rows["variant"] == "ours"])) is None

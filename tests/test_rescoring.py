@@ -15,6 +15,7 @@ from scipy.stats import binomtest
 from calibration.analysis.rescoring import (
     baseline_errors,
     flag_cells,
+    scoring_headline,
     scoring_rows,
     scoring_summary,
     trained_runs,
@@ -120,6 +121,11 @@ def test_the_summary_counts_cells_above_the_paper_with_the_one_sided_sign_test()
     assert summary.loc["eth+hotel", "sign_test_p"] == pytest.approx(
         binomtest(4, 9, 0.5, alternative="greater").pvalue
     )
+    # the opening line: sampled 4 of 9 (as_original 4 of 8) above, the fewest first found
+    line = scoring_headline(scoring_summary(cells))
+    assert "Rescored 2 ways" in line and "4–4 of 9 ETH / HOTEL cells" in line
+    assert "the fewest: space=sampled correlation=keep pooling=pooled (4, " in line
+    assert scoring_headline(scoring_summary(cells.iloc[:0])) is None
 
 
 def test_the_rescored_tables_do_not_depend_on_the_order_the_store_lists_runs_in(tmp_path):

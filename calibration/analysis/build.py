@@ -15,6 +15,7 @@ from calibration.analysis.choices import (
     profile_records,
     reading_rows,
     reading_summary,
+    readings_headline,
     readings_markdown,
 )
 from calibration.analysis.claim_stats import claim_statistics
@@ -36,6 +37,7 @@ from calibration.analysis.rescoring import (
     baselines,
     flag_cells,
     scoring_cells,
+    scoring_headline,
     scoring_markdown,
     scoring_rows,
     scoring_summary,
@@ -127,12 +129,13 @@ def scoped_tables(scope: Mapping) -> dict:
 
 
 def noise_section(
-    values, runs, rows, paper, cfg: Mapping, trained, pairs: dict, c2: pd.DataFrame
+    values, runs, rows, paper, cfg: Mapping, trained, pairs: dict, c2: pd.DataFrame, readings
 ) -> tuple[list[str], list[str], dict]:
     """The README's opening verdicts, its *Verdicts over seeds* and their tables
     (:mod:`calibration.analysis.noise`, :mod:`calibration.analysis.shift` where the data is on
     this machine); ``trained``: each run's chosen epoch and barely-trained flag; ``pairs`` /
-    ``c2``: claim C2's episode pairs and their pooled statistics."""
+    ``c2``: claim C2's episode pairs and their pooled statistics; ``readings``: the opening's
+    lines on the readings."""
     scope = dict(cfg.get("report") or {})
     spread = flag_cells(cell_spread(values, paper), trained)
     coverage_rows = gap_values(values, runs, PlannerConfig.p_col)
@@ -169,7 +172,7 @@ def noise_section(
         "space",
         "Trained on positions against on displacements, paired per dataset over its seeds:",
     )
-    return headline(spread, tests), lines, files
+    return headline(spread, tests, readings), lines, files
 
 
 def _write(cfg: Mapping, out: Path, collect: _Collect, progress: list[str]) -> list[Path]:
@@ -268,9 +271,12 @@ def _write(cfg: Mapping, out: Path, collect: _Collect, progress: list[str]) -> l
     for name, frame in tables.items():
         paths.append(write_text(out / "tables" / f"{name}.csv", frame.to_csv(index=False), prov))
     verdicts, opening = None, []
+    readings = [
+        line for line in (readings_headline(summary_rows), scoring_headline(scoring)) if line
+    ]
     if values.groupby(["setting", "dataset", "architecture", "loss"])["seed"].nunique().max() > 1:
         opening, verdicts, noise_files = noise_section(
-            values, runset.runs, rows, paper, cfg, trained, pairs, c2
+            values, runset.runs, rows, paper, cfg, trained, pairs, c2, readings
         )
         for name, frame in noise_files.items():
             paths.append(

@@ -28,6 +28,7 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from calibration.analysis.runs import DefaultCells, _record, _search, source_run
+from calibration.analysis.stats import exact_sign_p
 from calibration.analysis.tables import ARCH_LABEL, DATASET_LABEL, IN_DIST, LOO
 from calibration.core import registry
 from calibration.core.tracking import describe
@@ -265,42 +266,98 @@ def _near(rows: pd.DataFrame) -> pd.DataFrame:
     )
 
 
+#: the summary's rows over every dataset of a reading together
+ALL_DATASETS = "all"
+SUMMARY_COLUMNS = [
+    "reading",
+    "variant",
+    "dataset",
+    "cells",
+    "runs",
+    "mean_abs_desv",
+    "paper_mean_abs_desv",
+    "ade",
+    "paper_ade",
+    "desv_gap_to_paper",
+    "with_paper",
+    "ade_near_paper",
+    "desv_near_paper",
+    "desv2_sign_as_paper",
+    "above_paper",
+    "sign_test_p",
+]
+CELL = ["setting", "dataset", "architecture", "loss"]
+
+
+def _cell_means(rows: pd.DataFrame) -> pd.DataFrame:
+    """One row per cell: the mean over its seeds of ``METRICS`` (and the paper's numbers)."""
+    numbers = [*METRICS, *(f"paper_{m}" for m in METRICS)]
+    cells = rows.groupby(CELL, sort=False)[numbers].mean()
+    return cells.assign(runs=rows.groupby(CELL, sort=False).size()).reset_index()
+
+
 def reading_summary(rows: pd.DataFrame) -> pd.DataFrame:
-    """Per reading and variant over its cells: mean mean |ΔESV| and ADE, mean |ours − paper|
-    of mean |ΔESV|, and how many cells are within the paper's ADE ±15 % / mean |ΔESV| ±0.03,
-    and have ΔESV₂ of the paper's sign (over- or under-confident alike)."""
-    columns = [
-        "reading",
-        "variant",
-        "cells",
-        "mean_abs_desv",
-        "ade",
-        "desv_gap_to_paper",
-        "with_paper",
-        "ade_near_paper",
-        "desv_near_paper",
-        "desv2_sign_as_paper",
-    ]
+    """``SUMMARY_COLUMNS``: per reading, variant and dataset (and ``ALL_DATASETS``), over the
+    cells it has (each the mean over its seeds, the default's over the same seeds as the
+    variant's): the mean of mean |ΔESV| and ADE and the paper's, the mean |ours − paper| of
+    mean |ΔESV|, how many cells are within the paper's ADE ±15 % / mean |ΔESV| ±0.03 and have
+    ΔESV₂ of the paper's sign (over- or under-confident alike), and how many lie above the
+    paper's mean |ΔESV| with the one-sided sign test's p of ours-above-paper (ties dropped)."""
     if rows.empty:
-        return pd.DataFrame(columns=columns)
-    frame = pd.concat([rows, _near(rows)], axis=1)
+        return pd.DataFrame(columns=SUMMARY_COLUMNS)
     out = []
-    for (reading, variant), g in frame.groupby(["reading", "variant"], sort=False):
-        out.append(
-            {
-                "reading": reading,
-                "variant": variant,
-                "cells": len(g),
-                "mean_abs_desv": g["mean_abs_desv"].mean(),
-                "ade": g["ade"].mean(),
-                "desv_gap_to_paper": g["desv_gap"].mean(),
-                "with_paper": int(g["desv_gap"].notna().sum()),
-                "ade_near_paper": int(g["ade_near"].fillna(False).astype(bool).sum()),
-                "desv_near_paper": int(g["desv_near"].fillna(False).astype(bool).sum()),
-                "desv2_sign_as_paper": int(g["sign_as_paper"].fillna(False).astype(bool).sum()),
-            }
-        )
-    return pd.DataFrame(out, columns=columns)
+    for (reading, variant), g in rows.groupby(["reading", "variant"], sort=False):
+        cells = _cell_means(g)
+        cells = pd.concat([cells, _near(cells)], axis=1)
+        parts = [(d, cells[cells["dataset"] == d]) for d in dict.fromkeys(cells["dataset"])]
+        for dataset, c in [*parts, (ALL_DATASETS, cells)]:
+            paper = c[c["paper_mean_abs_desv"].notna()]
+            above = int((paper["mean_abs_desv"] > paper["paper_mean_abs_desv"]).sum())
+            ties = int((paper["mean_abs_desv"] == paper["paper_mean_abs_desv"]).sum())
+            out.append(
+                {
+                    "reading": reading,
+                    "variant": variant,
+                    "dataset": dataset,
+                    "cells": len(c),
+                    "runs": int(c["runs"].sum()),
+                    "mean_abs_desv": c["mean_abs_desv"].mean(),
+                    "paper_mean_abs_desv": paper["paper_mean_abs_desv"].mean(),
+                    "ade": c["ade"].mean(),
+                    "paper_ade": c["paper_ade"].mean(),
+                    "desv_gap_to_paper": c["desv_gap"].mean(),
+                    "with_paper": len(paper),
+                    "ade_near_paper": int(c["ade_near"].fillna(False).astype(bool).sum()),
+                    "desv_near_paper": int(c["desv_near"].fillna(False).astype(bool).sum()),
+                    "desv2_sign_as_paper": int(c["sign_as_paper"].fillna(False).astype(bool).sum()),
+                    "above_paper": above,
+                    "sign_test_p": exact_sign_p(above, len(paper) - ties, "greater"),
+                }
+            )
+    return pd.DataFrame(out, columns=SUMMARY_COLUMNS)
+
+
+def readings_headline(summary: pd.DataFrame) -> str | None:
+    """The report's opening line on the readings: per variant measured (every dataset
+    together), its cells above the paper's mean |ΔESV| beside its default's on the same cells
+    and seeds; None when no reading was measured."""
+    both = summary[summary["dataset"] == ALL_DATASETS] if len(summary) else summary
+    defaults = {r.name: r.default for r in READINGS}
+    parts = []
+    for r in both.itertuples():
+        if r.variant == defaults.get(r.reading) or not r.with_paper:
+            continue
+        base = both[(both["reading"] == r.reading) & (both["variant"] == defaults[r.reading])]
+        own = f"{r.above_paper}/{r.with_paper} (p = {r.sign_test_p:.2g})"
+        beside = f" against {base['above_paper'].iloc[0]}/{r.with_paper}" if len(base) else ""
+        parts.append(f"{r.reading}={r.variant} {own}{beside}")
+    if not parts:
+        return None
+    return (
+        "- **Read another way** (the cells each reading has, mean over the same seeds each "
+        "way; cells above the paper's mean |ΔESV|, one-sided sign test, against the default "
+        f"reading): {'; '.join(parts)} (`tables/readings_summary.csv`)."
+    )
 
 
 def gaps(
@@ -362,7 +419,8 @@ def _label(arch: str, loss: str, dataset: str, setting: str) -> str:
 def readings_markdown(rows: pd.DataFrame, summary: pd.DataFrame, gap: pd.DataFrame) -> list[str]:
     """The README section's lines: per reading its summary table, then the gaps."""
     out = [
-        "Each cell beside the same cell read another way (scored alike, in position space). "
+        "Each cell beside the same cell read another way (scored alike, in position space), "
+        "a cell's numbers the mean over its seeds (the default's over the variant's seeds). "
         f"'near' = within ADE ±{ADE_TOLERANCE:.0%} / mean |ΔESV| ±{DESV_TOLERANCE} of the "
         "paper's cell; 'ΔESV₂ sign' = over- or under-confident as the paper's cell. "
         "Numbers per cell: `tables/readings.csv`; this summary: `tables/readings_summary.csv`.",
@@ -378,19 +436,27 @@ def readings_markdown(rows: pd.DataFrame, summary: pd.DataFrame, gap: pd.DataFra
                 f"**{reading.name}** ({reading.question}): not measured in these runs."
             )
             continue
-        for r in mine.itertuples():
-            default = " (default)" if r.variant == reading.default else ""
+        for variant, g in mine.groupby("variant", sort=False):
+            r = g[g["dataset"] == ALL_DATASETS].iloc[0]
+            apart = ", ".join(
+                f"{DATASET_LABEL.get(d.dataset, d.dataset)} {d.mean_abs_desv:.3f} "
+                f"({d.above_paper}/{d.with_paper})"
+                for d in g[g["dataset"] != ALL_DATASETS].itertuples()
+            )
+            default = " (default)" if variant == reading.default else ""
             table.append(
-                f"| {reading.name}: {reading.question} | {r.variant}{default} | {r.cells} | "
-                f"{r.mean_abs_desv:.3f} | {r.ade:.3f} | {r.desv_gap_to_paper:.3f} | "
-                f"{r.ade_near_paper}/{r.with_paper} | {r.desv_near_paper}/{r.with_paper} | "
-                f"{r.desv2_sign_as_paper}/{r.with_paper} |"
+                f"| {reading.name}: {reading.question} | {variant}{default} | "
+                f"{r.cells} ({r.runs}) | {r.mean_abs_desv:.3f} | {apart} | {r.ade:.3f} | "
+                f"{r.desv_gap_to_paper:.3f} | {r.ade_near_paper}/{r.with_paper} | "
+                f"{r.desv_near_paper}/{r.with_paper} | {r.desv2_sign_as_paper}/{r.with_paper} | "
+                f"{r.above_paper}/{r.with_paper} ({r.sign_test_p:.2g}) |"
             )
     if table:
         out += [
-            "| reading | variant | cells | mean \\|ΔESV\\| | ADE | \\|ours − paper\\| of mean "
-            "\\|ΔESV\\| | ADE near | \\|ΔESV\\| near | ΔESV₂ sign |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+            "| reading | variant | cells (runs) | mean \\|ΔESV\\| | per dataset (cells above "
+            "the paper's) | ADE | \\|ours − paper\\| of mean \\|ΔESV\\| | ADE near | "
+            "\\|ΔESV\\| near | ΔESV₂ sign | above the paper (sign test p) |",
+            "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|",
             *table,
             "",
         ]

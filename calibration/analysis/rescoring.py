@@ -257,6 +257,24 @@ def scoring_summary(cells: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def scoring_headline(summary: pd.DataFrame) -> str | None:
+    """The report's opening line on the scoring readings: over every reading (``as_original``
+    included), the range of ETH + HOTEL cells above the paper's mean |ΔESV| and the reading
+    with the fewest; None without rescored cells."""
+    both = summary[summary["dataset"] == "+".join(READINGS_DATASETS)] if len(summary) else summary
+    if both.empty:
+        return None
+    fewest = both.loc[both["above_paper"].idxmin()]
+    name = " ".join(f"{k}={fewest[k]}" for k in READING_KEYS)
+    return (
+        f"- **Rescored {len(both)} ways** (the committed predictions under each ΔESV scoring "
+        f"reading, no training): {both['above_paper'].min()}–{both['above_paper'].max()} of "
+        f"{both['cells'].max()} ETH / HOTEL cells stay above the paper's; the fewest: {name} "
+        f"({fewest['above_paper']}, sign test p = {fewest['sign_test_p']:.2g}; "
+        "`tables/scoring_readings.csv`)."
+    )
+
+
 def _reading_line(summary: pd.DataFrame, key: tuple) -> str:
     """One README row: a reading's mean |ΔESV| (cells above the paper's) per dataset, then the
     count and the sign test over both."""

@@ -5,6 +5,7 @@ units beside pooled)."""
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
@@ -162,16 +163,20 @@ def c2_table(tests: pd.DataFrame) -> list[str]:
     return lines
 
 
-def headline(spread: pd.DataFrame, tests: pd.DataFrame) -> list[str]:
+def headline(spread: pd.DataFrame, tests: pd.DataFrame, readings: Sequence[str] = ()) -> list[str]:
     """The report's opening lines: ours against the paper over all cells (one-sided sign test
-    of mean |ΔESV|), and the claims' verdicts over seeds."""
+    of mean |ΔESV|), the same read other ways (``readings``: lines of
+    :func:`calibration.analysis.choices.readings_headline` and
+    :func:`calibration.analysis.rescoring.scoring_headline`), and the claims' verdicts over
+    seeds."""
     if spread.empty:
         return []
     above = above_paper(spread)
     lines = [
         f"- **Ours against the paper**: our mean |ΔESV| lies above the paper's in "
         f"{above['above']} of {above['cells']} cells (one-sided sign test, p = {above['p']:.2g}):"
-        " our predictors are less calibrated than the paper's (`tables/noise_cells.csv`)."
+        " our predictors are less calibrated than the paper's (`tables/noise_cells.csv`).",
+        *readings,
     ]
     claims = tests[tests["claim"].str.fullmatch(r"C\d+")] if len(tests) else tests
     for claim, rows in claims.groupby("claim", sort=False):
