@@ -500,6 +500,16 @@ QUOTES = [
             *reading_above("pooling", "batch"),
         ),
     ),
+    Quote(
+        "docs/fidelity.md",
+        "over six seeds and leave {} of {} NLL cells above the paper's mean |ΔESV|, as ours ({} "
+        "of {}); the scoring readings (no training) leave {}–{} of {} (the report's opening",
+        lambda: (
+            *reading_above("loop", "original"),
+            *reading_above("loop", "ours"),
+            *scoring_above(),
+        ),
+    ),
     # C1 and C3 (noise_tests.csv)
     Quote(
         "README.md",
