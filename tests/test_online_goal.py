@@ -14,7 +14,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from online_goal import RULE, goal, over_seeds, planned_rows  # noqa: E402
+from online_goal import RULE, goal, learned_markdown, over_seeds, planned_rows  # noqa: E402
 
 STAGED = ROOT / "results" / "replanned" / "fidelity"
 TABLE = ROOT / "docs" / "tables" / "online_learned.csv"
@@ -93,3 +93,10 @@ def test_the_committed_table_is_the_staged_records():
     assert np.allclose(
         fresh[numbers].astype(float), committed[numbers].astype(float), equal_nan=True
     )
+
+
+def test_the_docs_table_is_rendered_from_the_committed_csv():
+    """The learned predictors' table in docs/conformal.md is ``online_goal.py --markdown`` of
+    the committed CSV."""
+    rendered = learned_markdown(pd.read_csv(TABLE))
+    assert rendered in (ROOT / "docs" / "conformal.md").read_text(encoding="utf-8")
