@@ -83,9 +83,13 @@ def planned_rows(record: Path, rule: str = RULE) -> pd.DataFrame:
 
 
 def over_seeds(rows: pd.DataFrame) -> pd.DataFrame:
-    """Per cell of ``CELL``: seeds, coverage mean / std / min / max, the rates' means, and
-    whether the mean coverage is within ``TOLERANCE`` of 1 − p_col."""
+    """Per cell of ``CELL``: seeds, coverage mean / std / min / max, the rates' means (with
+    ``SR_none``, the training run's SR on the same seeds), and whether the mean coverage is
+    within ``TOLERANCE`` of 1 − p_col."""
     target = 1 - PlannerConfig.p_col
+    unit = ["dataset", "architecture", "loss", "protocol", "seed"]
+    none = rows[rows["row"] == "none"].set_index(unit)["SR"].rename("SR_none")
+    rows = rows.join(none, on=unit)
     table = rows.groupby(CELL, sort=True).agg(
         seeds=("seed", "nunique"),
         coverage=("coverage", "mean"),
@@ -93,6 +97,7 @@ def over_seeds(rows: pd.DataFrame) -> pd.DataFrame:
         coverage_min=("coverage", "min"),
         coverage_max=("coverage", "max"),
         SR=("SR", "mean"),
+        SR_none=("SR_none", "mean"),
         CR=("CR", "mean"),
         TR=("TR", "mean"),
         collision_per_step=("collision_per_step", "mean"),
@@ -103,8 +108,9 @@ def over_seeds(rows: pd.DataFrame) -> pd.DataFrame:
 
 def goal(table: pd.DataFrame) -> pd.DataFrame:
     """Per row and protocol (each loss apart): the architecture × dataset cells it has, how
-    many are on target, the worst coverage's distance from it, and per dataset the mean
-    collisions per step beside ECP-MPC's."""
+    many are on target, the worst coverage's distance from it, the mean SR change against the
+    training run on the same seeds, and per dataset the mean collisions per step beside
+    ECP-MPC's."""
     target = 1 - PlannerConfig.p_col
     out = []
     for (row, loss, protocol), g in table.groupby(["row", "loss", "protocol"], sort=True):
@@ -116,6 +122,7 @@ def goal(table: pd.DataFrame) -> pd.DataFrame:
             "min_seeds": int(g["seeds"].min()),
             "on_target": int(g["on_target"].sum()),
             "worst_gap": float((g["coverage"] - target).abs().max()),
+            "SR_change": float((g["SR"] - g["SR_none"]).mean()),
         }
         for dataset, d in g.groupby("dataset"):
             entry[f"{dataset}_collision_per_step"] = d["collision_per_step"].mean()
@@ -154,9 +161,11 @@ def learned_markdown(table: pd.DataFrame, protocol: str = "paper") -> str:
     summary = goal(mine).set_index(["row", "loss"])
     for row, loss in sorted(summary.index, key=lambda k: (list(SHOWN).index(k[0]), k[1])):
         r = summary.loc[(row, loss)]
+        change = f"{r['SR_change']:+.3f}".replace("-", "−")
+        sr = f"; SR {change} against none on the same seeds" if row != "none" else ""
         lines.append(
             f"- {SHOWN[row]}, {loss.upper()}: {r['on_target']} of {r['cells']} cells within "
-            f"0.80 ± {TOLERANCE} (the farthest {r['worst_gap']:.3f} off)"
+            f"0.80 ± {TOLERANCE} (the farthest {r['worst_gap']:.3f} off){sr}"
         )
     return "\n".join(lines)
 

@@ -76,8 +76,11 @@ def test_rows_pool_their_checks_and_read_one_freeze_rule(tmp_path):
     assert table.loc["none", "coverage"] == pytest.approx(0.65)
     assert table.loc["aci", ["seeds", "on_target"]].tolist() == [2, True]
     assert not table.loc["none", "on_target"]
+    # SR: none 0.5 on each seed, ACI 1.0 on the same seeds
+    assert table.loc["aci", ["SR", "SR_none"]].tolist() == [1.0, 0.5]
     g = goal(over_seeds(rows)).set_index("row")
     assert g.loc["aci", "on_target"] == 1 and g.loc["none", "worst_gap"] == pytest.approx(0.15)
+    assert g.loc["aci", "SR_change"] == pytest.approx(0.5)
 
 
 @pytest.mark.skipif(not STAGED.is_dir(), reason="no staged re-plan")
