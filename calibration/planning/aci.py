@@ -24,8 +24,9 @@ ACI's scale is c(α) = ln α / ln p_col, which makes the (1 − p_col) ellipse o
 (1 − α) ellipse of Σ; the tracker's is c = q² / (−2 ln p_col), which makes it {r ≤ q}. Both
 start at c = 1 (the model as trained, or as a post-hoc recalibration scaled it) unless warm
 started (:meth:`OnlineCalibrator.start_from`); the level is updated unclipped, the planner uses
-c clipped to [c(``ALPHA_MAX``), ``scale_max``] (an infinite region cannot be planned around),
-and each check is judged against the region actually used.
+c clipped to [c(``ALPHA_MAX``), ``scale_max``] (an infinite region cannot be planned around;
+``planning.sim.online_scale_max`` for the per-horizon methods, default ``SCALE_MAX``), and each
+check is judged against the region actually used.
 
 With ``calibration=none`` nothing adapts and the same bookkeeping measures the running
 coverage of the fixed region, so every episode reports it. A pedestrian absent at the target
@@ -70,8 +71,8 @@ class OnlineCalibrator:
     misses: int = 0
     skipped: int = 0
     alphas: list[float] = field(default_factory=list)
+    scale_max: float = SCALE_MAX  # the largest covariance scale (``aci``: c(ALPHA_MIN))
     levels: int = field(default=1, init=False)  # L
-    scale_max: float = field(default=SCALE_MAX, init=False)
 
     def __post_init__(self) -> None:
         if not 0 < self.p_col < 1:
@@ -305,12 +306,12 @@ class HorizonACI(AdaptiveConformal):
     _refresh = OnlineCalibrator._refresh  # one level per step: the array version
 
     def __post_init__(self) -> None:
-        self.levels = self.horizon
+        self.levels, cap = self.horizon, self.scale_max
         super().__post_init__()
-        self.scale_max = SCALE_MAX
+        self.scale_max = cap  # not the single level's c(ALPHA_MIN)
 
     def _scales_of(self, level: np.ndarray) -> np.ndarray:
-        used = np.minimum(np.maximum(level, self.p_col**SCALE_MAX), ALPHA_MAX)
+        used = np.minimum(np.maximum(level, self.p_col**self.scale_max), ALPHA_MAX)
         return np.log(used) / math.log(self.p_col)
 
     def _update(self, checked: np.ndarray, missed: np.ndarray, total: int, n_missed: int) -> bool:
@@ -378,12 +379,15 @@ def online_calibrator(planner_cfg, sim_cfg, replay: np.ndarray | None = None) ->
     the planner's horizon; ``replay [steps, L]``: the levels of a pass over the dataset."""
     p_col, H, method = planner_cfg.p_col, planner_cfg.horizon, sim_cfg.calibration
     if method == "aci_horizon":
-        return HorizonACI(p_col, H, replay, gamma=sim_cfg.aci_gamma)
+        return HorizonACI(
+            p_col, H, replay, scale_max=sim_cfg.online_scale_max, gamma=sim_cfg.aci_gamma
+        )
     if method == "quantile":
         return QuantileTracker(
             p_col,
             H,
             replay,
+            scale_max=sim_cfg.online_scale_max,
             eta=sim_cfg.tracker_eta,
             ki=sim_cfg.tracker_ki,
             csat=sim_cfg.tracker_csat,

@@ -165,6 +165,7 @@ class SimConfig:
     tracker_eta: float = 0.05  # quantile tracker's relative step (calibration=quantile)
     tracker_ki: float = 1.0  # its integrator gain, in units of the starting quantile (0: off)
     tracker_csat: float = 5.0  # its integrator's saturation constant
+    online_scale_max: float = 25.0  # aci_horizon / quantile: the largest covariance scale (25: 5σ)
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:
@@ -195,6 +196,11 @@ class SimConfig:
                 f"planning.sim.calibration=quantile needs 0 < tracker_eta < 1 (got "
                 f"{self.tracker_eta}), tracker_ki >= 0 ({self.tracker_ki}) and tracker_csat > 0 "
                 f"({self.tracker_csat})."
+            )
+        if self.calibration in ("aci_horizon", "quantile") and not self.online_scale_max > 1:
+            raise ValueError(
+                f"planning.sim.online_scale_max={self.online_scale_max} must be > 1 (the largest "
+                "covariance scale of the online calibration, e.g. 25 for regions up to 5σ)."
             )
         if self.short_history not in SHORT_HISTORY:
             raise ValueError(

@@ -107,6 +107,32 @@ def test_one_alpha_cannot_serve_every_step():
     assert (worst > 0.05).sum() >= H - 1 and worst.max() > 0.2  # not step by step
 
 
+@pytest.mark.parametrize("method", ["aci_horizon", "quantile"])
+def test_the_largest_scale_bounds_what_online_calibration_can_reach(method):
+    """A predictor 10× too narrow in σ (its covariance 0.01 τ² against the truth's τ): under
+    the default cap (25, regions up to 5σ) the per-horizon methods stay far below 1 − p_col;
+    with ``online_scale_max=400`` they reach it."""
+    frames = random_walk(STEPS, seed=1, shift=None)
+
+    def reached(cap: float) -> float:
+        sim = SimConfig(calibration=method, aci_gamma=0.01, online_scale_max=cap)
+        checked, missed = drive(
+            lambda: online_calibrator(PlannerConfig(horizon=H), sim),
+            frames,
+            variance=0.01 * STEP**2,
+        )
+        return 1 - missed[STEPS // 2 :].sum() / checked[STEPS // 2 :].sum()
+
+    assert reached(25.0) < 1 - P_COL - 0.15
+    assert abs(reached(400.0) - (1 - P_COL)) <= 0.02
+
+
+def test_a_largest_scale_of_at_most_one_is_refused():
+    for cap in (1.0, 0.5):
+        with pytest.raises(ValueError, match="online_scale_max"):
+            SimConfig(calibration="aci_horizon", online_scale_max=cap)
+
+
 def guarantee_gap(checked: np.ndarray, missed: np.ndarray, alpha1: float, gamma: float):
     """Per step: the running |mean err − p_col| over the frames with checks, and Gibbs &
     Candès' bound (max(α₁, 1 − α₁) + γ) / (γ T) at each T: ``([T, H], [T, H])``."""
