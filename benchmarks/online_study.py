@@ -20,6 +20,13 @@ seed-0 NLL checkpoints (``--archs``), beside their coverage on the test windows 
 
     python benchmarks/online_study.py --split eth hotel --checkpoints results/fidelity \\
         --archs social_stgcnn --out docs/tables/loop_coverage_split.csv
+
+``--caps`` plans per-horizon ACI with dataset memory on the record's seed-0 NLL checkpoints
+under each largest covariance scale (``planning.sim.online_scale_max``), its loop coverage
+split by history:
+
+    python benchmarks/online_study.py eth hotel --caps 25 400 --checkpoints results/fidelity \\
+        --archs dstigcn social_stgcnn vlstm slstm --out docs/tables/online_cap.csv
 """
 
 from __future__ import annotations
@@ -53,8 +60,30 @@ SPLIT_METHODS = [
     ("none, short histories skipped", {"short_history": "skip"}),
     METHODS[3],
 ]
+#: the per-horizon ACI with dataset memory of :data:`METHODS` (``--caps``)
+ACI_MEMORY = METHODS[3][0]
 #: (method label, folder under the checkpoint's eval/) of the offline test-window predictions
 OFFLINE = [("none", "."), ("split conformal", "recalibration-conformal")]
+
+
+def plan_all(data_dir, dataset, spec, cut, planner, sim, workers, max_scenarios=None, checks=False):
+    """Every scenario and pair of ``dataset`` (the first ``max_scenarios``) planned with ``spec``
+    under ``sim``, with its memory across episodes where ``sim`` carries one: the episodes."""
+    scenarios = configured_scenarios(dataset, data_dir, cut, planner, sim)[:max_scenarios]
+    memory = prepare_memory(dataset, data_dir, cut, spec, planner, sim, scenarios)
+    return run_scenarios(
+        scenarios, spec, planner, sim, workers, memory=memory, record_checks=checks
+    )
+
+
+def outcome_rates(e: pd.DataFrame) -> dict:
+    """SR / CR / TR of episodes ``e`` and their collisions per executed control step."""
+    return {
+        "SR": (e["outcome"] == "success").mean(),
+        "CR": (e["outcome"] == "collision").mean(),
+        "TR": (e["outcome"] == "timeout").mean(),
+        "collision_per_step": (e["outcome"] == "collision").sum() / e["steps"].sum(),
+    }
 
 
 def study(data_dir: str, datasets, protocols, workers: int) -> pd.DataFrame:
@@ -64,9 +93,7 @@ def study(data_dir: str, datasets, protocols, workers: int) -> pd.DataFrame:
     for protocol, dataset in ((p, d) for p in protocols for d in datasets):
         for label, options in METHODS:
             sim = SimConfig(protocol=protocol, **options)
-            scenarios = configured_scenarios(dataset, data_dir, 0.7, planner, sim)
-            memory = prepare_memory(dataset, data_dir, 0.7, spec, planner, sim, scenarios)
-            e = run_scenarios(scenarios, spec, planner, sim, workers, memory=memory)
+            e = plan_all(data_dir, dataset, spec, 0.7, planner, sim, workers)
             checks = e["region_checks"].sum()
             rows.append(
                 {
@@ -75,11 +102,8 @@ def study(data_dir: str, datasets, protocols, workers: int) -> pd.DataFrame:
                     "method": label,
                     "loop_coverage": float((e["region_coverage"] * e["region_checks"]).sum())
                     / checks,
-                    "SR": (e["outcome"] == "success").mean(),
-                    "CR": (e["outcome"] == "collision").mean(),
-                    "TR": (e["outcome"] == "timeout").mean(),
-                    "collision_per_step": (e["outcome"] == "collision").sum() / e["steps"].sum(),
                 }
+                | outcome_rates(e)
             )
             print(pd.DataFrame(rows[-1:]).round(3).to_string(index=False, header=False))
     return pd.DataFrame(rows)
@@ -118,11 +142,8 @@ def split_study(
         for name, (spec, cut) in predictors.items():
             for label, options in SPLIT_METHODS:
                 sim = SimConfig(protocol=protocol, **options)
-                scenarios = configured_scenarios(dataset, data_dir, cut, planner, sim)
-                scenarios = scenarios[:max_scenarios]
-                memory = prepare_memory(dataset, data_dir, cut, spec, planner, sim, scenarios)
-                episodes = run_scenarios(
-                    scenarios, spec, planner, sim, workers, memory=memory, record_checks=True
+                episodes = plan_all(
+                    data_dir, dataset, spec, cut, planner, sim, workers, max_scenarios, True
                 )
                 split = coverage_split(check_table(episodes, dataset), sim.obs_len, planner.horizon)
                 split.insert(0, "method", label)
@@ -142,6 +163,52 @@ def split_study(
                     )
     columns = ["dataset", "predictor", "method", "episodes", "split", "group", "checks"]
     return pd.concat(tables, ignore_index=True)[[*columns, "share", "coverage"]]
+
+
+def cap_study(data_dir: str, datasets, protocol: str, workers: int, record: Path, archs, caps):
+    """Per dataset, seed-0 NLL checkpoint of ``archs`` and largest covariance scale of
+    ``caps`` (``planning.sim.online_scale_max``): per-horizon ACI with dataset memory, its loop
+    coverage over all checks, full and padded histories (the padded share), SR / CR / TR and
+    collisions per step."""
+    from freeze_study import seed0_checkpoints
+
+    planner, rows = PlannerConfig(), []
+    for dataset in datasets:
+        found = seed0_checkpoints(record, dataset)
+        for arch, cap in ((a, c) for a in archs for c in caps):
+            spec, cut = predictor_spec("checkpoint", found[arch], {}, None)
+            sim = SimConfig(protocol=protocol, online_scale_max=cap, **dict(METHODS)[ACI_MEMORY])
+            e = plan_all(data_dir, dataset, spec, cut, planner, sim, workers, checks=True)
+            split = coverage_split(check_table(e, dataset), sim.obs_len, planner.horizon)
+            cov = split.set_index(["split", "group"])
+            rows.append(
+                {"dataset": dataset, "predictor": arch, "scale_max": cap}
+                | {
+                    "coverage": cov.at[("all", "all"), "coverage"],
+                    "full_history": cov.at[("history", "full"), "coverage"],
+                    "padded": cov.at[("history", "padded"), "coverage"],
+                    "padded_share": cov.at[("history", "padded"), "share"],
+                }
+                | outcome_rates(e)
+            )
+            print(pd.DataFrame(rows[-1:]).round(3).to_string(index=False, header=False))
+    return pd.DataFrame(rows)
+
+
+def cap_markdown(table: pd.DataFrame) -> str:
+    """The docs table of :func:`cap_study`'s CSV."""
+    head = (
+        "| dataset | predictor | largest scale | loop coverage | full history | padded (share) "
+        "| SR | CR | TR |"
+    )
+    lines = [head, "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in table.itertuples():
+        lines.append(
+            f"| {r.dataset.upper()} | {r.predictor} | {r.scale_max:g} | {r.coverage:.3f} | "
+            f"{r.full_history:.3f} | {r.padded:.3f} ({r.padded_share:.2f}) | {r.SR:.3f} | "
+            f"{r.CR:.3f} | {r.TR:.3f} |"
+        )
+    return "\n".join(lines)
 
 
 #: (column heading, split, group) of the docs table (:func:`split_markdown`)
@@ -207,17 +274,34 @@ def main() -> None:
     parser.add_argument("--checkpoints", type=Path, help="a results record, e.g. results/fidelity")
     parser.add_argument("--archs", nargs="+", default=["social_stgcnn"])
     parser.add_argument("--max-scenarios", type=int, help="the first few scenarios per dataset")
+    parser.add_argument(
+        "--caps", nargs="+", type=float, help="per-horizon ACI under these largest scales"
+    )
     parser.add_argument("--out", type=Path, help="write the table as CSV")
     parser.add_argument("--markdown", type=Path, help="print the docs table of this CSV")
     args = parser.parse_args()
     if args.markdown:
         table = pd.read_csv(args.markdown)
-        print(split_markdown(table) if "split" in table else online_markdown(table))
+        if "scale_max" in table:
+            print(cap_markdown(table))
+        else:
+            print(split_markdown(table) if "split" in table else online_markdown(table))
         return
     data_dir = os.environ.get("CALIBRATION_DATA")
     if not data_dir:
         raise SystemExit("set CALIBRATION_DATA to the ETH/UCY folder.")
-    if args.split:
+    if args.caps:
+        table = cap_study(
+            data_dir,
+            args.datasets,
+            args.protocol[0],
+            args.workers,
+            args.checkpoints,
+            args.archs,
+            args.caps,
+        )
+        print(cap_markdown(table))
+    elif args.split:
         table = split_study(
             data_dir,
             args.datasets,
