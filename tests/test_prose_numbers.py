@@ -943,6 +943,70 @@ def _coverage(protocol: str, dataset: str, method: str) -> float:
     return online_value(protocol, dataset, method, "loop_coverage")
 
 
+CAP_CSV = ROOT / "docs" / "tables" / "online_cap.csv"
+
+
+def cap_rows(cap: float) -> pd.DataFrame:
+    """The rows of ``docs/tables/online_cap.csv`` at one largest scale (``python
+    benchmarks/online_study.py eth hotel --caps 25 400 ... --out <it>``)."""
+    t = pd.read_csv(CAP_CSV)
+    return t[t["scale_max"] == cap]
+
+
+def on_target(cap: float) -> tuple[int, float, float]:
+    g = cap_rows(cap)
+    return (
+        int(((g["coverage"] - 0.8).abs() <= 0.05).sum()),
+        g["coverage"].min(),
+        g["coverage"].max(),
+    )
+
+
+CAP_QUOTES = [
+    Quote(
+        "docs/conformal.md",
+        "Under 25, {} of 8 checkpoints come within 0.80 ± 0.05 (loop coverage {}–{}). Under 400 "
+        "all {} do ({}–{}).",
+        lambda: (*on_target(25.0), *on_target(400.0)),
+    ),
+    Quote(
+        "docs/conformal.md",
+        "They are {}–{} % of the checks. Under 25 they cover {}–{}, while the full histories "
+        "cover {}–{}.",
+        lambda: (
+            100 * pd.read_csv(CAP_CSV)["padded_share"].min(),
+            100 * pd.read_csv(CAP_CSV)["padded_share"].max(),
+            cap_rows(25.0)["padded"].min(),
+            cap_rows(25.0)["padded"].max(),
+            cap_rows(25.0)["full_history"].min(),
+            cap_rows(25.0)["full_history"].max(),
+        ),
+    ),
+    Quote(
+        "docs/conformal.md",
+        "Over the eight, SR falls from {} on average to {}",
+        lambda: (cap_rows(25.0)["SR"].mean(), cap_rows(400.0)["SR"].mean()),
+    ),
+]
+
+
+@pytest.mark.parametrize("quote", CAP_QUOTES, ids=lambda q: q.text[:48])
+def test_a_quoted_scale_cap_figure_is_its_csv(quote):
+    assert mismatch(quote, normalised(quote.file)) is None
+
+
+def test_the_scale_cap_table_is_rendered_from_its_csv():
+    """The table in docs/conformal.md is ``online_study.py --markdown`` of the committed CSV."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from online_study import cap_markdown
+
+    rendered = cap_markdown(pd.read_csv(CAP_CSV))
+    assert rendered in (ROOT / "docs" / "conformal.md").read_text(encoding="utf-8")
+    assert rendered.count("\n") == 1 + 16  # heading, rule, 4 checkpoints x 2 datasets x 2 caps
+
+
 SPLIT_QUOTES += [
     Quote(
         "docs/conformal.md",
