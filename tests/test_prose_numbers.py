@@ -983,6 +983,18 @@ CAP_QUOTES = [
         ),
     ),
     Quote(
+        "README.md",
+        "per-horizon ACI brings {} of the 8 seed-0 NLL checkpoints within 0.80 ± 0.05 in the loop "
+        "under the default largest covariance scale (25), and all {} under 400 "
+        "(`planning.sim.online_scale_max`), at a cost in SR ({} to {} on average)",
+        lambda: (
+            on_target(25.0)[0],
+            on_target(400.0)[0],
+            cap_rows(25.0)["SR"].mean(),
+            cap_rows(400.0)["SR"].mean(),
+        ),
+    ),
+    Quote(
         "docs/conformal.md",
         "Over the eight, SR falls from {} on average to {}",
         lambda: (cap_rows(25.0)["SR"].mean(), cap_rows(400.0)["SR"].mean()),
