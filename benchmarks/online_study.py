@@ -290,28 +290,22 @@ def main() -> None:
     data_dir = os.environ.get("CALIBRATION_DATA")
     if not data_dir:
         raise SystemExit("set CALIBRATION_DATA to the ETH/UCY folder.")
-    if args.caps:
-        table = cap_study(
+    if args.caps or args.split:  # the checkpoints' studies: by largest scale, or split
+        run, render, last = (
+            (cap_study, cap_markdown, args.caps)
+            if args.caps
+            else (split_study, split_markdown, args.max_scenarios)
+        )
+        table = run(
             data_dir,
             args.datasets,
             args.protocol[0],
             args.workers,
             args.checkpoints,
             args.archs,
-            args.caps,
+            last,
         )
-        print(cap_markdown(table))
-    elif args.split:
-        table = split_study(
-            data_dir,
-            args.datasets,
-            args.protocol[0],
-            args.workers,
-            args.checkpoints,
-            args.archs,
-            args.max_scenarios,
-        )
-        print(split_markdown(table))
+        print(render(table))
     else:
         table = study(data_dir, args.datasets, args.protocol, args.workers)
         print(online_markdown(table))

@@ -1002,24 +1002,7 @@ CAP_QUOTES = [
 ]
 
 
-@pytest.mark.parametrize("quote", CAP_QUOTES, ids=lambda q: q.text[:48])
-def test_a_quoted_scale_cap_figure_is_its_csv(quote):
-    assert mismatch(quote, normalised(quote.file)) is None
-
-
-def test_the_scale_cap_table_is_rendered_from_its_csv():
-    """The table in docs/conformal.md is ``online_study.py --markdown`` of the committed CSV."""
-    import sys
-
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from online_study import cap_markdown
-
-    rendered = cap_markdown(pd.read_csv(CAP_CSV))
-    assert rendered in (ROOT / "docs" / "conformal.md").read_text(encoding="utf-8")
-    assert rendered.count("\n") == 1 + 16  # heading, rule, 4 checkpoints x 2 datasets x 2 caps
-
-
-SPLIT_QUOTES += [
+SPLIT_QUOTES += CAP_QUOTES + [
     Quote(
         "docs/conformal.md",
         "neither ACI (paper protocol\n  {}) nor the tracker ({}) gets near 0.80",
@@ -1050,30 +1033,27 @@ SPLIT_QUOTES += [
 ]
 
 
-def test_the_online_table_is_rendered_from_its_csv():
-    """The model-free table in docs/conformal.md is ``online_study.py --markdown`` of its CSV."""
-    import sys
-
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from online_study import online_markdown
-
-    rendered = online_markdown(pd.read_csv(ONLINE_CSV))
-    assert rendered in (ROOT / "docs" / "conformal.md").read_text(encoding="utf-8")
-    assert rendered.count("\n") == 1 + 24  # heading, rule, 6 methods x 2 datasets x 2 protocols
-
-
 @pytest.mark.parametrize("quote", SPLIT_QUOTES, ids=lambda q: q.text[:48])
 def test_a_quoted_loop_coverage_split_is_its_csv(quote):
     assert mismatch(quote, normalised(quote.file)) is None
 
 
-def test_the_loop_coverage_split_table_is_rendered_from_its_csv():
-    """The table in docs/conformal.md is ``online_study.py --markdown`` of the committed CSV."""
+@pytest.mark.parametrize(
+    "renderer, csv, rows",
+    [
+        ("online_markdown", "ONLINE_CSV", 24),  # 6 methods x 2 datasets x 2 protocols
+        ("split_markdown", "SPLIT_CSV", 14),  # 7 rows per dataset
+        ("cap_markdown", "CAP_CSV", 16),  # 4 checkpoints x 2 datasets x 2 caps
+    ],
+)
+def test_a_docs_table_of_online_study_is_rendered_from_its_csv(renderer, csv, rows):
+    """Each table of ``benchmarks/online_study.py`` in docs/conformal.md is its ``--markdown``
+    of the committed CSV: a heading, a rule and ``rows`` rows."""
     import sys
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    from online_study import split_markdown
+    import online_study
 
-    rendered = split_markdown(pd.read_csv(SPLIT_CSV))
+    rendered = getattr(online_study, renderer)(pd.read_csv(globals()[csv]))
     assert rendered in (ROOT / "docs" / "conformal.md").read_text(encoding="utf-8")
-    assert rendered.count("\n") == 1 + 14  # heading, rule, 7 rows per dataset
+    assert rendered.count("\n") == 1 + rows
