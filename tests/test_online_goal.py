@@ -103,3 +103,22 @@ def test_the_docs_table_is_rendered_from_the_committed_csv():
     the committed CSV."""
     rendered = learned_markdown(pd.read_csv(TABLE))
     assert rendered in (ROOT / "docs" / "conformal.md").read_text(encoding="utf-8")
+
+
+@pytest.mark.skipif(not STAGED.is_dir(), reason="no staged re-plan")
+def test_the_scale_cap_study_at_the_default_cap_is_the_staged_stage_7_rows():
+    """``docs/tables/online_cap.csv`` at 25 (``online_study.py --caps``, outside the study)
+    plans exactly what stage 7 planned for the same seed-0 NLL checkpoint."""
+    cap = pd.read_csv(ROOT / "docs" / "tables" / "online_cap.csv")
+    rows = planned_rows(STAGED)
+    staged = rows[
+        (rows["row"] == "aci_horizon-dataset")
+        & (rows["protocol"] == "paper")
+        & (rows["loss"] == "nll")
+        & (rows["seed"] == 0)
+    ].set_index(["dataset", "architecture"])
+    at_default = cap[cap["scale_max"] == 25.0].set_index(["dataset", "predictor"])
+    assert len(at_default) == 8
+    for key, r in at_default.iterrows():
+        for column in ("coverage", "SR", "CR", "TR"):
+            assert staged.at[key, column] == pytest.approx(r[column], abs=1e-9), (key, column)
