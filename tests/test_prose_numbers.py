@@ -510,6 +510,12 @@ QUOTES = [
             *scoring_above(),
         ),
     ),
+    Quote(
+        "docs/fidelity.md",
+        "The MHD weight at 1 (stage 10, six seeds) leaves {} of the {} SLSTM + MHD cells above the "
+        "paper's, against {} of {} at 10",
+        lambda: (*reading_above("mhd_weight", "1"), *reading_above("mhd_weight", "10")),
+    ),
     # C1 and C3 (noise_tests.csv)
     Quote(
         "README.md",
