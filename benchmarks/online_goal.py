@@ -20,6 +20,7 @@ import json
 from pathlib import Path
 
 import pandas as pd
+from online_study import outcome_rates
 
 from calibration.planning.config import PlannerConfig
 
@@ -72,12 +73,8 @@ def planned_rows(record: Path, rule: str = RULE) -> pd.DataFrame:
                         "protocol": protocol,
                         "seed": int(tags["seed"]),
                         "coverage": (e["region_coverage"] * e["region_checks"]).sum() / checks,
-                        "SR": (e["outcome"] == "success").mean(),
-                        "CR": (e["outcome"] == "collision").mean(),
-                        "TR": (e["outcome"] == "timeout").mean(),
-                        "collision_per_step": (e["outcome"] == "collision").sum()
-                        / e["steps"].sum(),
                     }
+                    | outcome_rates(e)
                 )
     return pd.DataFrame(out)
 
