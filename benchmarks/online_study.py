@@ -22,11 +22,13 @@ seed-0 NLL checkpoints (``--archs``), beside their coverage on the test windows 
         --archs social_stgcnn --out docs/tables/loop_coverage_split.csv
 
 ``--caps`` plans per-horizon ACI with dataset memory on the record's seed-0 NLL checkpoints
-under each largest covariance scale (``planning.sim.online_scale_max``), its loop coverage
-split by history:
+under each largest covariance scale (``planning.sim.online_scale_max``) and each ``--levels``
+(``step``: one level per predicted step; ``history``: one per step and history, full or
+padded, ``planning.sim.online_by_history``), its loop coverage split by history:
 
-    python benchmarks/online_study.py eth hotel --caps 25 400 --checkpoints results/fidelity \\
-        --archs dstigcn social_stgcnn vlstm slstm --out docs/tables/online_cap.csv
+    python benchmarks/online_study.py eth hotel --caps 25 400 --levels step history \\
+        --checkpoints results/fidelity --archs dstigcn social_stgcnn vlstm slstm \\
+        --out docs/tables/online_cap.csv
 """
 
 from __future__ import annotations
@@ -62,6 +64,8 @@ SPLIT_METHODS = [
 ]
 #: the per-horizon ACI with dataset memory of :data:`METHODS` (``--caps``)
 ACI_MEMORY = METHODS[3][0]
+#: ``--levels``: what each names in the docs table
+LEVELS = {"step": "per step", "history": "per step and history"}
 #: (method label, folder under the checkpoint's eval/) of the offline test-window predictions
 OFFLINE = [("none", "."), ("split conformal", "recalibration-conformal")]
 
@@ -165,24 +169,27 @@ def split_study(
     return pd.concat(tables, ignore_index=True)[[*columns, "share", "coverage"]]
 
 
-def cap_study(data_dir: str, datasets, protocol: str, workers: int, record: Path, archs, caps):
-    """Per dataset, seed-0 NLL checkpoint of ``archs`` and largest covariance scale of
-    ``caps`` (``planning.sim.online_scale_max``): per-horizon ACI with dataset memory, its loop
-    coverage over all checks, full and padded histories (the padded share), SR / CR / TR and
-    collisions per step."""
+def cap_study(
+    data_dir: str, datasets, protocol: str, workers: int, record: Path, archs, caps, levels
+):
+    """Per dataset, seed-0 NLL checkpoint of ``archs``, largest covariance scale of ``caps``
+    (``planning.sim.online_scale_max``) and ``levels`` (``step`` or ``history``): per-horizon
+    ACI with dataset memory, its loop coverage over all checks, full and padded histories (the
+    padded share), SR / CR / TR and collisions per step."""
     from freeze_study import seed0_checkpoints
 
     planner, rows = PlannerConfig(), []
     for dataset in datasets:
         found = seed0_checkpoints(record, dataset)
-        for arch, cap in ((a, c) for a in archs for c in caps):
+        for arch, level, cap in ((a, k, c) for a in archs for k in levels for c in caps):
             spec, cut = predictor_spec("checkpoint", found[arch], {}, None)
-            sim = SimConfig(protocol=protocol, online_scale_max=cap, **dict(METHODS)[ACI_MEMORY])
+            options = dict(METHODS)[ACI_MEMORY] | {"online_by_history": level == "history"}
+            sim = SimConfig(protocol=protocol, online_scale_max=cap, **options)
             e = plan_all(data_dir, dataset, spec, cut, planner, sim, workers, checks=True)
             split = coverage_split(check_table(e, dataset), sim.obs_len, planner.horizon)
             cov = split.set_index(["split", "group"])
             rows.append(
-                {"dataset": dataset, "predictor": arch, "scale_max": cap}
+                {"dataset": dataset, "predictor": arch, "levels": level, "scale_max": cap}
                 | {
                     "coverage": cov.at[("all", "all"), "coverage"],
                     "full_history": cov.at[("history", "full"), "coverage"],
@@ -198,13 +205,14 @@ def cap_study(data_dir: str, datasets, protocol: str, workers: int, record: Path
 def cap_markdown(table: pd.DataFrame) -> str:
     """The docs table of :func:`cap_study`'s CSV."""
     head = (
-        "| dataset | predictor | largest scale | loop coverage | full history | padded (share) "
-        "| SR | CR | TR |"
+        "| dataset | predictor | levels | largest scale | loop coverage | full history "
+        "| padded (share) | SR | CR | TR |"
     )
-    lines = [head, "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = [head, "|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in table.itertuples():
         lines.append(
-            f"| {r.dataset.upper()} | {r.predictor} | {r.scale_max:g} | {r.coverage:.3f} | "
+            f"| {r.dataset.upper()} | {r.predictor} | {LEVELS[r.levels]} | {r.scale_max:g} | "
+            f"{r.coverage:.3f} | "
             f"{r.full_history:.3f} | {r.padded:.3f} ({r.padded_share:.2f}) | {r.SR:.3f} | "
             f"{r.CR:.3f} | {r.TR:.3f} |"
         )
@@ -277,6 +285,7 @@ def main() -> None:
     parser.add_argument(
         "--caps", nargs="+", type=float, help="per-horizon ACI under these largest scales"
     )
+    parser.add_argument("--levels", nargs="+", choices=list(LEVELS), default=["step"])
     parser.add_argument("--out", type=Path, help="write the table as CSV")
     parser.add_argument("--markdown", type=Path, help="print the docs table of this CSV")
     args = parser.parse_args()
@@ -292,9 +301,9 @@ def main() -> None:
         raise SystemExit("set CALIBRATION_DATA to the ETH/UCY folder.")
     if args.caps or args.split:  # the checkpoints' studies: by largest scale, or split
         run, render, last = (
-            (cap_study, cap_markdown, args.caps)
+            (cap_study, cap_markdown, (args.caps, args.levels))
             if args.caps
-            else (split_study, split_markdown, args.max_scenarios)
+            else (split_study, split_markdown, (args.max_scenarios,))
         )
         table = run(
             data_dir,
@@ -303,7 +312,7 @@ def main() -> None:
             args.workers,
             args.checkpoints,
             args.archs,
-            last,
+            *last,
         )
         print(render(table))
     else:

@@ -117,7 +117,8 @@ def test_the_scale_cap_study_at_the_default_cap_is_the_staged_stage_7_rows():
         & (rows["loss"] == "nll")
         & (rows["seed"] == 0)
     ].set_index(["dataset", "architecture"])
-    at_default = cap[cap["scale_max"] == 25.0].set_index(["dataset", "predictor"])
+    at_default = cap[(cap["scale_max"] == 25.0) & (cap["levels"] == "step")]
+    at_default = at_default.set_index(["dataset", "predictor"])
     assert len(at_default) == 8
     for key, r in at_default.iterrows():
         for column in ("coverage", "SR", "CR", "TR"):

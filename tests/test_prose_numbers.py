@@ -952,11 +952,11 @@ def _coverage(protocol: str, dataset: str, method: str) -> float:
 CAP_CSV = ROOT / "docs" / "tables" / "online_cap.csv"
 
 
-def cap_rows(cap: float) -> pd.DataFrame:
-    """The rows of ``docs/tables/online_cap.csv`` at one largest scale (``python
-    benchmarks/online_study.py eth hotel --caps 25 400 ... --out <it>``)."""
+def cap_rows(cap: float, levels: str = "step") -> pd.DataFrame:
+    """The rows of ``docs/tables/online_cap.csv`` at one largest scale and ``levels`` (``python
+    benchmarks/online_study.py eth hotel --caps 25 400 --levels step history ... --out <it>``)."""
     t = pd.read_csv(CAP_CSV)
-    return t[t["scale_max"] == cap]
+    return t[(t["scale_max"] == cap) & (t["levels"] == levels)]
 
 
 def on_target(cap: float) -> tuple[int, float, float]:
@@ -980,8 +980,8 @@ CAP_QUOTES = [
         "They are {}–{} % of the checks. Under 25 they cover {}–{}, while the full histories "
         "cover {}–{}.",
         lambda: (
-            100 * pd.read_csv(CAP_CSV)["padded_share"].min(),
-            100 * pd.read_csv(CAP_CSV)["padded_share"].max(),
+            100 * cap_rows(25.0)["padded_share"].min(),
+            100 * cap_rows(25.0)["padded_share"].max(),
             cap_rows(25.0)["padded"].min(),
             cap_rows(25.0)["padded"].max(),
             cap_rows(25.0)["full_history"].min(),

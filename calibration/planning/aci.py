@@ -26,7 +26,11 @@ start at c = 1 (the model as trained, or as a post-hoc recalibration scaled it) 
 started (:meth:`OnlineCalibrator.start_from`); the level is updated unclipped, the planner uses
 c clipped to [c(``ALPHA_MAX``), ``scale_max``] (an infinite region cannot be planned around;
 ``planning.sim.online_scale_max`` for the per-horizon methods, default ``SCALE_MAX``), and each
-check is judged against the region actually used.
+check is judged against the region actually used. With ``by_history``
+(``planning.sim.online_by_history``) a per-horizon method keeps one level per step and history,
+full (all ``obs_len`` frames seen) or padded, each updated from its own checks only: the
+padded pedestrians' errors are larger, and one level per step widens everyone's region for
+them (docs/conformal.md).
 
 With ``calibration=none`` nothing adapts and the same bookkeeping measures the running
 coverage of the fixed region, so every episode reports it. A pedestrian absent at the target
@@ -53,15 +57,16 @@ SCALE_MAX = 25.0
 class OnlineCalibrator:
     """Checks and bookkeeping of one episode's online calibration (see module).
 
-    ``level [L]``: the method's state (L = 1 or ``horizon``); ``scales()`` maps it to the
-    per-step covariance scales ``[horizon]``, recomputed only when the level moves. The
-    predictions of the last ``horizon`` steps wait in a ring of H slots (the one made at step
-    m in slot m mod H): ``made [H]`` (its step), ``index [H, cap]`` (−1: an unused entry) and
-    ``terms [H, 5, H, cap]`` (slot; the mean and the precision terms p₀₀, 2 p₀₁, p₁₁ of the
-    covariance planned with; predicted step; pedestrian), so a frame's checks are one gather
-    of the ring, whatever the number of pedestrians. ``checks_by_step`` / ``misses_by_step
-    [H]`` count per predicted step; ``alphas``: after each frame, the mean over steps of the
-    level each scale is the (1 − α) ellipse of, α = p_col^c.
+    ``level [L]``: the method's state (L = 1, ``horizon`` or, by history, 2 ``horizon``: full
+    histories' steps, then padded ones'); ``scales()`` maps it to the covariance scales,
+    recomputed only when the level moves. The predictions of the last ``horizon`` steps wait
+    in a ring of H slots (the one made at step m in slot m mod H): ``made [H]`` (its step),
+    ``index [H, cap]`` (−1: an unused entry), ``padded [H, cap]`` (its history, by history
+    only) and ``terms [H, 5, H, cap]`` (slot; the mean and the precision terms p₀₀, 2 p₀₁, p₁₁
+    of the covariance planned with; predicted step; pedestrian), so a frame's checks are one
+    gather of the ring, whatever the number of pedestrians. ``checks_by_step`` /
+    ``misses_by_step [H]`` count per predicted step; ``alphas``: after each frame, the mean
+    over levels of the α each scale is the (1 − α) ellipse of, α = p_col^c.
     """
 
     p_col: float
@@ -72,12 +77,19 @@ class OnlineCalibrator:
     skipped: int = 0
     alphas: list[float] = field(default_factory=list)
     scale_max: float = SCALE_MAX  # the largest covariance scale (``aci``: c(ALPHA_MIN))
+    by_history: bool = False  # per-horizon methods: a level per step and history (module)
     levels: int = field(default=1, init=False)  # L
 
     def __post_init__(self) -> None:
         if not 0 < self.p_col < 1:
             raise ValueError(f"planning.planner.p_col={self.p_col} must be in (0, 1).")
         H = self.horizon
+        if self.by_history and self.levels == 1:
+            raise ValueError(
+                "planning.sim.online_by_history=true needs a level per step: "
+                "planning.sim.calibration=aci_horizon or quantile."
+            )
+        self.groups = 2 if self.by_history else 1  # histories with their own levels
         self.radius_sq = -2.0 * math.log(self.p_col)  # the planned (1 − p_col) ellipse, in d²
         self.scale_min = math.log(ALPHA_MAX) / math.log(self.p_col)
         self.level = np.full(self.levels, self._level_of(np.ones(self.levels)))
@@ -91,6 +103,7 @@ class OnlineCalibrator:
         self._kept: list[np.ndarray] | None = None  # the checks' rows (keep_checks)
         self._tags = np.zeros((H, 0, 0))
         self._index = np.full((H, 0), -1)
+        self._padded = np.zeros((H, 0), bool)
         self._terms = np.ones((H, 5, H, 0))
         self._grow(8)
 
@@ -104,7 +117,7 @@ class OnlineCalibrator:
         return np.ones_like(level)
 
     def _update(self, checked: np.ndarray, missed: np.ndarray, total: int, n_missed: int) -> bool:
-        """One frame's update from its ``checked`` / ``missed [H]`` counts per step (a
+        """One frame's update from its ``checked`` / ``missed [L]`` counts per level (a
         miss: the score passed the level's region) and their sums; returns whether the level
         moved."""
         return False
@@ -120,16 +133,18 @@ class OnlineCalibrator:
         and the level's α."""
         c = np.minimum(np.maximum(self._scales_of(self.level), self.scale_min), self.scale_max)
         self._scale, self._factor, self._unit = c, c[:, None, None], False
+        if self.groups > 1:
+            self._factor = c.reshape(self.groups, -1, 1, 1)  # [2, H, 1, 1]: full, padded
         self._alpha_now = self._alpha(c)
         self._stale = False
 
     def start_from(self, scales: np.ndarray) -> None:
         """Warm start at the per-step covariance scales ``scales [H]`` (e.g. split conformal's;
-        a single level takes their median)."""
+        a single level takes their median, each history the same ones)."""
         scales = np.asarray(scales, np.float64)
         self._stale = True
         self.level = self._level_of(
-            scales if self.levels == self.horizon else np.median(scales)[None]
+            np.tile(scales, self.groups) if self.levels > 1 else np.median(scales)[None]
         )
 
     def drop_pending(self) -> None:
@@ -141,6 +156,7 @@ class OnlineCalibrator:
         H, n = self.horizon, self._index.shape[1]
         index, terms = np.full((H, cap), -1), np.ones((H, 5, H, cap))
         index[..., :n], terms[..., :n] = self._index, self._terms
+        self._padded = np.pad(self._padded, ((0, 0), (0, cap - n)))
         tags = np.zeros((H, cap, self._tags.shape[2]))
         tags[:, :n] = self._tags
         self._index, self._terms, self._tags = index, terms, tags
@@ -159,10 +175,13 @@ class OnlineCalibrator:
         return np.concatenate(self._kept) if self._kept else np.zeros((0, width))
 
     def scales(self) -> np.ndarray:
-        """The covariance factors ``[H]`` the planner applies now (exactly 1 at the start;
-        computed once per move of the level)."""
+        """The covariance factors ``[H]`` the planner applies now (``[2, H]`` with
+        ``by_history``: full, padded; exactly 1 at the start; computed once per move of the
+        level)."""
         if self._stale:
             self._refresh()
+        if self.groups > 1:
+            return self._scale.reshape(self.groups, self.horizon)
         return np.full(self.horizon, self._scale)
 
     def observe(self, step: int, positions: np.ndarray) -> None:
@@ -188,7 +207,10 @@ class OnlineCalibrator:
                 d2 = terms[:, 2] * dx * dx + terms[:, 3] * dx * dy + terms[:, 4] * dy * dy
                 np.logical_and(ok, d2 > self.radius_sq, out=miss)
                 n_missed = np.count_nonzero(miss)
-                checked, missed = self._masks.sum(2)  # [H] each
+                checked, missed = counts = self._masks.sum(2)  # [H] each
+                if self.groups > 1:  # [2H] each: full histories' steps, then padded ones'
+                    padded = (self._masks & self._padded[slots]).sum(2)
+                    counts = np.concatenate([counts - padded, padded], axis=1)
                 if self._kept is not None:
                     tau, entry = np.nonzero(ok)
                     self._kept.append(
@@ -202,7 +224,7 @@ class OnlineCalibrator:
                 self.checks_by_step += checked
                 self.misses_by_step += missed
                 if self.replay is None:
-                    moved = self._update(checked, missed, total, n_missed)
+                    moved = self._update(*counts, total, n_missed)
         if self.replay is not None:
             self.level, moved = self.replay[step], True
         self._stale |= moved
@@ -217,15 +239,22 @@ class OnlineCalibrator:
         mean: np.ndarray,
         cov: np.ndarray,
         tags: np.ndarray | None = None,
+        padded: np.ndarray | None = None,
     ):
         """Scale the covariances ``cov [N, H, 2, 2]`` of the predictions made at ``step`` by
         :meth:`scales` and keep them for the checks of the next ``horizon`` frames; returns
         the scaled covariances. ``tags [N, tags]``: what :meth:`kept` reports with each of
-        their checks (with :meth:`keep_checks`)."""
+        their checks (with :meth:`keep_checks`); ``padded [N]`` (needed with ``by_history``):
+        whether each pedestrian's observed history is padded."""
         if self._stale:
             self._refresh()
-        planned = cov if self._unit else cov * self._factor
         n, steps = mean.shape[:2]
+        if self.groups == 1:
+            planned = cov if self._unit else cov * self._factor
+        elif padded is None or len(padded) != n:
+            raise ValueError("a calibrator by history needs each prediction's padded flag.")
+        else:
+            planned = cov * self._factor[np.asarray(padded, np.int64)]
         if steps != self.horizon:
             raise ValueError(
                 f"online calibration keeps {self.horizon}-step predictions, got {steps} steps."
@@ -236,6 +265,8 @@ class OnlineCalibrator:
         self._made[slot] = step
         self._index[slot, :n] = index
         self._index[slot, n:] = -1
+        if self.groups > 1:
+            self._padded[slot, :n] = padded
         a, b, _, d = planned.reshape(n, steps, 4).T  # [H, N] each
         det = a * d - b * b
         terms = self._terms[slot, :, :, :n]  # [5, H, N]
@@ -306,7 +337,7 @@ class HorizonACI(AdaptiveConformal):
     _refresh = OnlineCalibrator._refresh  # one level per step: the array version
 
     def __post_init__(self) -> None:
-        self.levels, cap = self.horizon, self.scale_max
+        self.levels, cap = self.horizon * (1 + self.by_history), self.scale_max
         super().__post_init__()
         self.scale_max = cap  # not the single level's c(ALPHA_MIN)
 
@@ -315,7 +346,7 @@ class HorizonACI(AdaptiveConformal):
         return np.log(used) / math.log(self.p_col)
 
     def _update(self, checked: np.ndarray, missed: np.ndarray, total: int, n_missed: int) -> bool:
-        if np.count_nonzero(checked) == self.horizon:  # steady state: every step checked
+        if np.count_nonzero(checked) == self.levels:  # steady state: every level checked
             self.level += self.gamma * (self.p_col - missed / checked)
         else:
             due = checked > 0
@@ -335,7 +366,7 @@ class QuantileTracker(OnlineCalibrator):
     def __post_init__(self) -> None:
         if not 0 < self.eta < 1:
             raise ValueError(f"planning.sim.tracker_eta={self.eta} must be in (0, 1).")
-        self.levels = self.horizon
+        self.levels = self.horizon * (1 + self.by_history)
         super().__post_init__()
         self._start_from_level()
 
@@ -343,8 +374,8 @@ class QuantileTracker(OnlineCalibrator):
         self.proportional = self.level.copy()  # q_τ before the integrator
         self.q0 = self.level.copy()
         self._kq0 = self.ki * self.q0
-        self.integral = np.zeros(self.horizon)  # E_τ
-        self.t_next = np.ones(self.horizon)  # t_τ + 1, t_τ the updates of step τ so far
+        self.integral = np.zeros(self.levels)  # E_τ
+        self.t_next = np.ones(self.levels)  # t_τ + 1, t_τ the updates of step τ so far
 
     def start_from(self, scales: np.ndarray) -> None:
         super().start_from(scales)
@@ -357,7 +388,7 @@ class QuantileTracker(OnlineCalibrator):
         return np.maximum(level, 0.0) ** 2 / self.radius_sq
 
     def _update(self, checked: np.ndarray, missed: np.ndarray, total: int, n_missed: int) -> bool:
-        if np.count_nonzero(checked) == self.horizon:  # steady state: every step checked
+        if np.count_nonzero(checked) == self.levels:  # steady state: every level checked
             err = missed / checked - self.p_col
             self.proportional += self.eta * self.proportional * err
             self.integral += err
@@ -380,7 +411,12 @@ def online_calibrator(planner_cfg, sim_cfg, replay: np.ndarray | None = None) ->
     p_col, H, method = planner_cfg.p_col, planner_cfg.horizon, sim_cfg.calibration
     if method == "aci_horizon":
         return HorizonACI(
-            p_col, H, replay, scale_max=sim_cfg.online_scale_max, gamma=sim_cfg.aci_gamma
+            p_col,
+            H,
+            replay,
+            scale_max=sim_cfg.online_scale_max,
+            by_history=sim_cfg.online_by_history,
+            gamma=sim_cfg.aci_gamma,
         )
     if method == "quantile":
         return QuantileTracker(
@@ -388,6 +424,7 @@ def online_calibrator(planner_cfg, sim_cfg, replay: np.ndarray | None = None) ->
             H,
             replay,
             scale_max=sim_cfg.online_scale_max,
+            by_history=sim_cfg.online_by_history,
             eta=sim_cfg.tracker_eta,
             ki=sim_cfg.tracker_ki,
             csat=sim_cfg.tracker_csat,

@@ -177,11 +177,14 @@ def record(summary: dict[str, float], out_dir: Path, tracking_uri: str, run_id: 
 
 
 def online_differs(cfg: DictConfig) -> dict[str, str]:
-    """``{"online": <method>[-dataset]}`` when the planner calibrates in its loop
-    (``planning.sim.calibration``; ``-dataset``: with memory across episodes), else empty."""
+    """``{"online": <method>[-dataset][-history]}`` when the planner calibrates in its loop
+    (``planning.sim.calibration``; ``-dataset``: with memory across episodes; ``-history``: a
+    level per step and history), else empty."""
     method = OmegaConf.select(cfg, "planning.sim.calibration", default="none")
     memory = OmegaConf.select(cfg, "planning.sim.aci_memory", default="episode")
-    return {} if method == "none" else {"online": method + "-dataset" * (memory == "dataset")}
+    history = OmegaConf.select(cfg, "planning.sim.online_by_history", default=False)
+    name = method + "-dataset" * (memory == "dataset") + "-history" * bool(history)
+    return {} if method == "none" else {"online": name}
 
 
 def recalibrated(cfg: DictConfig, spec, out_dir: Path) -> tuple:

@@ -34,18 +34,25 @@ ONLINE_CALIBRATIONS = ("none", "aci", "aci_horizon", "quantile")
 ACI_MEMORY = ("episode", "dataset")
 
 
-def online_row(entry: str) -> dict[str, str]:
-    """``planning.sim`` of a ``study.online`` entry, ``<method>`` or ``<method>-dataset``
-    (with memory across episodes), e.g. ``aci_horizon-dataset`` → ``{"calibration":
-    "aci_horizon", "aci_memory": "dataset"}``; the entry is the row's ``differs``
+def online_row(entry: str) -> dict:
+    """``planning.sim`` of a ``study.online`` entry, ``<method>[-dataset][-history]``
+    (``-dataset``: with memory across episodes; ``-history``: a per-horizon method's level per
+    step and history), e.g. ``aci_horizon-dataset`` → ``{"calibration": "aci_horizon",
+    "aci_memory": "dataset"}``; the entry is the row's ``differs``
     (:func:`calibration.planning.closed_loop.online_differs`)."""
-    method, dataset, rest = str(entry).partition("-dataset")
-    if rest or method not in ONLINE_CALIBRATIONS[1:]:
+    method, *flags = str(entry).split("-")
+    if (
+        method not in ONLINE_CALIBRATIONS[1:]
+        or flags not in ([], ["dataset"], ["history"], ["dataset", "history"])
+        or ("history" in flags and method == "aci")
+    ):
         raise ValueError(
-            f"study.online entry {entry!r}: choose <method> or <method>-dataset (memory across "
-            f"episodes), <method> one of {ONLINE_CALIBRATIONS[1:]}."
+            f"study.online entry {entry!r}: choose <method>, <method>-dataset (memory across "
+            f"episodes), with -history after either for aci_horizon or quantile (a level per "
+            f"step and history), <method> one of {ONLINE_CALIBRATIONS[1:]}."
         )
-    return {"calibration": method, "aci_memory": "dataset" if dataset else "episode"}
+    row = {"calibration": method, "aci_memory": "dataset" if "dataset" in flags else "episode"}
+    return row | ({"online_by_history": True} if "history" in flags else {})
 
 
 #: The freeze rule of runs planned before ``planning.sim.freeze`` existed (5 steps of 0.4 s).
@@ -166,6 +173,7 @@ class SimConfig:
     tracker_ki: float = 1.0  # its integrator gain, in units of the starting quantile (0: off)
     tracker_csat: float = 5.0  # its integrator's saturation constant
     online_scale_max: float = 25.0  # aci_horizon / quantile: the largest covariance scale (25: 5σ)
+    online_by_history: bool = False  # aci_horizon / quantile: a level per step and history
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:
@@ -201,6 +209,12 @@ class SimConfig:
             raise ValueError(
                 f"planning.sim.online_scale_max={self.online_scale_max} must be > 1 (the largest "
                 "covariance scale of the online calibration, e.g. 25 for regions up to 5σ)."
+            )
+        if self.online_by_history and self.calibration not in ("aci_horizon", "quantile"):
+            raise ValueError(
+                f"planning.sim.online_by_history=true needs a level per step; "
+                f"planning.sim.calibration={self.calibration!r} has none: choose aci_horizon "
+                "or quantile."
             )
         if self.short_history not in SHORT_HISTORY:
             raise ValueError(

@@ -40,7 +40,7 @@ from calibration.planning.aci import OnlineCalibrator, online_calibrator
 from calibration.planning.config import PlannerConfig, SimConfig
 from calibration.planning.predictors import Predictor
 from calibration.planning.scenarios import Scenario, build_scenario
-from calibration.planning.simulator import PredictorFailure, scene_predictions
+from calibration.planning.simulator import PredictorFailure, padded_flags, scene_predictions
 
 #: calibrations whose level has one entry per predicted step (they need the model's horizon)
 PER_HORIZON = ("aci_horizon", "quantile")
@@ -99,7 +99,8 @@ def stream_pass(
             )
         except PredictorFailure:
             continue
-        calibrator.planned(step, index, mean, cov)
+        padded = padded_flags(calibrator, scenario, step, index, sim_cfg.obs_len)
+        calibrator.planned(step, index, mean, cov, padded=padded)
     return np.asarray(levels).reshape(len(levels), -1)
 
 

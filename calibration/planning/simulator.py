@@ -167,15 +167,26 @@ def scene_predictions(
     return index, obs, *_checked(*prediction, len(index), horizon)
 
 
+def seen_frames(scenario: Scenario, step: int, index: np.ndarray, obs_len: int) -> np.ndarray:
+    """``[N]``: how many of the last ``obs_len`` frames up to window frame ``step`` saw each
+    pedestrian of ``index [N]`` (fewer than ``obs_len``: its history is padded)."""
+    now = scenario.history + step
+    recent = scenario.positions[max(0, now - obs_len + 1) : now + 1, index]  # [T ≤ obs_len, N, 2]
+    return np.count_nonzero(~np.isnan(recent[..., 0]), axis=0)
+
+
+def padded_flags(online, scenario: Scenario, step: int, index: np.ndarray, obs_len: int):
+    """``[N]`` padded histories for an online calibrator by history (else ``None``)."""
+    return seen_frames(scenario, step, index, obs_len) < obs_len if online.groups > 1 else None
+
+
 def check_tags(
     scenario: Scenario, step: int, index: np.ndarray, robot: np.ndarray, sensed, obs_len: int
 ) -> np.ndarray:
     """:data:`CHECK_TAGS` ``[N, 3]`` of the predictions made at window frame ``step`` for the
     pedestrians ``index [N]``, the robot at ``robot [2]``, ``sensed`` the rows in the MPC."""
-    now = scenario.history + step
-    recent = scenario.positions[max(0, now - obs_len + 1) : now + 1, index]  # [T ≤ obs_len, N, 2]
-    seen = np.count_nonzero(~np.isnan(recent[..., 0]), axis=0)
-    distance = np.linalg.norm(scenario.positions[now, index] - robot, axis=1)
+    seen = seen_frames(scenario, step, index, obs_len)
+    distance = np.linalg.norm(scenario.positions[scenario.history + step, index] - robot, axis=1)
     return np.column_stack([seen, distance, np.isin(np.arange(len(index)), sensed)])
 
 
@@ -283,7 +294,8 @@ def simulate(
             tags = None
             if record_checks:
                 tags = check_tags(scenario, step, index, state[:2], sensed, sim_cfg.obs_len)
-            cov = online.planned(step, index, mean, cov, tags)
+            padded = padded_flags(online, scenario, step, index, sim_cfg.obs_len)
+            cov = online.planned(step, index, mean, cov, tags, padded)
             mean, cov = mean[sensed], cov[sensed]
             plan = mpc.plan(state, goal, obs[sensed, -1], mean, cov, previous)
         except Exception as exc:  # noqa: BLE001 - the steps so far are kept, the error recorded

@@ -1,6 +1,7 @@
 """The online calibrators (ring of pending predictions, cached scales, vectorised updates) give
 the values of the methods written plainly: one check at a time from a list of pending
-predictions, the level updated per frame from the per-step counts (``aci.py``'s docstring)."""
+predictions, the level updated per frame from the per-step counts (``aci.py``'s docstring), by
+history a level per (history, step) from that pair's counts."""
 
 from __future__ import annotations
 
@@ -17,10 +18,11 @@ GAMMA, ETA, KI, CSAT = 0.05, 0.05, 1.0, 5.0
 
 class Reference:
     """``method`` (``none``, ``aci``, ``aci_horizon``, ``quantile``) without arrays: a list of
-    pending (made step, pedestrian, τ, mean, planned covariance) and per-step lists."""
+    pending (made step, pedestrian, τ, mean, planned covariance, history) and per-level lists
+    (level k = history · H + τ − 1, history 1: padded)."""
 
-    def __init__(self, method: str, replay: np.ndarray | None = None):
-        self.method, self.replay = method, replay
+    def __init__(self, method: str, replay: np.ndarray | None = None, by_history: bool = False):
+        self.method, self.replay, self.groups = method, replay, 1 + by_history
         self.radius_sq = -2 * math.log(P_COL)
         self.lo = math.log(0.999) / math.log(P_COL)  # the smallest scale, c(α = 0.999)
         self.pending, self.alphas, self.kept = [], [], []
@@ -32,11 +34,11 @@ class Reference:
         if self.method in ("none", "aci"):
             self.level = [P_COL ** float(np.median(scales))]  # α
         elif self.method == "aci_horizon":
-            self.level = [P_COL**s for s in scales]  # α_τ
+            self.level = [P_COL**s for s in scales] * self.groups  # α_τ
         else:
-            self.level = [math.sqrt(s * self.radius_sq) for s in scales]  # q_τ
+            self.level = [math.sqrt(s * self.radius_sq) for s in scales] * self.groups  # q_τ
             self.proportional, self.q0 = list(self.level), list(self.level)
-            self.integral, self.updates = [0.0] * H, [0] * H
+            self.integral, self.updates = [0.0] * len(self.level), [0] * len(self.level)
 
     def scales(self) -> list[float]:
         if self.method in ("none", "aci"):
@@ -50,37 +52,38 @@ class Reference:
 
     def alpha(self) -> float:
         if self.method == "quantile":
-            return sum(P_COL**c for c in self.scales()) / H
+            return sum(P_COL**c for c in self.scales()) / len(self.level)
         return sum(self.level) / len(self.level)
 
     def observe(self, step: int, positions: np.ndarray) -> None:
-        checked, missed, left = [0] * H, [0] * H, []
-        for made, ped, tau, mean, cov in self.pending:
+        checked, missed, left = [0] * (H * self.groups), [0] * (H * self.groups), []
+        for made, ped, tau, mean, cov, padded in self.pending:
             if made + tau != step:
-                left.append((made, ped, tau, mean, cov))
+                left.append((made, ped, tau, mean, cov, padded))
                 continue
             if np.isnan(positions[ped, 0]):
                 self.skipped += 1
                 continue
             error = positions[ped] - mean
             d2 = error @ np.linalg.solve(cov, error)
-            checked[tau - 1] += 1
-            missed[tau - 1] += int(d2 > self.radius_sq)
+            k = (padded * H if self.groups > 1 else 0) + tau - 1
+            checked[k] += 1
+            missed[k] += int(d2 > self.radius_sq)
+            self.checks_by_step[tau - 1] += 1
+            self.misses_by_step[tau - 1] += int(d2 > self.radius_sq)
             self.kept.append((made, tau, ped, d2, d2 > self.radius_sq))
         self.pending = [p for p in left if p[0] + p[2] > step]
         self.checks, self.misses = self.checks + sum(checked), self.misses + sum(missed)
-        self.checks_by_step = [a + b for a, b in zip(self.checks_by_step, checked, strict=True)]
-        self.misses_by_step = [a + b for a, b in zip(self.misses_by_step, missed, strict=True)]
         if self.replay is not None:
             self.level = list(self.replay[step])
         elif sum(checked) and self.method == "aci":
             self.level[0] += GAMMA * (P_COL - sum(missed) / sum(checked))
         elif sum(checked) and self.method == "aci_horizon":
-            for tau in range(H):
+            for tau in range(len(self.level)):
                 if checked[tau]:
                     self.level[tau] += GAMMA * (P_COL - missed[tau] / checked[tau])
         elif sum(checked) and self.method == "quantile":
-            for tau in range(H):
+            for tau in range(len(self.level)):
                 if checked[tau]:
                     err = missed[tau] / checked[tau] - P_COL
                     self.proportional[tau] += ETA * self.proportional[tau] * err
@@ -91,19 +94,22 @@ class Reference:
                 self.level[tau] = self.proportional[tau] + KI * self.q0[tau] * math.tan(arg)
         self.alphas.append(self.alpha())
 
-    def planned(self, step: int, index: np.ndarray, mean: np.ndarray, cov: np.ndarray):
-        scaled = cov * np.asarray(self.scales())[:, None, None]
+    def planned(self, step: int, index: np.ndarray, mean: np.ndarray, cov: np.ndarray, padded):
+        scales = np.reshape(self.scales(), (self.groups, H))
+        group = np.asarray(padded, int) * (self.groups > 1)  # one history: every row level 0
+        scaled = cov * scales[group][:, :, None, None]  # each row its history's scales
         for i, ped in enumerate(index):
             for tau in range(1, H + 1):
-                self.pending.append((step, ped, tau, mean[i, tau - 1], scaled[i, tau - 1]))
+                entry = (step, ped, tau, mean[i, tau - 1], scaled[i, tau - 1], int(padded[i]))
+                self.pending.append(entry)
         return scaled
 
 
-def optimised(method: str, replay: np.ndarray | None):
+def optimised(method: str, replay: np.ndarray | None, by_history: bool = False):
     if method == "aci_horizon":
-        return HorizonACI(P_COL, H, replay, gamma=GAMMA)
+        return HorizonACI(P_COL, H, replay, by_history=by_history, gamma=GAMMA)
     if method == "quantile":
-        return QuantileTracker(P_COL, H, replay, eta=ETA, ki=KI, csat=CSAT)
+        return QuantileTracker(P_COL, H, replay, by_history=by_history, eta=ETA, ki=KI, csat=CSAT)
     return AdaptiveConformal(P_COL, H, replay, gamma=GAMMA if method == "aci" else 0.0)
 
 
@@ -112,27 +118,31 @@ def close(a, b) -> bool:
 
 
 @pytest.mark.parametrize(
-    ("method", "warm", "replayed"),
+    ("method", "warm", "replayed", "by_history"),
     [
-        ("none", False, False),
-        ("aci", False, False),
-        ("aci", True, False),
-        ("aci_horizon", False, False),
-        ("aci_horizon", True, False),
-        ("aci_horizon", False, True),
-        ("quantile", False, False),
-        ("quantile", True, False),
+        ("none", False, False, False),
+        ("aci", False, False, False),
+        ("aci", True, False, False),
+        ("aci_horizon", False, False, False),
+        ("aci_horizon", True, False, False),
+        ("aci_horizon", False, True, False),
+        ("aci_horizon", True, False, True),
+        ("aci_horizon", False, True, True),
+        ("quantile", False, False, False),
+        ("quantile", True, False, False),
+        ("quantile", True, False, True),
     ],
 )
-def test_optimised_calibrator_follows_the_plain_reference(method, warm, replayed):
+def test_optimised_calibrator_follows_the_plain_reference(method, warm, replayed, by_history):
     """Two scene files (the second after ``drop_pending``, its steps from 0 again), random
     subsets of pedestrians in random order (more than the ring's first capacity), 10 % absent,
-    a step in ten without a prediction; every step: the scales, the α, the counts, the planned
-    covariances; at the end, every check kept, with the tags it was planned with."""
+    a step in ten without a prediction, a random third of the histories padded; every step:
+    the scales, the α, the counts, the planned covariances; at the end, every check kept, with
+    the tags it was planned with."""
     rng = np.random.default_rng(7)
-    levels = 1 if method in ("none", "aci") else H
+    levels = 1 if method in ("none", "aci") else H * (1 + by_history)
     replay = rng.uniform(0.05, 0.6, size=(250, levels)) if replayed else None
-    fast, slow = optimised(method, replay), Reference(method, replay)
+    fast, slow = optimised(method, replay, by_history), Reference(method, replay, by_history)
     fast.keep_checks(tags=2)  # tagged with (step, pedestrian) to check the association
     if warm:
         start = rng.uniform(0.5, 3.0, size=H)
@@ -147,7 +157,7 @@ def test_optimised_calibrator_follows_the_plain_reference(method, warm, replayed
             positions[rng.random(PEDS) < 0.1] = np.nan
             fast.observe(step, positions)
             slow.observe(step, positions)
-            assert close(fast.scales(), slow.scales()), (method, step)
+            assert close(np.ravel(fast.scales()), slow.scales()), (method, step)
             assert close(fast.alphas, slow.alphas)
             assert (fast.checks, fast.misses, fast.skipped) == (
                 slow.checks,
@@ -163,9 +173,10 @@ def test_optimised_calibrator_follows_the_plain_reference(method, warm, replayed
             root = rng.normal(size=(len(index), H, 2, 2))
             cov = root @ root.swapaxes(-1, -2) + 0.1 * np.eye(2)
             tags = np.column_stack([np.full(len(index), step), index])
-            scaled = fast.planned(step, index, mean, cov, tags=tags)
-            assert close(scaled, slow.planned(step, index, mean, cov))
-            moved += not close(slow.scales(), np.ones(H))
+            padded = rng.random(len(index)) < 1 / 3
+            scaled = fast.planned(step, index, mean, cov, tags=tags, padded=padded)
+            assert close(scaled, slow.planned(step, index, mean, cov, padded))
+            moved += not close(slow.scales(), np.ones(len(slow.scales())))
     rows = fast.kept()
     assert rows.shape == (fast.checks, 7) and rows[:, 4].sum() == fast.misses
     np.testing.assert_array_equal(rows[:, 5:], rows[:, [0, 2]])  # the tags came back with them

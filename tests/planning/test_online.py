@@ -11,6 +11,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 from planning_helpers import scenario_of, tracks_from
 
 from calibration.core.gaussian import Gaussian2D
@@ -22,7 +23,8 @@ from calibration.planning.aci import (
     QuantileTracker,
     online_calibrator,
 )
-from calibration.planning.config import PlannerConfig, SimConfig
+from calibration.planning.closed_loop import online_differs
+from calibration.planning.config import PlannerConfig, SimConfig, online_row
 from calibration.planning.memory import (
     Memory,
     check_horizon,
@@ -131,6 +133,60 @@ def test_a_largest_scale_of_at_most_one_is_refused():
     for cap in (1.0, 0.5):
         with pytest.raises(ValueError, match="online_scale_max"):
             SimConfig(calibration="aci_horizon", online_scale_max=cap)
+
+
+def coverage_by_history(by_history: bool, method: str) -> np.ndarray:
+    """Per-horizon calibration of a stream where the odd pedestrians (flagged padded) walk
+    with twice the step σ of the even ones, one predicted covariance τ I for all (right for
+    the even ones): the coverage of full and padded histories over the second half, ``[2]``."""
+    rng = np.random.default_rng(3)
+    sigma = np.where(np.arange(PEDS) % 2, 2.0, 1.0)[None, :, None]
+    frames = np.cumsum(rng.normal(size=(STEPS, PEDS, 2)) * sigma, axis=0)
+    sim = SimConfig(calibration=method, aci_gamma=0.01, online_by_history=by_history)
+    calibrator = online_calibrator(PlannerConfig(horizon=H), sim)
+    calibrator.keep_checks(0)
+    cov = np.tile(STEP[:, None, None] * np.eye(2), (PEDS, 1, 1, 1))
+    index, padded = np.arange(PEDS), np.arange(PEDS) % 2 == 1
+    for t, positions in enumerate(frames):
+        calibrator.observe(t, positions)
+        calibrator.planned(t, index, np.repeat(positions[:, None], H, axis=1), cov, None, padded)
+    step, _, pedestrian, _, missed = calibrator.kept().T
+    late = step >= STEPS // 2
+    return np.array([1 - missed[late & (pedestrian % 2 == g)].mean() for g in (0, 1)])
+
+
+@pytest.mark.parametrize("method", ["aci_horizon", "quantile"])
+def test_a_level_per_history_covers_each_history_where_one_per_step_cannot(method):
+    """One level per step covers the pooled stream but not each history; by history (a level
+    per step and history, ``online_by_history``) each history is within ±0.02 of 1 − p_col."""
+    full, padded = coverage_by_history(False, method)
+    assert full > 1 - P_COL + 0.05 and padded < 1 - P_COL - 0.1
+    assert np.abs(coverage_by_history(True, method) - (1 - P_COL)).max() <= 0.02
+
+
+def test_a_level_per_history_is_refused_without_a_level_per_step():
+    with pytest.raises(ValueError, match="online_by_history"):
+        SimConfig(calibration="aci", online_by_history=True)
+    with pytest.raises(ValueError, match="padded flag"):
+        calibrator = HorizonACI(P_COL, H, by_history=True, gamma=0.01)
+        calibrator.planned(0, np.arange(2), np.zeros((2, H, 2)), np.tile(np.eye(2), (2, H, 1, 1)))
+
+
+@pytest.mark.parametrize(
+    "entry", ["aci", "aci-dataset", "quantile-history", "aci_horizon-dataset-history"]
+)
+def test_a_study_online_entry_names_its_row_both_ways(entry):
+    """``study.online`` entry → ``planning.sim`` options → the side run's ``differs``: the same
+    name, so a row planned by history is never taken for one planned per step."""
+    sim = online_row(entry)
+    assert SimConfig(**sim).online_by_history == entry.endswith("-history")
+    assert online_differs(OmegaConf.create({"planning": {"sim": sim}})) == {"online": entry}
+
+
+@pytest.mark.parametrize("entry", ["aci-history", "quantile-history-dataset", "aci_horizon-week"])
+def test_a_study_online_entry_out_of_its_grammar_is_refused(entry):
+    with pytest.raises(ValueError, match=f"study.online entry '{entry}'"):
+        online_row(entry)
 
 
 def guarantee_gap(checked: np.ndarray, missed: np.ndarray, alpha1: float, gamma: float):
