@@ -247,3 +247,32 @@ def test_a_method_comparison_is_read_on_each_dataset_apart_then_pooled():
     assert pooled_only["p_bh"].tolist() == tests[tests["dataset"] == ""]["p_bh"].tolist()
     shown = with_datasets(tests, tests[tests["dataset"] == ""].iloc[:1])
     assert list(shown["dataset"]) == ["eth", "hotel", ""]
+
+
+def test_a_verdict_that_a_new_dataset_changes_is_listed_beside_the_base_datasets_one():
+    """Claim 11 for VLSTM: no difference on ETH + HOTEL (inconclusive over their 12 units), a
+    clear one on ZARA; over all 18 units it is decided, and the table says the verdict changed,
+    each side the paired test of its own units."""
+    from calibration.analysis.noise import paired_tests, verdicts_beyond
+    from calibration.analysis.verdicts import beyond_markdown
+
+    rng = np.random.default_rng(1)
+    frames = []
+    for dataset, shift in (("eth", 0.0), ("hotel", 0.0), ("zara", -0.2)):
+        for loss, offset in (("cdf", shift), ("nll+scale", 0.0)):
+            v = values("mean_abs_dESV", list(0.3 + offset + 0.02 * rng.standard_normal(6)), loss)
+            frames.append(v.assign(dataset=dataset))
+    measured = pd.concat(frames, ignore_index=True)
+    rows = pd.DataFrame(columns=["reading", "architecture", "loss", "setting", "dataset"])
+    tests = paired_tests(measured, rows)
+    table = verdicts_beyond(tests, measured, rows, {}, ("eth", "hotel"))
+    mine = table.set_index("comparison").loc["vlstm: mean |ΔESV|: VLSTM* − VLSTM + scaling"]
+    assert (mine["units_base"], mine["units"]) == (12, 18)
+    assert mine["outcome_base"] == "inconclusive" and mine["outcome"] == "supports"
+    assert mine["changed"] and table["changed"].sum() == 1
+    base = paired_tests(measured[measured["dataset"] != "zara"], rows)
+    alone = base[(base["comparison"] == mine.name) & (base["dataset"] == "")]
+    assert alone["outcome"].item() == mine["outcome_base"]
+    lines = beyond_markdown(table, ("eth", "hotel"), ["zara"])
+    assert "With ZARA beside ETH + HOTEL" in lines[1] and "1 of" in lines[1]
+    assert lines[2].endswith("inconclusive (12 units) → supports (18 units)")

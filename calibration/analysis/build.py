@@ -28,6 +28,7 @@ from calibration.analysis.noise import (
     changed_verdicts,
     gap_values,
     paired_tests,
+    verdicts_beyond,
     wall_times,
 )
 from calibration.analysis.paired import c2_sentences, c2_statistics, c2_unit_pairs
@@ -63,7 +64,7 @@ from calibration.analysis.tables import (
     table_cells,
 )
 from calibration.analysis.timeouts import cause_table, causes_markdown
-from calibration.analysis.verdicts import headline, noise_markdown, paired_table
+from calibration.analysis.verdicts import beyond_markdown, headline, noise_markdown, paired_table
 from calibration.core.config import compose_config
 from calibration.planning.config import PlannerConfig, rule_in_force
 
@@ -139,7 +140,8 @@ def noise_section(
     scope = dict(cfg.get("report") or {})
     spread = flag_cells(cell_spread(values, paper), trained)
     coverage_rows = gap_values(values, runs, PlannerConfig.p_col)
-    tests = paired_tests(pd.concat([values, coverage_rows], ignore_index=True), rows, pairs, c2)
+    measured = pd.concat([values, coverage_rows], ignore_index=True)
+    tests = paired_tests(measured, rows, pairs, c2)
     ensemble = ensemble_rows(runs)
     changed = (
         changed_verdicts(spread, Path(scope["compare_with"]))
@@ -147,6 +149,8 @@ def noise_section(
         else pd.DataFrame()
     )
     walls = wall_times(runs)
+    base = tuple(scope.get("base_datasets") or ())
+    added = sorted(set(values["dataset"]) - set(base), key=list(DATASETS).index) if base else []
     files = {
         "noise_wall": walls,
         "noise_cells": spread,
@@ -155,6 +159,9 @@ def noise_section(
         "noise_changed": changed,
     }
     lines = noise_markdown(spread, tests, ensemble, changed, walls)
+    if added:
+        files["noise_datasets"] = verdicts_beyond(tests, measured, rows, pairs, base)
+        lines += beyond_markdown(files["noise_datasets"], base, added)
     data_dir = Path(str(cfg["paths"]["data_dir"]))
     if (data_dir / "all_data").is_dir():
         datasets = tuple(sorted(set(runs["dataset"]) & {"eth", "hotel", "zara", "univ"}))

@@ -22,6 +22,8 @@ Every statistic comes from :mod:`calibration.analysis.stats`.
   the adjusted p is below ``ALPHA`` and there are at least ``MIN_UNITS`` units; else
   *inconclusive*, with the units a test would need for 80 % power at the observed effect.
 - :func:`changed_verdicts`: where a one-seed report (the claims run) said otherwise.
+- :func:`verdicts_beyond`: where a pooled verdict changes when datasets beyond a base set
+  (``report.base_datasets``, e.g. ZARA beside ETH + HOTEL) join its units.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ import pandas as pd
 from calibration.analysis.choices import ADE_TOLERANCE, DESV_TOLERANCE
 from calibration.analysis.claim_stats import COMPARISONS, Comparison, differences
 from calibration.analysis.coverage import coverage_gaps
-from calibration.analysis.paired import c2_label, unit_success, unit_tables
+from calibration.analysis.paired import c2_label, c2_statistics, unit_success, unit_tables
 from calibration.analysis.runs import CELL_TAGS
 from calibration.analysis.stats import (
     ALPHA,
@@ -202,6 +204,16 @@ SHIFT_PAIRS = (
     ("SR", "nll+aci", "nll", 1),
     ("SR", "cdf+aci", "cdf", 1),
 )
+#: Online calibration with memory across episodes (stage 7's rows; issue 31's claim-11 reading:
+#: training-time, post-hoc or online, which plans best?), in the same form.
+ONLINE_PAIRS = (
+    ("loop_coverage_gap", "nll+aci_horizon-dataset", "nll+aci", -1),
+    ("loop_coverage_gap", "nll+quantile-dataset", "nll+aci", -1),
+    ("SR", "nll+aci_horizon-dataset", "nll", 1),
+    ("SR", "nll+aci_horizon-dataset", "nll+scale", 1),
+    ("SR", "nll+aci_horizon-dataset", "cdf", 1),
+    ("SR", "nll+quantile-dataset", "nll", 1),
+)
 GAP_NAMES = {"coverage_gap": "test coverage gap", "loop_coverage_gap": "loop coverage gap"}
 NOISE_COMPARISONS = (
     *COMPARISONS,
@@ -218,6 +230,11 @@ NOISE_COMPARISONS = (
         Comparison("shift", a, metric, loss, against, expect, name=GAP_NAMES.get(metric))
         for a in ARCHS
         for metric, loss, against, expect in SHIFT_PAIRS
+    ),
+    *(
+        Comparison("online", a, metric, loss, against, expect, name=GAP_NAMES.get(metric))
+        for a in ARCHS
+        for metric, loss, against, expect in ONLINE_PAIRS
     ),
 )
 READING_COMPARISONS = (
@@ -242,7 +259,7 @@ READING_COMPARISONS = (
 )
 #: The claims that compare calibration methods: each comparison is also tested on each dataset
 #: apart (family ``<claim> by dataset``, its rows before the pooled one; column ``dataset``).
-BY_DATASET = ("C11", "level grid", "ensemble", "shift")
+BY_DATASET = ("C11", "level grid", "ensemble", "shift", "online")
 TEST_COLUMNS = [
     "claim",
     "family",
@@ -410,6 +427,34 @@ def decide(tests: pd.DataFrame, alpha: float = ALPHA) -> pd.DataFrame:
     outcome[few] = [f"too few units ({n})" for n in out.loc[few, "units"]]
     out["outcome"] = outcome
     return out[TEST_COLUMNS]
+
+
+def verdicts_beyond(
+    tests: pd.DataFrame,
+    values: pd.DataFrame,
+    rows: pd.DataFrame,
+    pairs: dict[tuple[str, str], pd.DataFrame],
+    base: tuple[str, ...],
+) -> pd.DataFrame:
+    """Each pooled test of ``tests`` (:func:`paired_tests` over every unit of ``values``,
+    ``rows`` and ``pairs``) beside the same test over the units of the ``base`` datasets only:
+    ``claim, family, comparison, units_base, outcome_base, units, outcome, changed`` (a test
+    with no unit on ``base`` has outcome_base "no units")."""
+
+    def only(frame: pd.DataFrame) -> pd.DataFrame:
+        return frame[frame["dataset"].isin(base)]
+
+    kept = {key: only(p) for key, p in pairs.items() if len(only(p))}
+    on_base = paired_tests(only(values), only(rows), kept, c2_statistics(kept) if kept else None)
+    keys = ["claim", "family", "comparison"]
+    every, mine = (
+        t[t["dataset"].fillna("") == ""][[*keys, "units", "outcome"]] for t in (tests, on_base)
+    )
+    out = every.merge(mine, on=keys, how="left", suffixes=("", "_base"))
+    out["outcome_base"] = out["outcome_base"].fillna("no units")
+    out["units_base"] = out["units_base"].fillna(0).astype(int)
+    out["changed"] = out["outcome"] != out["outcome_base"]
+    return out[[*keys, "units_base", "outcome_base", "units", "outcome", "changed"]]
 
 
 def gap_values(values: pd.DataFrame, runs: pd.DataFrame, p_col: float) -> pd.DataFrame:

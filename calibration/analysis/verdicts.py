@@ -163,6 +163,25 @@ def c2_table(tests: pd.DataFrame) -> list[str]:
     return lines
 
 
+def beyond_markdown(table: pd.DataFrame, base: Sequence[str], added: Sequence[str]) -> list[str]:
+    """The lines of :func:`calibration.analysis.noise.verdicts_beyond`'s ``table``: how many
+    pooled verdicts change when the ``added`` datasets join the ``base`` ones, and which."""
+    names = " + ".join(d.upper() for d in base)
+    changed = table[table["changed"]]
+    lines = [
+        "",
+        f"With {' + '.join(d.upper() for d in added)} beside {names} "
+        f"(`tables/noise_datasets.csv`): {len(changed)} of {len(table)} pooled verdicts change "
+        f"against the same tests over {names} alone.",
+    ]
+    for r in changed.itertuples():
+        lines.append(
+            f"- {r.claim}, {r.comparison}: {r.outcome_base} ({r.units_base} units) → "
+            f"{r.outcome} ({r.units} units)"
+        )
+    return lines
+
+
 def headline(spread: pd.DataFrame, tests: pd.DataFrame, readings: Sequence[str] = ()) -> list[str]:
     """The report's opening lines: ours against the paper over all cells (one-sided sign test
     of mean |ΔESV|), the same read other ways (``readings``: lines of
@@ -300,6 +319,14 @@ def noise_markdown(
         "paired per dataset and seed. The coverage gap is |coverage − (1 − p_col)| of the "
         "planner's region: on the test windows (*test*, from `predictions.npz`) or of the "
         "positions the robot saw in its loop (*loop*).",
+    )
+    out += paired_table(
+        tests,
+        "online",
+        "Online calibration with memory across episodes (`tables/tp_online.md`; claim 11 read "
+        "again: training-time, post-hoc or online, which plans best?): per-horizon ACI and the "
+        "quantile tracker against the episode's ACI (loop coverage gap) and against NLL, NLL + "
+        "scaling and the CDF loss (SR), paired per dataset and seed.",
     )
     if not changed.empty:
         flips = changed[changed["changed"]]

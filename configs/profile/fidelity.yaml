@@ -28,6 +28,7 @@ report:                     # what the report covers (configs/report.yaml)
   add_tables: [tp_ensemble] # the NLL seeds as one deep ensemble, planned
   allow_missing: true       # a study under way: cells without a run print as --, listed
   compare_with: reports/claims  # the one-seed report whose verdicts it revisits
+  base_datasets: [eth, hotel]   # a dataset beyond these (ZARA) lists the verdicts it changes
 figures:                    # the report's figures on this profile's datasets
   cdf: {dataset: hotel}
   trajectories: {dataset: hotel}
