@@ -13,7 +13,9 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from calibration.core.tracking import joined_side_run, log_to_run, new_run, prepare_tracking_uri
+from calibration.planning.aci import SCALE_MAX
 from calibration.planning.config import freeze_label, from_node, metric_prefix
+from calibration.planning.memory import PER_HORIZON
 
 
 def scenario_cut(split: str, cut: float | None) -> float | None:
@@ -177,13 +179,16 @@ def record(summary: dict[str, float], out_dir: Path, tracking_uri: str, run_id: 
 
 
 def online_differs(cfg: DictConfig) -> dict[str, str]:
-    """``{"online": <method>[-dataset][-history]}`` when the planner calibrates in its loop
-    (``planning.sim.calibration``; ``-dataset``: with memory across episodes; ``-history``: a
-    level per step and history), else empty."""
+    """``{"online": <method>[-dataset][-history][-cap<c>]}`` when the planner calibrates in
+    its loop (``planning.sim.calibration``; ``-dataset``: with memory across episodes;
+    ``-history``: a level per step and history; ``-cap<c>``: a per-horizon method's largest
+    scale where it is not the default), else empty (the names of ``config.online_row``)."""
     method = OmegaConf.select(cfg, "planning.sim.calibration", default="none")
     memory = OmegaConf.select(cfg, "planning.sim.aci_memory", default="episode")
     history = OmegaConf.select(cfg, "planning.sim.online_by_history", default=False)
+    cap = float(OmegaConf.select(cfg, "planning.sim.online_scale_max", default=SCALE_MAX))
     name = method + "-dataset" * (memory == "dataset") + "-history" * bool(history)
+    name += f"-cap{cap:g}" if method in PER_HORIZON and cap != SCALE_MAX else ""
     return {} if method == "none" else {"online": name}
 
 

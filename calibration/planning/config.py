@@ -19,11 +19,13 @@ Both use Table I's turn-rate bound (``omega_min`` / ``omega_max`` = ∓0.2 rad/s
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 
 from omegaconf import DictConfig, OmegaConf
 
 from calibration import FRAME_STEP_S, OBS_LEN, PRED_LEN
+from calibration.planning.aci import SCALE_MAX
 
 #: protocol → (collision check between frames, episode may run past its window)
 PROTOCOLS: dict[str, tuple[bool, bool]] = {"paper": (False, True), "strict": (True, False)}
@@ -35,24 +37,28 @@ ACI_MEMORY = ("episode", "dataset")
 
 
 def online_row(entry: str) -> dict:
-    """``planning.sim`` of a ``study.online`` entry, ``<method>[-dataset][-history]``
+    """``planning.sim`` of a ``study.online`` entry, ``<method>[-dataset][-history][-cap<c>]``
     (``-dataset``: with memory across episodes; ``-history``: a per-horizon method's level per
-    step and history), e.g. ``aci_horizon-dataset`` → ``{"calibration": "aci_horizon",
-    "aci_memory": "dataset"}``; the entry is the row's ``differs``
-    (:func:`calibration.planning.closed_loop.online_differs`)."""
+    step and history; ``-cap<c>``: its largest covariance scale, default ``SCALE_MAX``), e.g.
+    ``aci_horizon-dataset`` → ``{"calibration": "aci_horizon", "aci_memory": "dataset"}``; the
+    entry is the row's ``differs`` (:func:`calibration.planning.closed_loop.online_differs`)."""
     method, *flags = str(entry).split("-")
+    cap = flags.pop() if flags and re.fullmatch(r"cap\d+(\.\d+)?", flags[-1]) else None
     if (
         method not in ONLINE_CALIBRATIONS[1:]
         or flags not in ([], ["dataset"], ["history"], ["dataset", "history"])
-        or ("history" in flags and method == "aci")
+        or (method == "aci" and ("history" in flags or cap))
+        or (cap and float(cap[3:]) == SCALE_MAX)
     ):
         raise ValueError(
             f"study.online entry {entry!r}: choose <method>, <method>-dataset (memory across "
-            f"episodes), with -history after either for aci_horizon or quantile (a level per "
-            f"step and history), <method> one of {ONLINE_CALIBRATIONS[1:]}."
+            f"episodes), then for aci_horizon or quantile -history (a level per step and "
+            f"history) and -cap<c> (the largest covariance scale if not {SCALE_MAX:g}, e.g. "
+            f"-cap400), <method> one of {ONLINE_CALIBRATIONS[1:]}."
         )
     row = {"calibration": method, "aci_memory": "dataset" if "dataset" in flags else "episode"}
-    return row | ({"online_by_history": True} if "history" in flags else {})
+    row |= {"online_by_history": True} if "history" in flags else {}
+    return row | ({"online_scale_max": float(cap[3:])} if cap else {})
 
 
 #: The freeze rule of runs planned before ``planning.sim.freeze`` existed (5 steps of 0.4 s).
@@ -172,7 +178,7 @@ class SimConfig:
     tracker_eta: float = 0.05  # quantile tracker's relative step (calibration=quantile)
     tracker_ki: float = 1.0  # its integrator gain, in units of the starting quantile (0: off)
     tracker_csat: float = 5.0  # its integrator's saturation constant
-    online_scale_max: float = 25.0  # aci_horizon / quantile: the largest covariance scale (25: 5σ)
+    online_scale_max: float = SCALE_MAX  # aci_horizon / quantile: the largest covariance scale
     online_by_history: bool = False  # aci_horizon / quantile: a level per step and history
 
     def __post_init__(self) -> None:

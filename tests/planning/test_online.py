@@ -173,17 +173,36 @@ def test_a_level_per_history_is_refused_without_a_level_per_step():
 
 
 @pytest.mark.parametrize(
-    "entry", ["aci", "aci-dataset", "quantile-history", "aci_horizon-dataset-history"]
+    "entry",
+    [
+        "aci",
+        "aci-dataset",
+        "quantile-history",
+        "aci_horizon-dataset-history",
+        "aci_horizon-dataset-cap400",
+        "quantile-history-cap50.5",
+    ],
 )
 def test_a_study_online_entry_names_its_row_both_ways(entry):
     """``study.online`` entry → ``planning.sim`` options → the side run's ``differs``: the same
     name, so a row planned by history is never taken for one planned per step."""
     sim = online_row(entry)
-    assert SimConfig(**sim).online_by_history == entry.endswith("-history")
+    assert SimConfig(**sim).online_by_history == ("-history" in entry)
+    assert SimConfig(**sim).online_scale_max == float(entry.partition("-cap")[2] or 25)
     assert online_differs(OmegaConf.create({"planning": {"sim": sim}})) == {"online": entry}
 
 
-@pytest.mark.parametrize("entry", ["aci-history", "quantile-history-dataset", "aci_horizon-week"])
+@pytest.mark.parametrize(
+    "entry",
+    [
+        "aci-history",
+        "quantile-history-dataset",
+        "aci_horizon-week",
+        "aci-cap400",
+        "quantile-cap",
+        "quantile-cap25",  # the default: its row has no suffix
+    ],
+)
 def test_a_study_online_entry_out_of_its_grammar_is_refused(entry):
     with pytest.raises(ValueError, match=f"study.online entry '{entry}'"):
         online_row(entry)
