@@ -24,9 +24,10 @@ seed-0 NLL checkpoints (``--archs``), beside their coverage on the test windows 
 ``--caps`` plans per-horizon ACI with dataset memory on the record's seed-0 NLL checkpoints
 under each largest covariance scale (``planning.sim.online_scale_max``) and each ``--levels``
 (``step``: one level per predicted step; ``history``: one per step and history, full or
-padded, ``planning.sim.online_by_history``), its loop coverage split by history:
+padded, ``planning.sim.online_by_history``; ``none``: the checkpoint planned without online
+calibration, once), its loop coverage split by history:
 
-    python benchmarks/online_study.py eth hotel --caps 25 400 --levels step history \\
+    python benchmarks/online_study.py eth hotel --caps 25 400 --levels none step history \\
         --checkpoints results/fidelity --archs dstigcn social_stgcnn vlstm slstm \\
         --out docs/tables/online_cap.csv
 """
@@ -39,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import torch
 
 from calibration.forecasting.posthoc import inside_region
 from calibration.planning.closed_loop import check_table, predictor_spec
@@ -65,7 +67,7 @@ SPLIT_METHODS = [
 #: the per-horizon ACI with dataset memory of :data:`METHODS` (``--caps``)
 ACI_MEMORY = METHODS[3][0]
 #: ``--levels``: what each names in the docs table
-LEVELS = {"step": "per step", "history": "per step and history"}
+LEVELS = {"none": "no online calibration", "step": "per step", "history": "per step and history"}
 #: (method label, folder under the checkpoint's eval/) of the offline test-window predictions
 OFFLINE = [("none", "."), ("split conformal", "recalibration-conformal")]
 
@@ -175,16 +177,21 @@ def cap_study(
     """Per dataset, seed-0 NLL checkpoint of ``archs``, largest covariance scale of ``caps``
     (``planning.sim.online_scale_max``) and ``levels`` (``step`` or ``history``): per-horizon
     ACI with dataset memory, its loop coverage over all checks, full and padded histories (the
-    padded share), SR / CR / TR and collisions per step."""
+    padded share), SR / CR / TR and collisions per step; ``none`` in ``levels``: the same of
+    the checkpoint without online calibration (no largest scale: NaN)."""
     from freeze_study import seed0_checkpoints
 
     planner, rows = PlannerConfig(), []
+    runs = [(k, c) for k in levels for c in (caps if k != "none" else [np.nan])]
     for dataset in datasets:
         found = seed0_checkpoints(record, dataset)
-        for arch, level, cap in ((a, k, c) for a in archs for k in levels for c in caps):
+        for arch, (level, cap) in ((a, run) for a in archs for run in runs):
             spec, cut = predictor_spec("checkpoint", found[arch], {}, None)
-            options = dict(METHODS)[ACI_MEMORY] | {"online_by_history": level == "history"}
-            sim = SimConfig(protocol=protocol, online_scale_max=cap, **options)
+            options = dict(METHODS)[ACI_MEMORY] | {
+                "online_by_history": level == "history",
+                "online_scale_max": cap,
+            }
+            sim = SimConfig(protocol=protocol, **(options if level != "none" else {}))
             e = plan_all(data_dir, dataset, spec, cut, planner, sim, workers, checks=True)
             split = coverage_split(check_table(e, dataset), sim.obs_len, planner.horizon)
             cov = split.set_index(["split", "group"])
@@ -211,7 +218,8 @@ def cap_markdown(table: pd.DataFrame) -> str:
     lines = [head, "|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in table.itertuples():
         lines.append(
-            f"| {r.dataset.upper()} | {r.predictor} | {LEVELS[r.levels]} | {r.scale_max:g} | "
+            f"| {r.dataset.upper()} | {r.predictor} | {LEVELS[r.levels]} | "
+            f"{'–' if np.isnan(r.scale_max) else f'{r.scale_max:g}'} | "
             f"{r.coverage:.3f} | "
             f"{r.full_history:.3f} | {r.padded:.3f} ({r.padded_share:.2f}) | {r.SR:.3f} | "
             f"{r.CR:.3f} | {r.TR:.3f} |"
@@ -289,6 +297,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, help="write the table as CSV")
     parser.add_argument("--markdown", type=Path, help="print the docs table of this CSV")
     args = parser.parse_args()
+    torch.set_num_threads(1)  # as the study plans: a checkpoint's answers depend on the count
     if args.markdown:
         table = pd.read_csv(args.markdown)
         if "scale_max" in table:

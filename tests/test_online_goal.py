@@ -106,20 +106,24 @@ def test_the_docs_table_is_rendered_from_the_committed_csv():
 
 
 @pytest.mark.skipif(not STAGED.is_dir(), reason="no staged re-plan")
-def test_the_scale_cap_study_at_the_default_cap_is_the_staged_stage_7_rows():
-    """``docs/tables/online_cap.csv`` at 25 (``online_study.py --caps``, outside the study)
-    plans exactly what stage 7 planned for the same seed-0 NLL checkpoint."""
+@pytest.mark.parametrize(("levels", "row"), [("step", "aci_horizon-dataset")])
+def test_the_scale_cap_study_at_the_default_cap_is_the_staged_seed_0_rows(levels, row):
+    """``docs/tables/online_cap.csv`` (``online_study.py --caps``, outside the study) plans
+    exactly what the study planned for the same seed-0 NLL checkpoint at the default cap:
+    stage 7's per-horizon ACI. (Not so the rows without online calibration: planned after other
+    checkpoints in one process, whose episodes share Clarabel's solver, one HOTEL VLSTM episode
+    ends otherwise than in the study's planning.)"""
     cap = pd.read_csv(ROOT / "docs" / "tables" / "online_cap.csv")
     rows = planned_rows(STAGED)
     staged = rows[
-        (rows["row"] == "aci_horizon-dataset")
+        (rows["row"] == row)
         & (rows["protocol"] == "paper")
         & (rows["loss"] == "nll")
         & (rows["seed"] == 0)
     ].set_index(["dataset", "architecture"])
-    at_default = cap[(cap["scale_max"] == 25.0) & (cap["levels"] == "step")]
-    at_default = at_default.set_index(["dataset", "predictor"])
-    assert len(at_default) == 8
-    for key, r in at_default.iterrows():
+    ours = cap[(cap["levels"] == levels) & (cap["scale_max"].isna() | (cap["scale_max"] == 25.0))]
+    ours = ours.set_index(["dataset", "predictor"])
+    assert len(ours) == 8
+    for key, r in ours.iterrows():
         for column in ("coverage", "SR", "CR", "TR"):
             assert staged.at[key, column] == pytest.approx(r[column], abs=1e-9), (key, column)

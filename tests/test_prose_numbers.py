@@ -959,8 +959,8 @@ def cap_rows(cap: float, levels: str = "step") -> pd.DataFrame:
     return t[(t["scale_max"] == cap) & (t["levels"] == levels)]
 
 
-def on_target(cap: float) -> tuple[int, float, float]:
-    g = cap_rows(cap)
+def on_target(cap: float, levels: str = "step") -> tuple[int, float, float]:
+    g = cap_rows(cap, levels)
     return (
         int(((g["coverage"] - 0.8).abs() <= 0.05).sum()),
         g["coverage"].min(),
@@ -1008,35 +1008,96 @@ CAP_QUOTES = [
 ]
 
 
-SPLIT_QUOTES += CAP_QUOTES + [
+def uncalibrated() -> pd.DataFrame:
+    """The cap table's rows of the checkpoints planned without online calibration."""
+    t = pd.read_csv(CAP_CSV)
+    return t[t["levels"] == "none"]
+
+
+HISTORY_QUOTES = [
     Quote(
         "docs/conformal.md",
-        "neither ACI (paper protocol\n  {}) nor the tracker ({}) gets near 0.80",
+        "Under 400, by history, {} of 8 checkpoints come within 0.80 ± 0.05 ({}–{}).",
+        lambda: on_target(400.0, "history"),
+    ),
+    Quote(
+        "docs/conformal.md",
+        "The padded histories cover {}–{}, and the full ones fall to {}–{}.",
         lambda: (
-            _coverage("paper", "eth", "aci (episode)"),
-            _coverage("paper", "eth", "quantile (episode)"),
+            cap_rows(400.0, "history")["padded"].min(),
+            cap_rows(400.0, "history")["padded"].max(),
+            cap_rows(400.0, "history")["full_history"].min(),
+            cap_rows(400.0, "history")["full_history"].max(),
         ),
     ),
     Quote(
         "docs/conformal.md",
-        "{} on ETH\n  and {} on HOTEL (paper), {} and {} (strict)",
-        lambda: tuple(_coverage(p, d, ACI) for p in ("paper", "strict") for d in ("eth", "hotel")),
-    ),
-    Quote(
-        "docs/conformal.md",
-        "The tracker with memory** reaches {} on ETH and {} on HOTEL (paper)",
-        lambda: tuple(_coverage("paper", d, "quantile (dataset)") for d in ("eth", "hotel")),
-    ),
-    Quote(
-        "docs/conformal.md",
-        "without online calibration HOTEL's SR falls from {}\n  to {} and its TR rises from {} "
-        "to {}",
+        "SR is {} on average, against {} with one level per step under 400 and {} for the same "
+        "checkpoints planned without online calibration (loop coverage {}–{}). Under 25, by "
+        "history, SR is {} and {} of 8 are on target.",
         lambda: (
-            *(online_value(p, "hotel", NONE, "SR") for p in ("paper", "strict")),
-            *(online_value(p, "hotel", NONE, "TR") for p in ("paper", "strict")),
+            cap_rows(400.0, "history")["SR"].mean(),
+            cap_rows(400.0)["SR"].mean(),
+            uncalibrated()["SR"].mean(),
+            uncalibrated()["coverage"].min(),
+            uncalibrated()["coverage"].max(),
+            cap_rows(25.0, "history")["SR"].mean(),
+            on_target(25.0, "history")[0],
+        ),
+    ),
+    Quote(
+        "docs/conformal.md",
+        "Equal SR is not: SR falls from {} to {} at best.",
+        lambda: (uncalibrated()["SR"].mean(), cap_rows(400.0, "history")["SR"].mean()),
+    ),
+    Quote(
+        "README.md",
+        "under 400 gives them those regions: {} of 8 on target at SR {}, against {} without online "
+        "calibration",
+        lambda: (
+            on_target(400.0, "history")[0],
+            cap_rows(400.0, "history")["SR"].mean(),
+            uncalibrated()["SR"].mean(),
         ),
     ),
 ]
+
+
+SPLIT_QUOTES += (
+    CAP_QUOTES
+    + HISTORY_QUOTES
+    + [
+        Quote(
+            "docs/conformal.md",
+            "neither ACI (paper protocol\n  {}) nor the tracker ({}) gets near 0.80",
+            lambda: (
+                _coverage("paper", "eth", "aci (episode)"),
+                _coverage("paper", "eth", "quantile (episode)"),
+            ),
+        ),
+        Quote(
+            "docs/conformal.md",
+            "{} on ETH\n  and {} on HOTEL (paper), {} and {} (strict)",
+            lambda: tuple(
+                _coverage(p, d, ACI) for p in ("paper", "strict") for d in ("eth", "hotel")
+            ),
+        ),
+        Quote(
+            "docs/conformal.md",
+            "The tracker with memory** reaches {} on ETH and {} on HOTEL (paper)",
+            lambda: tuple(_coverage("paper", d, "quantile (dataset)") for d in ("eth", "hotel")),
+        ),
+        Quote(
+            "docs/conformal.md",
+            "without online calibration HOTEL's SR falls from {}\n  to {} and its TR rises from {} "
+            "to {}",
+            lambda: (
+                *(online_value(p, "hotel", NONE, "SR") for p in ("paper", "strict")),
+                *(online_value(p, "hotel", NONE, "TR") for p in ("paper", "strict")),
+            ),
+        ),
+    ]
+)
 
 
 @pytest.mark.parametrize("quote", SPLIT_QUOTES, ids=lambda q: q.text[:48])
@@ -1049,7 +1110,7 @@ def test_a_quoted_loop_coverage_split_is_its_csv(quote):
     [
         ("online_markdown", "ONLINE_CSV", 24),  # 6 methods x 2 datasets x 2 protocols
         ("split_markdown", "SPLIT_CSV", 14),  # 7 rows per dataset
-        ("cap_markdown", "CAP_CSV", 16),  # 4 checkpoints x 2 datasets x 2 caps
+        ("cap_markdown", "CAP_CSV", 40),  # 4 checkpoints x 2 datasets x (1 + 2 levels x 2 caps)
     ],
 )
 def test_a_docs_table_of_online_study_is_rendered_from_its_csv(renderer, csv, rows):
